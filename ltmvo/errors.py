@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
-import torch
+if TYPE_CHECKING:  # torch is imported lazily: evaluation code needs only numpy
+    import torch
 
 
 class LtmvoError(Exception):
@@ -19,7 +21,7 @@ class DataError(LtmvoError, ValueError):
     """A file or an array holds something malformed (the message names file and line)."""
 
 
-def check_shape(tensor: torch.Tensor, shape: Sequence[int | str], name: str) -> None:
+def check_shape(tensor: "torch.Tensor", shape: Sequence[int | str], name: str) -> None:
     """Raise :class:`ShapeError` unless ``tensor`` matches ``shape``.
 
     Args:
@@ -29,8 +31,11 @@ def check_shape(tensor: torch.Tensor, shape: Sequence[int | str], name: str) -> 
         name: the argument name used in the message.
 
     Example:
+        >>> import torch
         >>> check_shape(torch.zeros(2, 4, 4), ["*", 4, 4], "T")
     """
+    import torch
+
     if not isinstance(tensor, torch.Tensor):
         raise ShapeError(f"{name}: expected a torch.Tensor, got {type(tensor).__name__}")
     dims = list(shape)
