@@ -1,0 +1,565 @@
+"""Pose networks: the pair baseline and the one-/two-layer recurrent nets (Zou et al., Sec. 3.2).
+
+Poses follow ltmvo's convention: T_{a->b} maps points of camera a into camera b. A network's raw
+output is a 6-vector (axis-angle, translation) scaled by 0.01, turned into a 4x4 transform by
+:func:`ltmvo.geometry.se3.from_vec`.
+
+Recurrent net, for t = 1 .. N-1 of a snippet I_0 .. I_{N-1} (PEnc: FlowNet-S, DEnc: depth encoder):
+
+    layer 1:  O_t, H_t = ConvLSTM(reduce(PEnc(I_{t-1}, I_t)), H_{t-1});  T^_{t-1->t} = g1(GAP(O_t)) * 0.01
+    memory:   write H_t; M_t = sum_i softmax_i(cos(q, H_i)) H_i  (q = H_{t-1,abs} or H_t)
+    layer 2:  O_abs, H_abs = ConvLSTM(fuse[PEnc(I_0, I_t), DEnc(I_0), DEnc(I_t), M_t], H_{t-1,abs})
+              T^_{0->t} = g2(GAP(O_abs)) * 0.01
+
+Ablations drop PEnc(I_0, I_t) or the DEnc maps from ``fuse``; without memory M_t = H_t.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING, Literal
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from ltmvo.errors import ShapeError, check_shape
+from ltmvo.geometry import se3
+from ltmvo.nn.convlstm import ConvLSTMCell, LSTMState
+from ltmvo.nn.flownet import FlowNetSEncoder
+from ltmvo.nn.memory import MemoryBuffer
+from ltmvo.nn.resnet import scaled_channels
+
+if TYPE_CHECKING:
+    from ltmvo.config import ModelConfig
+
+__all__ = [
+    "PairPoseNet",
+    "RecurrentPoseNet",
+    "FirstLayer",
+    "SecondLayer",
+    "SecondLayerInputs",
+    "SecondLayerState",
+    "RecurrentState",
+    "PairState",
+    "build_pose_net",
+]
+
+MemoryQuery = Literal["prev_second_layer", "current_first_layer"]
+POSE_SCALE = 0.01
+
+
+def _poses(vec: torch.Tensor, key: str) -> dict[str, torch.Tensor]:
+    return {key: se3.from_vec(vec), f"{key}_vec": vec}
+
+
+def _check_frames(frames: torch.Tensor) -> None:
+    check_shape(frames, ["B", "N", 3, "H", "W"], "frames")
+    if frames.shape[1] < 2:
+        raise ShapeError(f"frames: expected N >= 2 frames, got {frames.shape[1]}")
+
+
+class PoseHead(nn.Module):
+    """g: global average pooling, a linear layer to 6 values, times 0.01: ``[B, C, h, w] -> [B, 6]``."""
+
+    def __init__(self, channels: int) -> None:
+        super().__init__()
+        self.fc = nn.Linear(channels, 6)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.fc(x.mean(dim=(2, 3))) * POSE_SCALE
+
+
+@dataclass(frozen=True)
+class PairState:
+    """Streaming state of :class:`PairPoseNet`: the last frame seen, ``[B, 3, H, W]``."""
+
+    previous: torch.Tensor
+
+
+class PairPoseNet(nn.Module):
+    """The baseline: T^_{t-1->t} from PEnc(I_{t-1}, I_t) and a conv head (Monodepth2's pose decoder).
+
+    Args:
+        width: channel multiplier of encoder and head.
+        head_channels: channels of the head at width 1.0.
+    """
+
+    def __init__(self, width: float = 1.0, head_channels: int = 256) -> None:
+        super().__init__()
+        self.encoder = FlowNetSEncoder(width)
+        c = scaled_channels(head_channels, width)
+        self.head = nn.Sequential(
+            nn.Conv2d(self.encoder.out_channels, c, 1), nn.ReLU(inplace=True),
+            nn.Conv2d(c, c, 3, padding=1), nn.ReLU(inplace=True),
+            nn.Conv2d(c, c, 3, padding=1), nn.ReLU(inplace=True),
+            nn.Conv2d(c, 6, 1),
+        )  # fmt: skip
+
+    def pair(self, earlier: torch.Tensor, later: torch.Tensor) -> torch.Tensor:
+        """6-vector of T^_{earlier->later}: ``[B, 3, H, W] x 2 -> [B, 6]``."""
+        return self.head(self.encoder(earlier, later)).mean(dim=(2, 3)) * POSE_SCALE
+
+    def forward(self, frames: torch.Tensor, depth_features: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+        """Relative poses of a snippet.
+
+        Args:
+            frames: ``[B, N, 3, H, W]`` in [0, 1].
+            depth_features: ignored (accepted so every pose net is called alike).
+
+        Returns:
+            ``{"rel": [B, N-1, 4, 4], "rel_vec": [B, N-1, 6]}``, entry t-1 being T^_{t-1->t}.
+        """
+        _check_frames(frames)
+        b, n = frames.shape[:2]
+        vec = self.pair(frames[:, :-1].flatten(0, 1), frames[:, 1:].flatten(0, 1))
+        return _poses(vec.view(b, n - 1, 6), "rel")
+
+    def init_state(self, frame: torch.Tensor, depth_feature: torch.Tensor | None = None) -> PairState:
+        """Start streaming at ``frame`` (``[B, 3, H, W]``); ``depth_feature`` is ignored."""
+        check_shape(frame, ["B", 3, "H", "W"], "frame")
+        return PairState(frame)
+
+    def step(
+        self, frame: torch.Tensor, state: PairState, depth_feature: torch.Tensor | None = None
+    ) -> tuple[dict[str, torch.Tensor], PairState]:
+        """T^_{t-1->t} for the next frame: ``({"rel": [B, 4, 4], "rel_vec": [B, 6]}, state)``."""
+        return _poses(self.pair(state.previous, frame), "rel"), PairState(frame)
+
+
+class FirstLayer(nn.Module):
+    """Layer 1: 1x1 reduction (+ReLU) of PEnc(I_{t-1}, I_t), ConvLSTM, g1.
+
+    Args:
+        in_channels: PEnc's channels.
+        reduce_channels: channels after the 1x1 reduction.
+        hidden_channels: ConvLSTM hidden channels.
+        kernel_size: ConvLSTM kernel.
+    """
+
+    def __init__(self, in_channels: int, reduce_channels: int, hidden_channels: int, kernel_size: int = 3) -> None:
+        super().__init__()
+        self.reduce = nn.Sequential(nn.Conv2d(in_channels, reduce_channels, 1), nn.ReLU(inplace=True))
+        self.lstm = ConvLSTMCell(reduce_channels, hidden_channels, kernel_size)
+        self.head = PoseHead(hidden_channels)
+
+    def step(self, feature: torch.Tensor, state: LSTMState | None) -> tuple[torch.Tensor, LSTMState]:
+        """``[B, in_channels, h, w]`` -> (6-vector of T^_{t-1->t} ``[B, 6]``, new ``(H_t, C_t)``)."""
+        out, state = self.lstm(self.reduce(feature), state)
+        return self.head(out), state
+
+    def forward_sequence(
+        self, features: torch.Tensor, state: LSTMState | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor, LSTMState]:
+        """Run over ``[B, T, in_channels, h, w]``: (vectors ``[B, T, 6]``, hidden ``[B, T, C1, h, w]``, state)."""
+        vecs, hidden = [], []
+        for t in range(features.shape[1]):
+            vec, state = self.step(features[:, t], state)
+            vecs.append(vec)
+            hidden.append(state[0])
+        return torch.stack(vecs, 1), torch.stack(hidden, 1), state
+
+
+@dataclass(frozen=True)
+class SecondLayerInputs:
+    """Everything the second layer reads for frames t = 1 .. T of a snippet with anchor frame 0.
+
+    These are what stage 2 caches; the second layer needs no image, encoder or first layer.
+
+    Attributes:
+        first_hidden: first-layer hidden states H_t, ``[B, T, C1, h, w]`` (h x w: PEnc's grid).
+        pose_features: PEnc(I_0, I_t), ``[B, T, Cp, h, w]``; None if the net does not use them.
+        depth_anchor: DEnc(I_0), ``[B, Cd, hd, wd]`` (any grid; average-pooled to h x w); None if
+            unused.
+        depth_current: DEnc(I_t), ``[B, T, Cd, hd, wd]``; None if unused.
+    """
+
+    first_hidden: torch.Tensor
+    pose_features: torch.Tensor | None = None
+    depth_anchor: torch.Tensor | None = None
+    depth_current: torch.Tensor | None = None
+
+
+@dataclass(frozen=True)
+class SecondLayerState:
+    """Carried second-layer state: ConvLSTM ``(h, c)`` (None before the first step) and the memory."""
+
+    lstm: LSTMState | None
+    memory: MemoryBuffer
+
+
+class SecondLayer(nn.Module):
+    """Layer 2: memory readout, 3x3 fusion conv (+ReLU), ConvLSTM, g2 -> T^_{0->t}.
+
+    Args:
+        first_hidden_channels: C1, channels of the first-layer hidden state (and of M_t).
+        pose_channels: Cp, PEnc's channels.
+        depth_channels: Cd, channels of the DEnc map.
+        fusion_channels: output channels of the fusion conv.
+        hidden_channels: ConvLSTM hidden channels (must equal C1 when the query is the previous
+            second-layer state, since it is compared with the memory slots).
+        kernel_size: ConvLSTM kernel.
+        use_memory: read M_t from the memory; False feeds the current H_t instead.
+        use_pose_features: fuse PEnc(I_0, I_t).
+        use_depth_features: fuse DEnc(I_0) and DEnc(I_t).
+        memory_query: ``"prev_second_layer"`` (q = H_{t-1,abs}, zero at the first step, which
+            gives uniform weights) or ``"current_first_layer"`` (q = H_t).
+        memory_capacity: slots kept (the snippet length).
+        memory_temperature: softmax temperature of the readout.
+    """
+
+    def __init__(
+        self,
+        first_hidden_channels: int,
+        pose_channels: int,
+        depth_channels: int,
+        fusion_channels: int,
+        hidden_channels: int,
+        kernel_size: int = 3,
+        *,
+        use_memory: bool = True,
+        use_pose_features: bool = True,
+        use_depth_features: bool = True,
+        memory_query: MemoryQuery = "prev_second_layer",
+        memory_capacity: int = 7,
+        memory_temperature: float = 1.0,
+    ) -> None:
+        super().__init__()
+        if memory_query not in ("prev_second_layer", "current_first_layer"):
+            raise ValueError(
+                f"memory_query: expected 'prev_second_layer' or 'current_first_layer', got {memory_query!r}"
+            )
+        if use_memory and memory_query == "prev_second_layer" and hidden_channels != first_hidden_channels:
+            raise ValueError(
+                f"hidden_channels: the query 'prev_second_layer' needs second-layer hidden channels equal "
+                f"to the first layer's ({first_hidden_channels}), got {hidden_channels}"
+            )
+        if memory_capacity < 1:
+            raise ValueError(f"memory_capacity: expected >= 1, got {memory_capacity}")
+        if memory_temperature <= 0:
+            raise ValueError(f"memory_temperature: expected > 0, got {memory_temperature}")
+        self.use_memory = use_memory
+        self.use_pose_features = use_pose_features
+        self.use_depth_features = use_depth_features
+        self.memory_query = memory_query
+        self.memory_capacity = memory_capacity
+        self.memory_temperature = memory_temperature
+        self.first_hidden_channels = first_hidden_channels
+        self.pose_channels = pose_channels
+        self.depth_channels = depth_channels
+        fused = first_hidden_channels
+        fused += pose_channels if use_pose_features else 0
+        fused += 2 * depth_channels if use_depth_features else 0
+        self.fuse = nn.Sequential(nn.Conv2d(fused, fusion_channels, 3, padding=1), nn.ReLU(inplace=True))
+        self.lstm = ConvLSTMCell(fusion_channels, hidden_channels, kernel_size)
+        self.head = PoseHead(hidden_channels)
+
+    def init_state(self) -> SecondLayerState:
+        """Zero recurrent state and an empty memory."""
+        return SecondLayerState(None, MemoryBuffer(self.memory_capacity))
+
+    def step(
+        self,
+        first_hidden: torch.Tensor,
+        state: SecondLayerState,
+        *,
+        pose_feature: torch.Tensor | None = None,
+        depth_anchor: torch.Tensor | None = None,
+        depth_current: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor | None, SecondLayerState]:
+        """One frame t (inputs as one time slice of :class:`SecondLayerInputs`).
+
+        Args:
+            first_hidden: H_t, ``[B, C1, h, w]``.
+            state: from :meth:`init_state` or the previous step.
+            pose_feature: PEnc(I_0, I_t), ``[B, Cp, h, w]`` (required iff ``use_pose_features``).
+            depth_anchor: DEnc(I_0), ``[B, Cd, hd, wd]`` (required iff ``use_depth_features``).
+            depth_current: DEnc(I_t), ``[B, Cd, hd, wd]`` (required iff ``use_depth_features``).
+
+        Returns:
+            ``(vec, weights, state)``: the 6-vector of T^_{0->t} ``[B, 6]``, the memory weights over
+            the slots, oldest first, ``[B, S]`` (None without memory), and the new state.
+        """
+        check_shape(first_hidden, ["B", self.first_hidden_channels, "h", "w"], "first_hidden")
+        parts = []
+        if self.use_pose_features:
+            parts.append(self._required(pose_feature, "pose_feature", self.pose_channels, first_hidden))
+        if self.use_depth_features:
+            for value, name in ((depth_anchor, "depth_anchor"), (depth_current, "depth_current")):
+                value = self._required(value, name, self.depth_channels, first_hidden, pool=True)
+                parts.append(value)
+        memory, weights = state.memory, None
+        if self.use_memory:
+            memory = memory.write(first_hidden)
+            if self.memory_query == "current_first_layer":
+                query = first_hidden
+            else:
+                query = torch.zeros_like(first_hidden) if state.lstm is None else state.lstm[0]
+            readout, weights = memory.read(query, temperature=self.memory_temperature)
+        else:
+            readout = first_hidden
+        out, lstm = self.lstm(self.fuse(torch.cat([*parts, readout], dim=1)), state.lstm)
+        return self.head(out), weights, SecondLayerState(lstm, memory)
+
+    def forward_sequence(
+        self, inputs: SecondLayerInputs, state: SecondLayerState | None = None
+    ) -> tuple[dict[str, torch.Tensor], SecondLayerState]:
+        """Run over T frames of one snippet, from ``state`` (fresh when None).
+
+        Returns:
+            ``({"abs": [B, T, 4, 4], "abs_vec": [B, T, 6], "memory_weights": [B, T, capacity]},
+            state)``; entry t-1 is T^_{0->t}; memory weights (oldest slot first, zero-padded) only
+            with memory.
+        """
+        check_shape(inputs.first_hidden, ["B", "T", self.first_hidden_channels, "h", "w"], "first_hidden")
+        state = self.init_state() if state is None else state
+        vecs, weights = [], []
+        for t in range(inputs.first_hidden.shape[1]):
+            vec, w, state = self.step(
+                inputs.first_hidden[:, t],
+                state,
+                pose_feature=None if inputs.pose_features is None else inputs.pose_features[:, t],
+                depth_anchor=inputs.depth_anchor,
+                depth_current=None if inputs.depth_current is None else inputs.depth_current[:, t],
+            )
+            vecs.append(vec)
+            if w is not None:
+                weights.append(F.pad(w, (0, self.memory_capacity - w.shape[1])))
+        out = _poses(torch.stack(vecs, 1), "abs")
+        if weights:
+            out["memory_weights"] = torch.stack(weights, 1)
+        return out, state
+
+    @staticmethod
+    def _required(
+        value: torch.Tensor | None, name: str, channels: int, like: torch.Tensor, *, pool: bool = False
+    ) -> torch.Tensor:
+        if value is None:
+            raise ValueError(f"{name}: required by this second layer (its ablation flag is on), got None")
+        if pool:
+            check_shape(value, [like.shape[0], channels, "hd", "wd"], name)
+            # DEnc's grid (H/32) is finer than PEnc's (H/64): average onto PEnc's cells
+            return F.adaptive_avg_pool2d(value, like.shape[-2:])
+        check_shape(value, [like.shape[0], channels, *like.shape[-2:]], name)
+        return value
+
+
+@dataclass(frozen=True)
+class RecurrentState:
+    """Streaming state of :class:`RecurrentPoseNet`.
+
+    Attributes:
+        t: index of the last frame seen, counted from the anchor (0 right after ``init_state``).
+        anchor: I_0, ``[B, 3, H, W]``.
+        previous: I_t, the last frame seen, ``[B, 3, H, W]``.
+        anchor_depth: DEnc(I_0) or None.
+        previous_depth: DEnc(I_t) or None (becomes the anchor's on :meth:`RecurrentPoseNet.reanchor`).
+        first: layer-1 ``(h, c)``, None before the first step.
+        second: layer-2 state, None for a one-layer net.
+    """
+
+    t: int
+    anchor: torch.Tensor
+    previous: torch.Tensor
+    anchor_depth: torch.Tensor | None
+    previous_depth: torch.Tensor | None
+    first: LSTMState | None
+    second: SecondLayerState | None
+
+
+class RecurrentPoseNet(nn.Module):
+    """One- or two-layer ConvLSTM pose net (see the module docstring for the equations).
+
+    Channel counts are given at width 1.0 and multiplied by ``width`` (like the encoders').
+
+    Args:
+        layers: 1 (relative poses only) or 2 (also T^_{0->t} from the second layer).
+        width: channel multiplier.
+        use_memory, use_pose_features, use_depth_features, memory_query, memory_capacity,
+            memory_temperature: second-layer options, see :class:`SecondLayer`.
+        depth_channels: channels of the DEnc maps passed in (default: ResNet-18's 512 * width).
+        reduce_channels: 1x1 reduction of PEnc before layer 1.
+        hidden_channels: layer-1 hidden channels.
+        second_hidden_channels: layer-2 hidden channels.
+        fusion_channels: output of layer 2's fusion conv.
+        kernel_size: ConvLSTM kernels.
+    """
+
+    def __init__(
+        self,
+        layers: int = 2,
+        width: float = 1.0,
+        *,
+        use_memory: bool = True,
+        use_pose_features: bool = True,
+        use_depth_features: bool = True,
+        memory_query: MemoryQuery = "prev_second_layer",
+        memory_capacity: int = 7,
+        memory_temperature: float = 1.0,
+        depth_channels: int | None = None,
+        reduce_channels: int = 256,
+        hidden_channels: int = 256,
+        second_hidden_channels: int = 256,
+        fusion_channels: int = 256,
+        kernel_size: int = 3,
+    ) -> None:
+        super().__init__()
+        if layers not in (1, 2):
+            raise ValueError(f"layers: expected 1 or 2, got {layers}")
+        self.layers = layers
+        self.encoder = FlowNetSEncoder(width)
+        hidden = scaled_channels(hidden_channels, width)
+        self.first = FirstLayer(self.encoder.out_channels, scaled_channels(reduce_channels, width), hidden, kernel_size)
+        self.second: SecondLayer | None = None
+        if layers == 2:
+            self.second = SecondLayer(
+                hidden,
+                self.encoder.out_channels,
+                depth_channels if depth_channels is not None else scaled_channels(512, width),
+                scaled_channels(fusion_channels, width),
+                scaled_channels(second_hidden_channels, width),
+                kernel_size,
+                use_memory=use_memory,
+                use_pose_features=use_pose_features,
+                use_depth_features=use_depth_features,
+                memory_query=memory_query,
+                memory_capacity=memory_capacity,
+                memory_temperature=memory_temperature,
+            )
+
+    @property
+    def uses_depth(self) -> bool:
+        """Whether ``depth_features`` must be given."""
+        return self.second is not None and self.second.use_depth_features
+
+    def forward(self, frames: torch.Tensor, depth_features: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+        """Poses of a snippet, from zero recurrent states.
+
+        Args:
+            frames: ``[B, N, 3, H, W]`` in [0, 1].
+            depth_features: DEnc's last map of every frame, ``[B, N, Cd, hd, wd]`` (required iff
+                :attr:`uses_depth`); pooled onto PEnc's grid inside.
+
+        Returns:
+            ``"rel"`` ``[B, N-1, 4, 4]`` and ``"rel_vec"`` ``[B, N-1, 6]`` (entry t-1: T^_{t-1->t}); with
+            two layers also ``"abs"``, ``"abs_vec"`` (entry t-1: T^_{0->t}) and, with memory,
+            ``"memory_weights"`` ``[B, N-1, memory_capacity]`` (see :meth:`SecondLayer.forward_sequence`).
+        """
+        rel_vec, inputs = self._first_pass(frames, depth_features)
+        out = _poses(rel_vec, "rel")
+        if self.second is not None:
+            out.update(self.second.forward_sequence(inputs)[0])
+        return out
+
+    def second_layer_inputs(
+        self, frames: torch.Tensor, depth_features: torch.Tensor | None = None
+    ) -> SecondLayerInputs:
+        """Run PEnc and layer 1 over a snippet and return what layer 2 reads (for a stage-2 cache).
+
+        ``self.second.forward_sequence(self.second_layer_inputs(frames, d))`` equals the ``"abs"``
+        outputs of ``self(frames, d)``.
+        """
+        if self.second is None:
+            raise ValueError("second_layer_inputs: this is a one-layer net")
+        return self._first_pass(frames, depth_features)[1]
+
+    def _first_pass(
+        self, frames: torch.Tensor, depth_features: torch.Tensor | None
+    ) -> tuple[torch.Tensor, SecondLayerInputs | None]:
+        _check_frames(frames)
+        b, n = frames.shape[:2]
+        earlier, later = frames[:, :-1], frames[:, 1:]
+        want_abs = self.second is not None and self.second.use_pose_features and n > 2
+        if want_abs:
+            # PEnc(I_0, I_1) is the first relative pair; the other anchor pairs join one batch
+            earlier = torch.cat([earlier, frames[:, :1].expand(-1, n - 2, -1, -1, -1)], dim=1)
+            later = torch.cat([later, frames[:, 2:]], dim=1)
+        feats = self.encoder(earlier.flatten(0, 1), later.flatten(0, 1))
+        feats = feats.view(b, -1, *feats.shape[1:])
+        rel_vec, hidden, _ = self.first.forward_sequence(feats[:, : n - 1])
+        if self.second is None:
+            return rel_vec, None
+        pose = None
+        if self.second.use_pose_features:
+            pose = torch.cat([feats[:, :1], feats[:, n - 1 :]], dim=1)
+        anchor_depth = current_depth = None
+        if self.second.use_depth_features:
+            if depth_features is None:
+                raise ValueError("depth_features: required by this pose net (use_depth_features=True), got None")
+            check_shape(depth_features, [b, n, self.second.depth_channels, "hd", "wd"], "depth_features")
+            anchor_depth, current_depth = depth_features[:, 0], depth_features[:, 1:]
+        return rel_vec, SecondLayerInputs(hidden, pose, anchor_depth, current_depth)
+
+    def init_state(self, frame: torch.Tensor, depth_feature: torch.Tensor | None = None) -> RecurrentState:
+        """Start streaming with ``frame`` (``[B, 3, H, W]``) as I_0; ``depth_feature``: DEnc(I_0)."""
+        check_shape(frame, ["B", 3, "H", "W"], "frame")
+        self._need_depth(depth_feature)
+        second = None if self.second is None else self.second.init_state()
+        return RecurrentState(0, frame, frame, depth_feature, depth_feature, None, second)
+
+    def step(
+        self, frame: torch.Tensor, state: RecurrentState, depth_feature: torch.Tensor | None = None
+    ) -> tuple[dict[str, torch.Tensor], RecurrentState]:
+        """Advance by one frame, encoding only its pairs (with I_{t-1} and with I_0).
+
+        Args:
+            frame: I_t, ``[B, 3, H, W]``.
+            state: from :meth:`init_state`, :meth:`step` or :meth:`reanchor`.
+            depth_feature: DEnc(I_t), ``[B, Cd, hd, wd]`` (required iff :attr:`uses_depth`).
+
+        Returns:
+            ``(outputs, state)``: ``"rel"`` ``[B, 4, 4]``, ``"rel_vec"`` ``[B, 6]`` (T^_{t-1->t}); with two
+            layers ``"abs"``, ``"abs_vec"`` (T^_{0->t}) and, with memory, ``"memory_weights"`` ``[B, S]``.
+        """
+        self._need_depth(depth_feature)
+        t = state.t + 1
+        rel_feat = self.encoder(state.previous, frame)
+        rel_vec, first = self.first.step(rel_feat, state.first)
+        out = _poses(rel_vec, "rel")
+        second = state.second
+        if self.second is not None:
+            abs_feat = None
+            if self.second.use_pose_features:
+                abs_feat = rel_feat if t == 1 else self.encoder(state.anchor, frame)
+            abs_vec, weights, second = self.second.step(
+                first[0],
+                state.second,
+                pose_feature=abs_feat,
+                depth_anchor=state.anchor_depth,
+                depth_current=depth_feature,
+            )
+            out.update(_poses(abs_vec, "abs"))
+            if weights is not None:
+                out["memory_weights"] = weights
+        return out, RecurrentState(t, state.anchor, frame, state.anchor_depth, depth_feature, first, second)
+
+    def reanchor(self, state: RecurrentState) -> RecurrentState:
+        """Make the last frame seen the new I_0 (the next snippet shares it), keeping recurrent states
+        and memory, as stage 2 chains snippets."""
+        return replace(state, t=0, anchor=state.previous, anchor_depth=state.previous_depth)
+
+    def _need_depth(self, depth_feature: torch.Tensor | None) -> None:
+        if self.uses_depth and depth_feature is None:
+            raise ValueError("depth_feature: required by this pose net (use_depth_features=True), got None")
+
+
+def build_pose_net(cfg: ModelConfig) -> PairPoseNet | RecurrentPoseNet:
+    """The pose network a :class:`~ltmvo.config.ModelConfig` describes."""
+    if cfg.variant == "baseline":
+        return PairPoseNet(cfg.width, cfg.reduce_channels)
+    return RecurrentPoseNet(
+        1 if cfg.variant == "one_layer" else 2,
+        cfg.width,
+        use_memory=cfg.use_memory,
+        use_pose_features=cfg.use_pose_features,
+        use_depth_features=cfg.use_depth_features,
+        memory_query=cfg.memory_query,
+        memory_capacity=cfg.memory_capacity,
+        memory_temperature=cfg.memory_temperature,
+        depth_channels=scaled_channels(512, cfg.width),
+        reduce_channels=cfg.reduce_channels,
+        hidden_channels=cfg.hidden_channels,
+        second_hidden_channels=cfg.second_hidden_channels,
+        fusion_channels=cfg.fusion_channels,
+        kernel_size=cfg.kernel_size,
+    )
