@@ -45,6 +45,24 @@ def test_ssim_matches_monodepth2_formula(shape, seed):
     torch.testing.assert_close(ssim(x32, y32), monodepth2_ssim(x32, y32), atol=1e-3, rtol=0)
 
 
+@given(shape=sizes, seed=seeds)
+def test_ssim_statistics_equal_kornia_box_blur(shape, seed):
+    """The pooled statistics are kornia's 3x3 reflect box blur (the building block design.md names)."""
+    from kornia.filters import box_blur
+
+    x, y = images(shape, seed, count=2)
+
+    def mean(t):
+        return box_blur(t, 3, border_type="reflect")
+
+    mu_x, mu_y = mean(x), mean(y)
+    c1, c2 = 0.01**2, 0.03**2
+    expected = ((2 * mu_x * mu_y + c1) * (2 * (mean(x * y) - mu_x * mu_y) + c2)) / (
+        (mu_x**2 + mu_y**2 + c1) * (mean(x * x) - mu_x**2 + mean(y * y) - mu_y**2 + c2)
+    )
+    torch.testing.assert_close(ssim(x, y), expected, atol=1e-10, rtol=0)
+
+
 def test_ssim_differs_from_a_gaussian_window():
     """Guards the 3x3 box: kornia's metrics.ssim (Gaussian sigma 1.5) is a different index."""
     from kornia.metrics import ssim as kornia_ssim

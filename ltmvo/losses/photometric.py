@@ -11,11 +11,11 @@ from collections.abc import Sequence
 from typing import Literal
 
 import torch
-from kornia.filters import box_blur
+import torch.nn.functional as F
 
 from ltmvo.errors import ShapeError, check_shape
 
-__all__ = ["min_reprojection", "photometric_error", "ssim"]
+__all__ = ["identity_errors", "min_reprojection", "photometric_error", "ssim"]
 
 SSIM_C1 = 0.01**2
 SSIM_C2 = 0.03**2
@@ -33,8 +33,8 @@ def _check_same(x: torch.Tensor, y: torch.Tensor, x_name: str, y_name: str) -> N
 def ssim(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
     """SSIM index map with a 3x3 box window and reflection padding (Monodepth2's SSIM).
 
-    Local means, (biased) variances and covariance come from a 3x3 mean filter on the
-    reflection-padded images, so the output keeps the input size; C1 = 0.01^2, C2 = 0.03^2
+    Local means, (biased) variances and covariance come from a 3x3 mean filter (kornia's
+    ``box_blur`` with reflection borders, computed as separable sums) on the reflection-padded images, so the output keeps the input size; C1 = 0.01^2, C2 = 0.03^2
     (dynamic range 1). kornia's own ``metrics.ssim`` uses a Gaussian window and differs.
 
     Args:
@@ -52,13 +52,17 @@ def ssim(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
     """
     _check_same(x, y, "x", "y")
 
-    def mean(t: torch.Tensor) -> torch.Tensor:
-        return box_blur(t, 3, border_type="reflect")
-
-    mu_x, mu_y = mean(x), mean(y)
-    sigma_x = mean(x * x) - mu_x * mu_x
-    sigma_y = mean(y * y) - mu_y * mu_y
-    sigma_xy = mean(x * y) - mu_x * mu_y
+    # The five local statistics in one pass: a 3x3 mean of the reflection-padded stack, as
+    # separable shifted sums. This is kornia's box_blur(t, 3, border_type="reflect") exactly
+    # (tested) and several times faster on the CPU, where SSIM dominates a training step.
+    c = x.shape[1]
+    padded = F.pad(torch.cat([x, y, x * x, y * y, x * y], 1), (1, 1, 1, 1), mode="reflect")
+    rows = padded[..., :-2] + padded[..., 1:-1] + padded[..., 2:]
+    stats = (rows[..., :-2, :] + rows[..., 1:-1, :] + rows[..., 2:, :]) / 9.0
+    mu_x, mu_y, xx, yy, xy = stats.split(c, dim=1)
+    sigma_x = xx - mu_x * mu_x
+    sigma_y = yy - mu_y * mu_y
+    sigma_xy = xy - mu_x * mu_y
     numerator = (2 * mu_x * mu_y + SSIM_C1) * (2 * sigma_xy + SSIM_C2)
     denominator = (mu_x * mu_x + mu_y * mu_y + SSIM_C1) * (sigma_x + sigma_y + SSIM_C2)
     return numerator / denominator
@@ -100,10 +104,45 @@ def photometric_error(
     return alpha * ssim_term.mean(1, keepdim=True) + (1.0 - alpha) * pixel.mean(1, keepdim=True)
 
 
+def identity_errors(
+    target: torch.Tensor,
+    identity: Sequence[torch.Tensor],
+    alpha: float = 0.85,
+    norm: Literal["l1", "l2"] = "l1",
+    *,
+    generator: torch.Generator | None = None,
+) -> torch.Tensor:
+    """The auto-mask's competitors: errors of the unwarped sources, with tie-breaking noise.
+
+    Ties are broken by subtracting |n| * 1e-5, n ~ N(0, 1), so that where an identity source equals
+    the target it always wins, even against a perfect warp. Computed without gradient (a constant of
+    the loss); they do not depend on depth or pose, so a multi-scale loss computes them once.
+
+    Args:
+        target: ``[B, 3, H, W]`` target image I_t.
+        identity: the unwarped sources, each ``[B, 3, H, W]``; at least one.
+        alpha: SSIM weight of :func:`photometric_error`.
+        norm: ``"l1"`` or ``"l2"``.
+        generator: random generator for the noise (on the device of ``target``).
+
+    Returns:
+        ``[B, S, H, W]`` one error map per source.
+    """
+    identity = list(identity)
+    if not identity:
+        raise ValueError("identity: expected at least one source (or None), got an empty list")
+    for i, s in enumerate(identity):
+        _check_same(target, s, "target", f"identity[{i}]")
+    with torch.no_grad():
+        errors = torch.cat([photometric_error(s, target, alpha, norm) for s in identity], dim=1)
+        noise = torch.randn(errors.shape, generator=generator, device=errors.device, dtype=errors.dtype)
+        return errors - IDENTITY_NOISE * noise.abs()
+
+
 def min_reprojection(
     target: torch.Tensor,
     warped: Sequence[torch.Tensor],
-    identity: Sequence[torch.Tensor] | None = None,
+    identity: Sequence[torch.Tensor] | torch.Tensor | None = None,
     alpha: float = 0.85,
     norm: Literal["l1", "l2"] = "l1",
     *,
@@ -112,16 +151,15 @@ def min_reprojection(
     """Per-pixel minimum reprojection error with Monodepth2's auto-masking.
 
     The error of every warped source competes per pixel; with ``identity`` (the same sources,
-    unwarped) their errors compete too, so a pixel whose unwarped source already explains the target
-    (static camera, objects moving with it, textureless regions) takes the identity error, a
-    constant with no gradient: it is masked out. Ties are broken by subtracting |n| * 1e-5,
-    n ~ N(0, 1), from each identity error: where an identity source equals the target it always
-    wins, even against a perfect warp.
+    unwarped) their errors compete too (see :func:`identity_errors`), so a pixel whose unwarped
+    source already explains the target (static camera, objects moving with it, textureless regions)
+    takes the identity error, a constant with no gradient: it is masked out.
 
     Args:
         target: ``[B, 3, H, W]`` target image I_t.
         warped: the sources warped into the target view, each ``[B, 3, H, W]``; at least one.
-        identity: the unwarped sources, each ``[B, 3, H, W]``, or ``None`` for no auto-masking.
+        identity: the unwarped sources, each ``[B, 3, H, W]``, or their precomputed
+            :func:`identity_errors` ``[B, S, H, W]``, or ``None`` for no auto-masking.
         alpha: SSIM weight of :func:`photometric_error`.
         norm: ``"l1"`` or ``"l2"``, see :func:`photometric_error`.
         generator: random generator for the tie-breaking noise (on the device of ``target``), for
@@ -147,18 +185,11 @@ def min_reprojection(
     if identity is None:
         loss_map = reprojection.min(dim=1, keepdim=True).values
         return loss_map, torch.ones_like(loss_map, dtype=torch.bool)
-
-    identity = list(identity)
-    if not identity:
-        raise ValueError("identity: expected at least one source (or None), got an empty list")
-    for i, s in enumerate(identity):
-        _check_same(target, s, "target", f"identity[{i}]")
-    with torch.no_grad():
-        identity_error = torch.cat([photometric_error(s, target, alpha, norm) for s in identity], dim=1)
-        noise = torch.randn(
-            identity_error.shape, generator=generator, device=identity_error.device, dtype=identity_error.dtype
-        )
-        identity_error = identity_error - IDENTITY_NOISE * noise.abs()
+    if isinstance(identity, torch.Tensor):
+        check_shape(identity, [target.shape[0], "S", *target.shape[-2:]], "identity")
+        identity_error = identity
+    else:
+        identity_error = identity_errors(target, identity, alpha, norm, generator=generator)
     # Identity errors come first, so an exact tie also goes to the identity.
     loss_map, index = torch.cat([identity_error, reprojection], dim=1).min(dim=1, keepdim=True)
     return loss_map, index >= identity_error.shape[1]
