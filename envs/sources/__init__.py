@@ -1,0 +1,39 @@
+"""Frame sources: the built-in synthetic scenes, KITTI odometry and raw, TUM RGB-D, video files.
+
+Every source is a finite, indexable sequence of :class:`Frame` (image, intrinsics, timestamp,
+ground-truth camera-to-world pose or ``None``); :class:`Resized` and :class:`Strided` adapt one to
+a working size (scaling K) and frame rate.
+"""
+
+from envs.sources.base import Frame, Resized, Source, Strided
+from envs.sources.io import read_image
+from envs.sources.kitti import KittiOdometry, KittiRaw, oxts_to_poses, read_calib
+from envs.sources.synthetic import (
+    SyntheticSequence,
+    SyntheticSource,
+    SyntheticSplit,
+    kitti_like_intrinsics,
+    synthetic_split,
+)
+from envs.sources.tum import TUM_CAMERAS, TumRgbd
+from envs.sources.video import VideoFile
+
+__all__ = [
+    "TUM_CAMERAS",
+    "Frame",
+    "KittiOdometry",
+    "KittiRaw",
+    "Resized",
+    "Source",
+    "Strided",
+    "SyntheticSequence",
+    "SyntheticSource",
+    "SyntheticSplit",
+    "TumRgbd",
+    "VideoFile",
+    "kitti_like_intrinsics",
+    "oxts_to_poses",
+    "read_calib",
+    "read_image",
+    "synthetic_split",
+]

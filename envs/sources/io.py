@@ -1,0 +1,89 @@
+"""Reading images and small text files with errors that name the file and the line."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ltmvo.errors import DataError
+
+__all__ = ["read_image", "read_lines", "require_dir", "require_file", "to_rgb"]
+
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+_PNG_END = b"IEND\xaeB`\x82"
+_JPEG_SIGNATURE = b"\xff\xd8"
+_JPEG_END = b"\xff\xd9"
+
+
+def require_dir(path: Path, what: str) -> Path:
+    """``path`` if it is a folder, else a :class:`DataError` saying what was expected there."""
+    if not path.is_dir():
+        raise DataError(f"{path}: {what} not found (no such folder)")
+    return path
+
+
+def require_file(path: Path, what: str) -> Path:
+    """``path`` if it is a file, else a :class:`DataError` saying what was expected there."""
+    if not path.is_file():
+        raise DataError(f"{path}: {what} not found (no such file)")
+    return path
+
+
+def read_lines(path: Path, comment: str | None = None) -> Iterator[tuple[int, str]]:
+    """Non-empty lines of a text file as (1-based line number, stripped text), comments removed."""
+    with open(path, encoding="utf-8") as handle:
+        for number, line in enumerate(handle, start=1):
+            text = line.split(comment, 1)[0] if comment else line
+            text = text.strip()
+            if text:
+                yield number, text
+
+
+def read_image(path: str | Path) -> np.ndarray:
+    """Read an 8-bit image file as RGB ``[H, W, 3]`` uint8 (grey images replicated to 3 channels).
+
+    A truncated PNG or JPEG (the end marker is missing) and a file OpenCV cannot decode are errors
+    naming the file, rather than a silently half-grey image.
+
+    Args:
+        path: an image file (PNG, JPEG or anything ``cv2.imdecode`` reads).
+
+    Returns:
+        ``[H, W, 3]`` uint8 RGB.
+
+    Raises:
+        DataError: missing, empty, truncated, undecodable or not 8-bit.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise DataError(f"{path}: image file not found")
+    data = np.fromfile(path, dtype=np.uint8)
+    if data.size == 0:
+        raise DataError(f"{path}: the image file is empty")
+    head, tail = data[:8].tobytes(), data[-16:].tobytes()
+    if head == _PNG_SIGNATURE and not tail.endswith(_PNG_END):
+        raise DataError(f"{path}: truncated PNG (the file ends before its IEND chunk)")
+    if head.startswith(_JPEG_SIGNATURE) and _JPEG_END not in tail:
+        raise DataError(f"{path}: truncated JPEG (no end-of-image marker)")
+    image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
+    if image is None:
+        raise DataError(f"{path}: cannot decode the image (corrupt file or unsupported format)")
+    if image.dtype != np.uint8:
+        raise DataError(f"{path}: expected an 8-bit image, got {image.dtype} (e.g. a 16-bit depth map?)")
+    return to_rgb(image, str(path))
+
+
+def to_rgb(image: np.ndarray, what: str) -> np.ndarray:
+    """OpenCV's grey / BGR / BGRA uint8 image -> RGB ``[H, W, 3]`` (a new array)."""
+    if image.ndim == 2:
+        return np.repeat(image[:, :, None], 3, axis=2)
+    if image.ndim == 3 and image.shape[2] == 1:
+        return np.repeat(image, 3, axis=2)
+    if image.ndim == 3 and image.shape[2] == 3:
+        return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+    if image.ndim == 3 and image.shape[2] == 4:
+        return cv2.cvtColor(image, cv2.COLOR_BGRA2RGB)
+    raise DataError(f"{what}: unsupported image layout {image.shape}")

@@ -1,0 +1,95 @@
+"""Any video file OpenCV can decode, as a source without ground truth."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from envs.sources.base import Source
+from envs.sources.io import require_file, to_rgb
+from ltmvo.errors import DataError
+
+__all__ = ["VideoFile"]
+
+
+class VideoFile(Source):
+    """The frames of a video file; no ground truth.
+
+    The file is scanned once when the source is made (frame count and timestamps: container
+    counts are often wrong). Frames are decoded sequentially; asking for an earlier frame than the
+    last one reopens the file, so read in order where you can (the env and datasets do).
+
+    Timestamps are the decoder's presentation times when they increase, else frame / fps.
+
+    Args:
+        path: the video file.
+        K: ``[3, 3]`` intrinsics in pixels of the video's frames.
+        fov_deg: horizontal field of view in degrees, instead of ``K`` (square pixels, principal
+            point at the centre).
+    """
+
+    def __init__(self, path: str | Path, K: np.ndarray | None = None, fov_deg: float | None = None) -> None:
+        self.path = require_file(Path(path), "video file")
+        if (K is None) == (fov_deg is None):
+            raise ValueError(
+                "VideoFile needs the camera intrinsics: pass exactly one of K (3x3, in pixels of the frames) "
+                "or fov_deg (horizontal field of view)"
+            )
+        cap = self._open()
+        fps = cap.get(cv2.CAP_PROP_FPS)
+        width, height = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
+        positions = []
+        while cap.grab():
+            positions.append(cap.get(cv2.CAP_PROP_POS_MSEC) / 1000.0)
+        cap.release()
+        if not positions:
+            raise DataError(f"{self.path}: no frames could be decoded")
+        stamps = np.array(positions)
+        if stamps.size > 1 and not np.all(np.diff(stamps) > 0):
+            rate = fps if fps and fps > 0 else 30.0
+            stamps = np.arange(stamps.size) / rate
+        if K is None:
+            if not 0.0 < float(fov_deg) < 180.0:
+                raise ValueError(f"fov_deg: expected a field of view in (0, 180) degrees, got {fov_deg!r}")
+            f = 0.5 * width / math.tan(math.radians(float(fov_deg)) / 2.0)
+            K = np.array([[f, 0.0, 0.5 * (width - 1)], [0.0, f, 0.5 * (height - 1)], [0.0, 0.0, 1.0]])
+        self._cap: cv2.VideoCapture | None = None
+        self._next = 0
+        super().__init__(name=f"video-{self.path.stem}", K=K, timestamps=stamps, poses=None, image_size=(height, width))
+
+    def _open(self) -> cv2.VideoCapture:
+        cap = cv2.VideoCapture(str(self.path))
+        if not cap.isOpened():
+            raise DataError(f"{self.path}: OpenCV cannot open this video file")
+        return cap
+
+    def _read_image(self, index: int) -> np.ndarray:
+        if self._cap is None or index < self._next:
+            self.close()
+            self._cap, self._next = self._open(), 0
+        while self._next < index:
+            if not self._cap.grab():
+                raise DataError(f"{self.path}: the video ended before frame {index}")
+            self._next += 1
+        ok, frame = self._cap.read()
+        if not ok or frame is None:
+            raise DataError(f"{self.path}: could not decode frame {index}")
+        self._next += 1
+        return to_rgb(frame, f"{self.path} frame {index}")
+
+    def _describe(self, index: int) -> str:
+        return f"{self.path} frame {index}"
+
+    def close(self) -> None:
+        if self._cap is not None:
+            self._cap.release()
+        self._cap, self._next = None, 0
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = self.__dict__.copy()
+        state["_cap"], state["_next"] = None, 0  # an open capture cannot be pickled; it reopens lazily
+        return state

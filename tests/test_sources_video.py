@@ -1,0 +1,78 @@
+"""Video files: frame count, order, seeking back, intrinsics from K or a field of view, errors."""
+
+from __future__ import annotations
+
+import math
+import pickle
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from envs.sources import VideoFile
+from ltmvo.errors import DataError
+
+N, H, W = 12, 64, 80
+
+
+def write_video(path: Path) -> Path:
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10.0, (W, H))
+    assert writer.isOpened(), "no MJPG encoder in this OpenCV build"
+    for i in range(N):
+        frame = np.full((H, W, 3), 40, dtype=np.uint8)
+        frame[20:40, 5 * i : 5 * i + 10] = (0, 0, 255)  # a red bar (BGR) moving right
+        writer.write(frame)
+    writer.release()
+    return path
+
+
+def _bar_column(image: np.ndarray) -> float:
+    """Left edge of the red bar (its centre minus half its 10 px width), from its centroid."""
+    red = image[25:35, :, 0].astype(float) - image[25:35, :, 2].astype(float)
+    columns = np.flatnonzero(red.mean(axis=0) > 100)
+    return float(columns.mean() - 4.5)
+
+
+def test_frames_in_order_and_back_again(tmp_path: Path) -> None:
+    src = VideoFile(write_video(tmp_path / "clip.avi"), fov_deg=90.0)
+    assert len(src) == N and not src.has_ground_truth and src.image_size == (H, W)
+    columns = [_bar_column(src.image(i)) for i in range(N)]
+    np.testing.assert_allclose(columns, 5 * np.arange(N), atol=1.0)  # RGB order: the bar is red
+    assert abs(_bar_column(src.image(3)) - 15) <= 1.0  # earlier frame: reopens and skips ahead
+    assert abs(_bar_column(src[-1].image) - 5 * (N - 1)) <= 1.0
+    stamps = src.timestamps
+    assert np.all(np.diff(stamps) > 0)
+    np.testing.assert_allclose(np.diff(stamps), 0.1, atol=1e-3)
+    src.close()
+    assert abs(_bar_column(src.image(6)) - 30) <= 1.0
+
+
+def test_intrinsics_from_fov_or_given(tmp_path: Path) -> None:
+    path = write_video(tmp_path / "clip.avi")
+    f = 0.5 * W / math.tan(math.radians(30.0))
+    np.testing.assert_allclose(VideoFile(path, fov_deg=60.0).K, [[f, 0, (W - 1) / 2], [0, f, (H - 1) / 2], [0, 0, 1]])
+    K = np.array([[70.0, 0, 40.0], [0, 70.0, 30.0], [0, 0, 1]])
+    np.testing.assert_array_equal(VideoFile(path, K=K).K, K)
+    with pytest.raises(ValueError, match="exactly one of K"):
+        VideoFile(path)
+    with pytest.raises(ValueError, match="exactly one of K"):
+        VideoFile(path, K=K, fov_deg=60.0)
+    with pytest.raises(ValueError, match="fov_deg"):
+        VideoFile(path, fov_deg=200.0)
+
+
+def test_pickles_without_the_open_capture(tmp_path: Path) -> None:
+    src = VideoFile(write_video(tmp_path / "clip.avi"), fov_deg=60.0)
+    first = src.image(4)
+    clone = pickle.loads(pickle.dumps(src))
+    np.testing.assert_array_equal(clone.image(4), first)
+
+
+def test_missing_or_unreadable_file(tmp_path: Path) -> None:
+    with pytest.raises(DataError, match="video file not found"):
+        VideoFile(tmp_path / "none.avi", fov_deg=60.0)
+    junk = tmp_path / "junk.avi"
+    junk.write_bytes(b"this is not a video" * 10)
+    with pytest.raises(DataError, match="junk.avi"):
+        VideoFile(junk, fov_deg=60.0)
