@@ -15,8 +15,8 @@ import time
 
 import torch
 
-from ltmvo.config import ModelConfig, size_preset
-from ltmvo.losses.objectives import LossWeights, full_objective
+from ltmvo.config import LossConfig, ModelConfig, size_preset
+from ltmvo.losses.objectives import full_objective
 from ltmvo.nn.depth_net import build_depth_net
 from ltmvo.nn.pose_net import build_pose_net
 
@@ -41,7 +41,7 @@ def main() -> None:
     b, n, h, w = args.batch, args.frames, size.height, size.width
     frames = torch.rand(b, n, 3, h, w)
     K = torch.tensor([[0.58 * w, 0.0, 0.5 * w], [0.0, 1.92 * h, 0.5 * h], [0.0, 0.0, 1.0]]).expand(b, 3, 3)
-    weights = LossWeights()
+    weights = LossConfig()
 
     def step(with_objective: bool) -> None:
         disps, feats = depth_net(frames.flatten(0, 1))

@@ -1,17 +1,47 @@
 """Configuration as frozen dataclasses: plain values only, so ``Cls(**dataclasses.asdict(cfg)) == cfg``.
 
+An :class:`ExperimentConfig` gathers everything a run needs: the networks (:class:`ModelConfig`),
+the data (:class:`DataConfig`), the objective (:class:`LossConfig`), stage-1 optimisation
+(:class:`OptimConfig`) and stage 2 (:class:`Stage2Config`). :func:`experiment_preset` builds the
+paper's variants and ablations at a size; :func:`save_config` / :func:`load_config` write and read
+them as YAML or JSON, so that every run records the configuration it used.
+
 The networks a :class:`ModelConfig` describes are built where they live:
 :func:`ltmvo.nn.pose_net.build_pose_net` and :func:`ltmvo.nn.depth_net.build_depth_net`.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Literal
+import dataclasses
+import json
+import math
+import os
+import tempfile
+import types
+import typing
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, Literal
 
 from ltmvo.errors import LtmvoError
 
-__all__ = ["ConfigError", "ModelConfig", "SizePreset", "SIZE_PRESETS", "size_preset"]
+__all__ = [
+    "ConfigError",
+    "ModelConfig",
+    "SizePreset",
+    "SIZE_PRESETS",
+    "size_preset",
+    "DataConfig",
+    "LossConfig",
+    "OptimConfig",
+    "Stage2Config",
+    "ExperimentConfig",
+    "VARIANTS",
+    "experiment_preset",
+    "config_from_dict",
+    "save_config",
+    "load_config",
+]
 
 Variant = Literal["baseline", "one_layer", "two_layer"]
 MemoryQuery = Literal["prev_second_layer", "current_first_layer"]
@@ -133,3 +163,438 @@ def size_preset(name: str) -> SizePreset:
         return SIZE_PRESETS[name]
     except KeyError:
         raise ConfigError(f"size preset: expected one of {sorted(SIZE_PRESETS)}, got {name!r}") from None
+
+
+def _non_negative(name: str, value: float) -> None:
+    if not value >= 0:
+        raise ConfigError(f"{name}: expected >= 0, got {value!r}")
+
+
+def _positive_int(name: str, value: object) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise ConfigError(f"{name}: expected a positive integer, got {value!r}")
+
+
+@dataclass(frozen=True)
+class DataConfig:
+    """Snippets and sequences drawn from the frame sources (Zou et al., Sec. 4).
+
+    Attributes:
+        source: the frame source recipes build (``"synthetic"`` by default; ``envs`` resolves the
+            name, ltmvo itself never reads frames).
+        snippet_length: N, frames of a stage-1 snippet (the paper: 7).
+        stage2_snippets: M, snippets of a stage-2 sequence; it spans M (N-1) + 1 frames (16 -> 97).
+        height: image height in pixels (a multiple of 32).
+        width: image width in pixels (a multiple of 32).
+        augment: colour augmentation of the network inputs (the losses see the raw frames).
+        stride: frame step within a snippet (1: consecutive frames).
+        batch_size: snippets per batch (the paper: 2).
+        num_workers: DataLoader worker processes.
+    """
+
+    source: str = "synthetic"
+    snippet_length: int = 7
+    stage2_snippets: int = 16
+    height: int = 192
+    width: int = 640
+    augment: bool = True
+    stride: int = 1
+    batch_size: int = 2
+    num_workers: int = 0
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.source, str) or not self.source:
+            raise ConfigError(f"source: expected a non-empty name, got {self.source!r}")
+        if isinstance(self.snippet_length, bool) or not isinstance(self.snippet_length, int) or self.snippet_length < 3:
+            raise ConfigError(f"snippet_length: expected an integer >= 3 (L_A needs t-1, t, t+1), got {self.snippet_length!r}")
+        for name in ("stage2_snippets", "stride", "batch_size"):
+            _positive_int(name, getattr(self, name))
+        for name in ("height", "width"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 32 or value % 32:
+                raise ConfigError(f"{name}: expected a positive multiple of 32, got {value!r}")
+        if isinstance(self.num_workers, bool) or not isinstance(self.num_workers, int) or self.num_workers < 0:
+            raise ConfigError(f"num_workers: expected an integer >= 0, got {self.num_workers!r}")
+        _choice("augment", self.augment, (True, False))
+
+    @property
+    def stage2_length(self) -> int:
+        """Frames of a stage-2 sequence: M (N - 1) + 1 (97 for the paper's M = 16, N = 7)."""
+        return self.stage2_snippets * (self.snippet_length - 1) + 1
+
+
+@dataclass(frozen=True)
+class LossConfig:
+    """The objectives' settings (paper eqs. 2, 8-10; choices the paper leaves open per design.md).
+
+    Attributes:
+        alpha: SSIM weight in rho (0.85).
+        norm: ``"l1"`` or ``"l2"``, the pixel term of rho (the paper: L2; Monodepth2: L1).
+        smoothness_weight: lambda_1 (1e-3).
+        cycle_weight: lambda_2 (1e-3).
+        automask: Monodepth2's auto-masking on/off.
+        min_depth: the depth range of ``disp_to_depth``, near end (metres).
+        max_depth: the depth range of ``disp_to_depth``, far end (metres).
+        use_abs_appearance: include L_{A,abs} (two-layer variants; dropped anyway without T^_{0->t}).
+        use_cycle: include L_P (two-layer variants, not "w/o cycle consistency").
+        scales: how many of the finest scales enter L_A and L_S (4: scales 0..3, as Monodepth2);
+            when fewer disparities are given, all of them are used.
+    """
+
+    alpha: float = 0.85
+    norm: Literal["l1", "l2"] = "l2"
+    smoothness_weight: float = 1e-3
+    cycle_weight: float = 1e-3
+    automask: bool = True
+    min_depth: float = 0.1
+    max_depth: float = 100.0
+    use_abs_appearance: bool = True
+    use_cycle: bool = True
+    scales: int = 4
+
+    def __post_init__(self) -> None:
+        _choice("norm", self.norm, ("l1", "l2"))
+        for name in ("automask", "use_abs_appearance", "use_cycle"):
+            _choice(name, getattr(self, name), (True, False))
+        if not 0.0 <= self.alpha <= 1.0:
+            raise ConfigError(f"alpha: expected a value in [0, 1], got {self.alpha!r}")
+        for name in ("smoothness_weight", "cycle_weight"):
+            _non_negative(name, getattr(self, name))
+        _positive("min_depth", self.min_depth)
+        if not self.max_depth > self.min_depth:
+            raise ConfigError(f"max_depth: expected > min_depth = {self.min_depth!r}, got {self.max_depth!r}")
+        _positive_int("scales", self.scales)
+
+
+@dataclass(frozen=True)
+class OptimConfig:
+    """Stage-1 optimisation: Adam with one step decay of the learning rate.
+
+    Attributes:
+        lr: Adam's learning rate (the paper: 5e-5).
+        lr_drop_epoch: the epoch after which the rate is multiplied by ``lr_drop_factor``
+            (the paper: 15, so 5e-6 from epoch 16 on); None keeps it constant.
+        lr_drop_factor: the decay factor (0.1).
+        epochs: training epochs (the paper: 20).
+        gradient_clip: clip the gradients' global norm to this value, or None.
+        seed: seeds Python, NumPy and torch (``pl.seed_everything``), data workers included.
+    """
+
+    lr: float = 5e-5
+    lr_drop_epoch: int | None = 15
+    lr_drop_factor: float = 0.1
+    epochs: int = 20
+    gradient_clip: float | None = None
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        _positive("lr", self.lr)
+        _positive_int("epochs", self.epochs)
+        if self.lr_drop_epoch is not None:
+            _positive_int("lr_drop_epoch", self.lr_drop_epoch)
+        if not 0.0 < self.lr_drop_factor <= 1.0:
+            raise ConfigError(f"lr_drop_factor: expected a value in (0, 1], got {self.lr_drop_factor!r}")
+        if self.gradient_clip is not None:
+            _positive("gradient_clip", self.gradient_clip)
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ConfigError(f"seed: expected an integer >= 0, got {self.seed!r}")
+
+
+@dataclass(frozen=True)
+class Stage2Config:
+    """Stage 2: only the second layer trains, with L_long on long sequences (paper Sec. 3.3).
+
+    Attributes:
+        enabled: whether the experiment runs stage 2 (only two-layer models have a second layer).
+        snippets: M, snippets of N frames per training sequence (16 -> 97 frames); must equal
+            :attr:`DataConfig.stage2_snippets`.
+        truncate_every: truncated back-propagation through time every this many snippets; None
+            back-propagates through the whole sequence.
+        lr: Adam's learning rate.
+        lr_drop_epoch: the epoch after which the rate is multiplied by ``lr_drop_factor`` (None: never).
+        lr_drop_factor: the decay factor.
+        epochs: training epochs (the paper: 20).
+    """
+
+    enabled: bool = True
+    snippets: int = 16
+    truncate_every: int | None = None
+    lr: float = 5e-5
+    lr_drop_epoch: int | None = 15
+    lr_drop_factor: float = 0.1
+    epochs: int = 20
+
+    def __post_init__(self) -> None:
+        _choice("enabled", self.enabled, (True, False))
+        _positive_int("snippets", self.snippets)
+        if self.truncate_every is not None:
+            _positive_int("truncate_every", self.truncate_every)
+        _positive("lr", self.lr)
+        if self.lr_drop_epoch is not None:
+            _positive_int("lr_drop_epoch", self.lr_drop_epoch)
+        if not 0.0 < self.lr_drop_factor <= 1.0:
+            raise ConfigError(f"lr_drop_factor: expected a value in (0, 1], got {self.lr_drop_factor!r}")
+        _positive_int("epochs", self.epochs)
+
+
+@dataclass(frozen=True)
+class ExperimentConfig:
+    """Everything one experiment uses; what checkpoints and run directories record.
+
+    Attributes:
+        name: a label for the run (presets: ``"<variant>-<size>"``).
+        model: the networks.
+        data: snippets, sequences and image size.
+        loss: the objectives.
+        optim: stage-1 optimisation.
+        stage2: stage-2 training (``enabled=False`` for variants without it).
+    """
+
+    name: str = "two_stage-paper"
+    model: ModelConfig = field(default_factory=ModelConfig)
+    data: DataConfig = field(default_factory=DataConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    stage2: Stage2Config = field(default_factory=Stage2Config)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.name, str) or not self.name:
+            raise ConfigError(f"name: expected a non-empty string, got {self.name!r}")
+        for name, cls in (("model", ModelConfig), ("data", DataConfig), ("loss", LossConfig),
+                          ("optim", OptimConfig), ("stage2", Stage2Config)):  # fmt: skip
+            if not isinstance(getattr(self, name), cls):
+                raise ConfigError(f"{name}: expected a {cls.__name__}, got {type(getattr(self, name)).__name__}")
+        if self.stage2.snippets != self.data.stage2_snippets:
+            raise ConfigError(
+                f"stage2.snippets: must equal data.stage2_snippets, got {self.stage2.snippets} vs "
+                f"{self.data.stage2_snippets}"
+            )
+        if self.stage2.enabled and self.model.variant != "two_layer":
+            raise ConfigError(f"stage2.enabled: stage 2 trains the second layer, which a {self.model.variant!r} model lacks")
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain nested dict of builtins (what YAML, JSON and ``weights_only`` checkpoints hold)."""
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> ExperimentConfig:
+        """Inverse of :meth:`to_dict`; see :func:`config_from_dict`."""
+        return config_from_dict(data)
+
+
+# --- dicts, YAML and JSON ---------------------------------------------------------------------
+
+
+def _coerce(path: str, hint: Any, value: Any) -> Any:
+    """``value`` checked against the type hint of a config field (``path`` names it in errors)."""
+    origin = typing.get_origin(hint)
+    if origin is typing.Union or origin is types.UnionType:
+        options = typing.get_args(hint)
+        if value is None and type(None) in options:
+            return None
+        rest = [o for o in options if o is not type(None)]
+        if len(rest) != 1:
+            raise TypeError(f"config field {path}: unsupported type {hint}")  # a bug in this module
+        return _coerce(path, rest[0], value)
+    if origin is Literal:
+        return value  # checked by __post_init__ with the allowed values in the message
+    if dataclasses.is_dataclass(hint):
+        return _from_dict(hint, value, path)
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{path}: expected true or false, got {value!r}")
+        return value
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{path}: expected an integer, got {value!r}")
+        return value
+    if hint is float:
+        if isinstance(value, str):
+            # YAML 1.1 reads "5e-5" (no dot) as a string; accept it as the number it spells
+            try:
+                value = float(value)
+            except ValueError:
+                raise ConfigError(f"{path}: expected a number, got {value!r}") from None
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise ConfigError(f"{path}: expected a finite number, got {value!r}")
+        return float(value)
+    if hint is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{path}: expected a string, got {value!r}")
+        return value
+    raise TypeError(f"config field {path}: unsupported type {hint}")  # a bug in this module
+
+
+def _from_dict(cls: type, data: Any, prefix: str = "") -> Any:
+    where = prefix or "config"
+    if not isinstance(data, dict):
+        raise ConfigError(f"{where}: expected a mapping of {cls.__name__} fields, got {type(data).__name__}")
+    hints = typing.get_type_hints(cls)
+    names = [f.name for f in dataclasses.fields(cls)]
+    unknown = [k for k in data if k not in names]
+    if unknown:
+        key = f"{prefix}.{unknown[0]}" if prefix else str(unknown[0])
+        raise ConfigError(f"{key}: unknown {cls.__name__} key; expected one of {names}")
+    values = {k: _coerce(f"{prefix}.{k}" if prefix else k, hints[k], v) for k, v in data.items()}
+    try:
+        return cls(**values)
+    except ConfigError as error:
+        if prefix:
+            raise ConfigError(f"{prefix}.{error}") from None
+        raise
+
+
+def config_from_dict(data: dict[str, Any]) -> ExperimentConfig:
+    """Build an :class:`ExperimentConfig` from a (possibly partial) nested dict.
+
+    Missing keys take their defaults, so a hand-written file needs only what it changes; unknown
+    keys and wrongly typed values raise :class:`ConfigError` naming the dotted key
+    (``"loss.alpah: unknown LossConfig key; ..."``).
+    """
+    return _from_dict(ExperimentConfig, data)
+
+
+def _format(path: Path) -> str:
+    suffix = path.suffix.lower()
+    if suffix in (".yaml", ".yml"):
+        return "yaml"
+    if suffix == ".json":
+        return "json"
+    raise ConfigError(f"{path}: expected a .yaml, .yml or .json file")
+
+
+def save_config(path: str | os.PathLike[str], config: ExperimentConfig) -> Path:
+    """Write ``config`` to ``path`` as YAML (``.yaml``/``.yml``) or JSON (``.json``), atomically.
+
+    Returns:
+        the path written.
+    """
+    import yaml
+
+    path = Path(path)
+    kind = _format(path)
+    data = config.to_dict()
+    text = yaml.safe_dump(data, sort_keys=False) if kind == "yaml" else json.dumps(data, indent=2) + "\n"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as handle:
+            handle.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def load_config(path: str | os.PathLike[str]) -> ExperimentConfig:
+    """Read an :class:`ExperimentConfig` written by :func:`save_config` (or by hand).
+
+    Raises:
+        ConfigError: unreadable syntax (with the file and 1-based line), an unknown key or a bad
+            value (with the file and the dotted key).
+    """
+    import yaml
+
+    path = Path(path)
+    kind = _format(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as error:
+        raise ConfigError(f"{path}: cannot read the config ({error.strerror or error})") from None
+    try:
+        data = yaml.safe_load(text) if kind == "yaml" else json.loads(text)
+    except yaml.YAMLError as error:
+        mark = getattr(error, "problem_mark", None)
+        line = f", line {mark.line + 1}" if mark is not None else ""
+        raise ConfigError(f"{path}{line}: invalid YAML ({getattr(error, 'problem', None) or error})") from None
+    except json.JSONDecodeError as error:
+        raise ConfigError(f"{path}, line {error.lineno}: invalid JSON ({error.msg})") from None
+    try:
+        return config_from_dict(data if data is not None else {})
+    except ConfigError as error:
+        raise ConfigError(f"{path}: {error}") from None
+
+
+# --- presets ----------------------------------------------------------------------------------
+
+VARIANTS: tuple[str, ...] = (
+    "baseline",
+    "one_layer",
+    "two_layer",
+    "two_stage",
+    "no_cycle",
+    "no_pose_features",
+    "no_depth_features",
+    "no_memory",
+    "stage2_49",
+    "stage2_73",
+    "stage2_97",
+    "l1",
+)
+
+# Optimisation per size. "paper" is the paper's schedule. The CPU sizes train far fewer epochs on
+# far fewer snippets, so they use a higher rate (and drop it late) to get somewhere within a CPU
+# budget of minutes; tests overfit one snippet at "smoke" in a few dozen steps.
+_SIZE_OPTIM: dict[str, tuple[OptimConfig, Stage2Config, int]] = {
+    "paper": (OptimConfig(), Stage2Config(), 2),
+    "tiny": (
+        OptimConfig(lr=2e-4, lr_drop_epoch=8, epochs=10),
+        Stage2Config(lr=2e-4, lr_drop_epoch=8, epochs=10),
+        2,
+    ),
+    "smoke": (
+        OptimConfig(lr=1e-3, lr_drop_epoch=None, epochs=2),
+        Stage2Config(snippets=2, lr=1e-3, lr_drop_epoch=None, epochs=2),
+        1,
+    ),
+}
+
+
+def experiment_preset(variant: str, size: str = "tiny") -> ExperimentConfig:
+    """The configuration of one of the paper's variants or ablations at a size preset.
+
+    Variants: ``"baseline"`` (pair pose net), ``"one_layer"``, ``"two_layer"`` (stage 1 only),
+    ``"two_stage"`` (the full method); the ablations are ``"two_stage"`` with one change:
+    ``"no_cycle"`` (w/o L_P), ``"no_pose_features"``, ``"no_depth_features"``, ``"no_memory"``,
+    ``"stage2_49"`` / ``"stage2_73"`` / ``"stage2_97"`` (stage-2 sequences of M = 8 / 12 / 16
+    snippets) and ``"l1"`` (rho with L1 instead of L2).
+
+    Sizes: ``"paper"`` (640 x 192, full width, the paper's schedule), ``"tiny"`` and ``"smoke"``
+    (CPU sizes: fewer epochs, higher learning rates; ``"smoke"`` also uses batch 1 and M = 2
+    snippets unless the variant fixes M).
+
+    Example:
+        >>> cfg = experiment_preset("no_memory", "smoke")
+        >>> cfg.model.use_memory, cfg.stage2.enabled, cfg.data.height
+        (False, True, 64)
+    """
+    if variant not in VARIANTS:
+        raise ConfigError(f"variant: expected one of {list(VARIANTS)}, got {variant!r}")
+    sizes = size_preset(size)
+    optim, stage2, batch = _SIZE_OPTIM[size]
+    data = DataConfig(height=sizes.height, width=sizes.width, batch_size=batch, stage2_snippets=stage2.snippets)
+    model = ModelConfig(variant="two_layer", width=sizes.width_multiplier, memory_capacity=data.snippet_length)
+    loss = LossConfig()
+    if variant in ("baseline", "one_layer"):
+        model = replace(model, variant=variant)
+        loss = replace(loss, use_abs_appearance=False, use_cycle=False)
+        stage2 = replace(stage2, enabled=False)
+    elif variant == "two_layer":
+        stage2 = replace(stage2, enabled=False)
+    elif variant == "no_cycle":
+        loss = replace(loss, use_cycle=False)
+    elif variant == "no_pose_features":
+        model = replace(model, use_pose_features=False)
+    elif variant == "no_depth_features":
+        model = replace(model, use_depth_features=False)
+    elif variant == "no_memory":
+        model = replace(model, use_memory=False)
+    elif variant.startswith("stage2_"):
+        frames = int(variant.removeprefix("stage2_"))
+        snippets = (frames - 1) // (data.snippet_length - 1)
+        data = replace(data, stage2_snippets=snippets)
+        stage2 = replace(stage2, snippets=snippets)
+    elif variant == "l1":
+        loss = replace(loss, norm="l1")
+    return ExperimentConfig(f"{variant}-{size}", model, data, loss, optim, stage2)

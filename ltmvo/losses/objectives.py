@@ -11,18 +11,20 @@ follows (N frames, t = 1..N-2 for L_A):
 
 Multi-scale as Monodepth2: every scale's disparity is upsampled to full resolution before warping,
 so the appearance terms compare full-resolution images; smoothness is computed at each scale's own
-resolution and weighted by 1 / 2^s; all terms are averaged over the scales.
+resolution and weighted by 1 / 2^s; all terms are averaged over the scales
+(:attr:`~ltmvo.config.LossConfig.scales` of them, the finest first).
+
+Every function takes its settings as a :class:`~ltmvo.config.LossConfig`.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
-from typing import Literal
 
 import torch
 import torch.nn.functional as F
 
+from ltmvo.config import LossConfig
 from ltmvo.errors import ShapeError, check_shape
 from ltmvo.geometry import se3
 from ltmvo.geometry.camera import inverse_warp
@@ -31,37 +33,11 @@ from ltmvo.losses.photometric import identity_errors, min_reprojection
 from ltmvo.losses.smoothness import edge_aware_smoothness
 from ltmvo.nn.depth_net import disp_to_depth
 
-__all__ = ["LossWeights", "full_objective", "long_term_frame_loss", "long_term_objective", "synthesise"]
-
-
-@dataclass(frozen=True)
-class LossWeights:
-    """What the objectives need to know (a view of ``ltmvo.config.LossConfig``).
-
-    Attributes:
-        alpha: SSIM weight in rho.
-        norm: ``"l1"`` or ``"l2"``, the pixel term of rho (the paper: L2).
-        smoothness_weight: lambda_1.
-        cycle_weight: lambda_2.
-        automask: Monodepth2's auto-masking on/off.
-        min_depth, max_depth: the depth range of ``disp_to_depth``.
-        use_abs_appearance: include L_{A,abs} (two-layer variants).
-        use_cycle: include L_P (two-layer variants, not "w/o cycle consistency").
-    """
-
-    alpha: float = 0.85
-    norm: Literal["l1", "l2"] = "l2"
-    smoothness_weight: float = 1e-3
-    cycle_weight: float = 1e-3
-    automask: bool = True
-    min_depth: float = 0.1
-    max_depth: float = 100.0
-    use_abs_appearance: bool = True
-    use_cycle: bool = True
+__all__ = ["full_objective", "long_term_frame_loss", "long_term_objective", "synthesise"]
 
 
 def synthesise(
-    source: torch.Tensor, disp: torch.Tensor, T_target_to_source: torch.Tensor, K: torch.Tensor, weights: LossWeights
+    source: torch.Tensor, disp: torch.Tensor, T_target_to_source: torch.Tensor, K: torch.Tensor, weights: LossConfig
 ) -> torch.Tensor:
     """Warp ``source`` into the target view using the target's disparity at any scale.
 
@@ -89,7 +65,7 @@ def _appearance(
     poses: Sequence[torch.Tensor],
     disp: torch.Tensor,
     K: torch.Tensor,
-    weights: LossWeights,
+    weights: LossConfig,
     identity: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """Mean of the per-pixel minimum reprojection error over ``sources`` (flattened batches).
@@ -115,14 +91,15 @@ def full_objective(
     disps: Sequence[torch.Tensor],
     poses: dict[str, torch.Tensor],
     K: torch.Tensor,
-    weights: LossWeights,
+    weights: LossConfig,
 ) -> dict[str, torch.Tensor]:
     """L_full = L_A + lambda_1 L_S + L_{A,abs} + lambda_2 L_P on a snippet (paper eq. 8).
 
     Args:
         frames: ``[B, N, 3, H, W]`` the unaugmented snippet in [0, 1], N >= 3.
         disps: per scale s, ``[B, N_d, 1, H/2^s, W/2^s]`` sigmoid disparities of frames
-            0..N_d-1 (N_d >= N-1: the last frame's disparity is not used).
+            0..N_d-1 (N_d >= N-1: the last frame's disparity is not used); only the first
+            ``weights.scales`` scales are used.
         poses: the pose net's outputs: ``"rel"`` ``[B, N-1, 4, 4]`` (T_{t-1->t}) and, for two-layer
             variants, ``"abs"`` ``[B, N-1, 4, 4]`` (T_{0->t}).
         K: ``[B, 3, 3]`` intrinsics of the frames.
@@ -137,12 +114,14 @@ def full_objective(
     if n < 3:
         raise ShapeError(f"frames: L_A needs at least 3 frames per snippet, got N = {n}")
     check_shape(poses["rel"], [batch, n - 1, 4, 4], "poses['rel']")
+    check_shape(K, [batch, 3, 3], "K")
     if not disps:
         raise ShapeError("disps: expected at least one scale")
     for s, d in enumerate(disps):
         check_shape(d, [batch, "N", 1, "h", "w"], f"disps[{s}]")
         if d.shape[1] < n - 1:
             raise ShapeError(f"disps[{s}]: expected disparities of at least {n - 1} frames, got {d.shape[1]}")
+    disps = list(disps)[: weights.scales]
     use_abs = "abs" in poses and poses["abs"] is not None
     if use_abs:
         check_shape(poses["abs"], [batch, n - 1, 4, 4], "poses['abs']")
@@ -204,7 +183,7 @@ def long_term_frame_loss(
     anchor_disp: torch.Tensor,
     T_anchor_to_source: torch.Tensor,
     K: torch.Tensor,
-    weights: LossWeights,
+    weights: LossConfig,
 ) -> torch.Tensor:
     """One term of L_long: rho(I_a, I_{t->a}) for anchor a = m(N-1) and a frame t of its snippet.
 
@@ -227,7 +206,7 @@ def long_term_objective(
     anchor_disps: torch.Tensor,
     T_anchor_to_frame: torch.Tensor,
     K: torch.Tensor,
-    weights: LossWeights,
+    weights: LossConfig,
 ) -> torch.Tensor:
     """L_long (paper eq. 10) over M snippets of N frames sharing end frames.
 

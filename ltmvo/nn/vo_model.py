@@ -72,7 +72,9 @@ class VOModel(nn.Module):
         """
         check_shape(images, ["B", "N", 3, "H", "W"], "images")
         b, n = images.shape[:2]
-        disps, features = self.depth_net(images.flatten(0, 1))
+        # Contiguous NCHW: channels-last views (a permuted HWC batch) made torch 2.13's CPU conv
+        # backward crash intermittently.
+        disps, features = self.depth_net(images.flatten(0, 1).contiguous())
         return [d.unflatten(0, (b, n)) for d in disps], features[-1].unflatten(0, (b, n))
 
     def forward(self, frames: torch.Tensor) -> SnippetOutputs:
@@ -84,6 +86,7 @@ class VOModel(nn.Module):
         Returns:
             :class:`SnippetOutputs`.
         """
+        frames = frames.contiguous()
         disps, depth_features = self.depth(frames)
         uses_depth = isinstance(self.pose_net, RecurrentPoseNet) and self.pose_net.uses_depth
         poses = self.pose_net(frames, depth_features if uses_depth else None)

@@ -1,0 +1,268 @@
+"""Checkpoints that hold a config and weights, and load without running anybody's code.
+
+A checkpoint is a plain dict saved with :func:`torch.save`::
+
+    {"format": "ltmvo", "version": 1, "stage": 1 | 2, "config": ExperimentConfig.to_dict(),
+     "state_dict": VOModel.state_dict(), "extra": {...}}
+
+Loading always goes through ``torch.load(..., weights_only=True)``, whose unpickler only rebuilds
+tensors and builtin containers: a file whose pickle would call any other function (``os.system``,
+a class's ``__reduce__``) is refused with :class:`CheckpointError` before anything runs.
+
+:func:`load_checkpoint` also reads the ``.ckpt`` files Lightning writes for ltmvo's training systems
+(``ModelCheckpoint``'s ``last.ckpt`` and friends): their ``"state_dict"`` holds the
+:class:`~ltmvo.nn.vo_model.VOModel` under the prefix ``"model."``, ``"hyper_parameters"`` holds
+``{"config": ExperimentConfig.to_dict()}`` and the top-level key :data:`LIGHTNING_STAGE_KEY` the
+training stage (a file without it counts as stage 1).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import pickle
+import tempfile
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from ltmvo.config import ConfigError, ExperimentConfig, config_from_dict
+from ltmvo.errors import LtmvoError
+from ltmvo.nn.vo_model import VOModel
+
+__all__ = [
+    "CheckpointError",
+    "LoadedCheckpoint",
+    "LIGHTNING_STAGE_KEY",
+    "save_checkpoint",
+    "load_checkpoint",
+    "load_model",
+    "state_dict_hash",
+]
+
+FORMAT = "ltmvo"
+VERSION = 1
+#: top-level key of a Lightning checkpoint in which ltmvo's systems record their stage (1 or 2)
+LIGHTNING_STAGE_KEY = "ltmvo_stage"
+_MODEL_PREFIX = "model."
+
+
+class CheckpointError(LtmvoError):
+    """A checkpoint cannot be written or read safely, or does not hold what ltmvo needs."""
+
+
+@dataclass(frozen=True)
+class LoadedCheckpoint:
+    """What :func:`load_checkpoint` returns.
+
+    Attributes:
+        config: the experiment the weights were trained in.
+        state_dict: the :class:`VOModel`'s weights (CPU tensors, keys without a prefix).
+        stage: 1 (after stage 1) or 2 (after stage 2).
+        extra: anything the writer added (plain containers of tensors, numbers and strings).
+        path: the file read.
+    """
+
+    config: ExperimentConfig
+    state_dict: dict[str, torch.Tensor]
+    stage: int
+    extra: dict[str, Any] = field(default_factory=dict)
+    path: Path | None = None
+
+
+def _check_plain(value: Any, where: str) -> None:
+    """Raise unless ``value`` is something ``weights_only`` loading can rebuild."""
+    if value is None or isinstance(value, (bool, int, float, str, torch.Tensor)):
+        return
+    if isinstance(value, (list, tuple)):
+        for i, item in enumerate(value):
+            _check_plain(item, f"{where}[{i}]")
+        return
+    if isinstance(value, dict):
+        for key, item in value.items():
+            if not isinstance(key, (str, int)):
+                raise CheckpointError(f"{where}: keys must be strings or integers, got {type(key).__name__}")
+            _check_plain(item, f"{where}[{key!r}]")
+        return
+    raise CheckpointError(
+        f"{where}: a {type(value).__name__} cannot be stored (only tensors, numbers, strings, None, "
+        "lists, tuples and dicts load back with weights_only=True)"
+    )
+
+
+def save_checkpoint(
+    path: str | os.PathLike[str],
+    model: VOModel,
+    config: ExperimentConfig,
+    *,
+    stage: int,
+    extra: dict[str, Any] | None = None,
+) -> Path:
+    """Write ``model``'s weights and ``config`` to ``path`` atomically (temporary file + rename).
+
+    Args:
+        path: the file to write (parent folders are created).
+        model: the networks; their ``state_dict`` is stored as CPU tensors.
+        config: the experiment they were trained in.
+        stage: 1 or 2, the training stage the weights come from.
+        extra: optional plain data (epochs, metrics, hashes); tensors, numbers, strings, None and
+            lists/tuples/dicts of them.
+
+    Returns:
+        the path written.
+
+    Raises:
+        CheckpointError: a bad ``stage`` or an ``extra`` that could not be loaded back safely.
+    """
+    if stage not in (1, 2) or isinstance(stage, bool):
+        raise CheckpointError(f"stage: expected 1 or 2, got {stage!r}")
+    if not isinstance(config, ExperimentConfig):
+        raise CheckpointError(f"config: expected an ExperimentConfig, got {type(config).__name__}")
+    extra = dict(extra or {})
+    _check_plain(extra, "extra")
+    payload = {
+        "format": FORMAT,
+        "version": VERSION,
+        "stage": stage,
+        "config": config.to_dict(),
+        "state_dict": {k: v.detach().cpu().clone() for k, v in model.state_dict().items()},
+        "extra": extra,
+    }
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            torch.save(payload, handle)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def _safe_load(path: Path) -> Any:
+    if not path.is_file():
+        raise CheckpointError(f"{path}: no such checkpoint file")
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as error:
+        # the weights-only unpickler met a global other than tensors and builtin containers
+        first = str(error).strip().splitlines()
+        detail = next((line for line in first if "GLOBAL" in line or "Unsupported" in line), first[0] if first else "")
+        raise CheckpointError(
+            f"{path}: refused: the file's pickle references code that weights_only loading does not "
+            f"allow, so it is not loaded ({detail.strip()})"
+        ) from None
+    except (RuntimeError, EOFError, OSError, ValueError) as error:
+        raise CheckpointError(f"{path}: not a readable torch checkpoint ({error})") from None
+
+
+def _config(path: Path, data: Any) -> ExperimentConfig:
+    if not isinstance(data, Mapping):
+        raise CheckpointError(f"{path}: the checkpoint holds no experiment config")
+    try:
+        return config_from_dict(dict(data))
+    except ConfigError as error:
+        raise CheckpointError(f"{path}: the stored config is invalid: {error}") from None
+
+
+def _tensors(path: Path, state: Any, where: str) -> dict[str, torch.Tensor]:
+    if not isinstance(state, Mapping) or not all(isinstance(v, torch.Tensor) for v in state.values()):
+        raise CheckpointError(f"{path}: {where} is not a dict of tensors")
+    return dict(state)
+
+
+def load_checkpoint(path: str | os.PathLike[str]) -> LoadedCheckpoint:
+    """Read a checkpoint written by :func:`save_checkpoint` or by Lightning for an ltmvo system.
+
+    Args:
+        path: a ``.pt`` of :func:`save_checkpoint` or a Lightning ``.ckpt``.
+
+    Returns:
+        :class:`LoadedCheckpoint` with CPU tensors.
+
+    Raises:
+        CheckpointError: a missing or corrupt file, one whose pickle would run code (refused
+            before anything runs), or one that lacks the config or the model's weights.
+    """
+    path = Path(path)
+    data = _safe_load(path)
+    if not isinstance(data, Mapping):
+        raise CheckpointError(f"{path}: expected a checkpoint dict, got {type(data).__name__}")
+    if data.get("format") == FORMAT:
+        if data.get("version") != VERSION:
+            raise CheckpointError(f"{path}: checkpoint format version {data.get('version')!r}, this ltmvo reads {VERSION}")
+        stage = data.get("stage")
+        if stage not in (1, 2):
+            raise CheckpointError(f"{path}: stage: expected 1 or 2, got {stage!r}")
+        extra = data.get("extra") or {}
+        if not isinstance(extra, Mapping):
+            raise CheckpointError(f"{path}: extra: expected a dict, got {type(extra).__name__}")
+        return LoadedCheckpoint(
+            _config(path, data.get("config")), _tensors(path, data.get("state_dict"), "state_dict"),
+            stage, dict(extra), path,
+        )  # fmt: skip
+    if "state_dict" in data and "hyper_parameters" in data:  # Lightning
+        hparams = data["hyper_parameters"]
+        if not isinstance(hparams, Mapping) or "config" not in hparams:
+            raise CheckpointError(f"{path}: a Lightning checkpoint without hyper_parameters['config'] (not an ltmvo system)")
+        state = _tensors(path, data["state_dict"], "state_dict")
+        weights = {k[len(_MODEL_PREFIX) :]: v for k, v in state.items() if k.startswith(_MODEL_PREFIX)}
+        if not weights:
+            raise CheckpointError(f"{path}: the Lightning state_dict has no {_MODEL_PREFIX!r} entries")
+        stage = data.get(LIGHTNING_STAGE_KEY, 1)
+        if stage not in (1, 2):
+            raise CheckpointError(f"{path}: {LIGHTNING_STAGE_KEY}: expected 1 or 2, got {stage!r}")
+        extra = {k: data[k] for k in ("epoch", "global_step") if k in data}
+        return LoadedCheckpoint(_config(path, hparams["config"]), weights, stage, extra, path)
+    raise CheckpointError(f"{path}: neither an ltmvo checkpoint nor a Lightning checkpoint of an ltmvo system")
+
+
+def load_model(path: str | os.PathLike[str]) -> tuple[VOModel, ExperimentConfig]:
+    """Build the :class:`VOModel` a checkpoint describes and load its weights (strictly).
+
+    Args:
+        path: as for :func:`load_checkpoint`.
+
+    Returns:
+        ``(model, config)``; the model is on the CPU and in eval mode.
+
+    Raises:
+        CheckpointError: as :func:`load_checkpoint`, or weights that do not fit the configured networks.
+    """
+    loaded = load_checkpoint(path)
+    model = VOModel.from_config(loaded.config.model)
+    try:
+        model.load_state_dict(loaded.state_dict, strict=True)
+    except RuntimeError as error:
+        raise CheckpointError(f"{loaded.path}: the weights do not fit the configured model: {error}") from None
+    return model.eval(), loaded.config
+
+
+def state_dict_hash(state_dict: Mapping[str, torch.Tensor]) -> str:
+    """SHA-256 of a state dict: its sorted key names, dtypes, shapes and raw bytes.
+
+    Equal for bit-identical weights on any device, different if any value, dtype or shape changes.
+
+    Args:
+        state_dict: name -> tensor.
+
+    Returns:
+        64 hex digits.
+    """
+    digest = hashlib.sha256()
+    for key in sorted(state_dict):
+        value = state_dict[key]
+        if not isinstance(value, torch.Tensor):
+            raise TypeError(f"state_dict[{key!r}]: expected a tensor, got {type(value).__name__}")
+        tensor = value.detach().cpu().contiguous()
+        digest.update(key.encode("utf-8") + b"\0")
+        digest.update(f"{tensor.dtype}|{tuple(tensor.shape)}".encode() + b"\0")
+        digest.update(tensor.reshape(-1).view(torch.uint8).numpy().tobytes())
+    return digest.hexdigest()

@@ -1,0 +1,134 @@
+"""Stage 1 (Zou et al., Sec. 3.3): the depth net and the pose net trained jointly with L_full.
+
+:class:`Stage1System` is a Lightning *system* in the sense of Lightning's style guide: the networks
+(a :class:`~ltmvo.nn.vo_model.VOModel`) are injected, the hyper-parameters are the experiment
+config only, the objective is :func:`ltmvo.losses.objectives.full_objective`.
+
+A batch is a dict (what ``envs.snippets``' datasets yield, collated):
+
+- ``"frames"``: ``[B, N, 3, H, W]`` float in [0, 1], the unaugmented snippet (what the losses see);
+- ``"frames_aug"``: ``[B, N, 3, H, W]`` the network inputs (colour-augmented ``frames``, or
+  absent: then ``frames`` themselves);
+- ``"K"``: ``[B, 3, 3]`` intrinsics of the frames;
+- anything else (ground-truth ``"poses"``, indices) is ignored: training is self-supervised.
+
+Every term of L_full is logged as ``"train/<term>"`` (``appearance``, ``smoothness`` and, for the
+two-layer variants, ``appearance_abs`` and ``cycle``; then ``total``). The baseline and one-layer
+nets predict no T^_{0->t}, so their objective has no second-layer terms.
+
+Validation: ``validation_step`` computes the same snippet objective on a validation dataloader
+when one is given (logged per epoch as ``"val/<term>"``, reduced across devices); without one,
+Lightning skips it. Streaming validation on held-out sequences (ATE, KITTI relative errors) runs
+the model as an agent in ``VOSequenceEnv``; ltmvo does not import the environment, so that is a
+callback the ``envs`` side provides, passed to :func:`ltmvo.training.trainer.build_trainer`.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import pytorch_lightning as pl
+import torch
+
+from ltmvo.config import ConfigError, ExperimentConfig
+from ltmvo.errors import ShapeError, check_shape
+from ltmvo.losses.objectives import full_objective
+from ltmvo.nn.vo_model import SnippetOutputs, VOModel
+from ltmvo.training.checkpoints import LIGHTNING_STAGE_KEY
+
+__all__ = ["Stage1System", "split_batch"]
+
+
+def split_batch(batch: dict[str, Any]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The loss frames, the network inputs and the intrinsics of a snippet batch.
+
+    Args:
+        batch: ``{"frames": [B, N, 3, H, W], "frames_aug": [B, N, 3, H, W] (optional), "K": [B, 3, 3], ...}``.
+
+    Returns:
+        ``(frames, inputs, K)``: contiguous images, K in the frames' dtype.
+    """
+    if not isinstance(batch, dict):
+        raise ShapeError(f"batch: expected a dict with 'frames' and 'K', got {type(batch).__name__}")
+    for key in ("frames", "K"):
+        if key not in batch:
+            raise ShapeError(f"batch: missing {key!r} (keys: {sorted(batch)})")
+    frames = batch["frames"]
+    check_shape(frames, ["B", "N", 3, "H", "W"], "batch['frames']")
+    inputs = batch.get("frames_aug", frames)
+    check_shape(inputs, list(frames.shape), "batch['frames_aug']")
+    K = batch["K"]
+    check_shape(K, [frames.shape[0], 3, 3], "batch['K']")
+    # Images decoded as HWC and permuted arrive with channels-last strides; with such inputs the
+    # networks' CPU backward crashed intermittently (torch 2.13), with contiguous ones never.
+    return frames.contiguous(), inputs.contiguous(), K.to(frames.dtype)
+
+
+class Stage1System(pl.LightningModule):
+    """Trains a :class:`VOModel` on N-frame snippets with L_full (paper eq. 8).
+
+    Args:
+        model: the networks; their config must equal ``config.model``.
+        config: the experiment: loss settings (``config.loss``) and optimisation (``config.optim``:
+            Adam, the learning rate multiplied by ``lr_drop_factor`` after ``lr_drop_epoch``
+            epochs, gradient clipping by global norm when ``gradient_clip`` is set).
+
+    Example:
+        >>> from ltmvo.config import experiment_preset
+        >>> config = experiment_preset("baseline", "smoke")
+        >>> system = Stage1System(VOModel.from_config(config.model), config)
+        >>> system.hparams["config"]["model"]["variant"]
+        'baseline'
+    """
+
+    def __init__(self, model: VOModel, config: ExperimentConfig) -> None:
+        super().__init__()
+        if not isinstance(config, ExperimentConfig):
+            raise ConfigError(f"config: expected an ExperimentConfig, got {type(config).__name__}")
+        if model.config != config.model:
+            raise ConfigError(f"model: built from {model.config}, but config.model is {config.model}")
+        self.model = model
+        self.config = config
+        # plain builtins only, so that Lightning checkpoints load with weights_only=True
+        self.save_hyperparameters({"config": config.to_dict()})
+
+    def forward(self, inputs: torch.Tensor) -> SnippetOutputs:
+        """Inference on a snippet: ``[B, N, 3, H, W]`` -> :class:`SnippetOutputs`."""
+        return self.model(inputs)
+
+    def _shared_step(self, batch: dict[str, Any], stage: str) -> torch.Tensor:
+        frames, inputs, K = split_batch(batch)
+        outputs = self.model(inputs)
+        terms = full_objective(frames, outputs.disps, outputs.poses, K, self.config.loss)
+        on_step = stage == "train"
+        for name, value in terms.items():
+            self.log(
+                f"{stage}/{name}", value, batch_size=frames.shape[0], prog_bar=name == "total",
+                on_step=on_step, on_epoch=not on_step, sync_dist=not on_step,
+            )  # fmt: skip
+        return terms["total"]
+
+    def training_step(self, batch: dict[str, Any], batch_idx: int) -> torch.Tensor:
+        return self._shared_step(batch, "train")
+
+    def validation_step(self, batch: dict[str, Any], batch_idx: int) -> torch.Tensor:
+        return self._shared_step(batch, "val")
+
+    def configure_optimizers(self) -> dict[str, Any]:
+        optim = self.config.optim
+        optimizer = torch.optim.Adam(self.model.parameters(), lr=optim.lr)
+        milestones = [] if optim.lr_drop_epoch is None else [optim.lr_drop_epoch]
+        scheduler = torch.optim.lr_scheduler.MultiStepLR(optimizer, milestones=milestones, gamma=optim.lr_drop_factor)
+        return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "interval": "epoch"}}
+
+    def configure_gradient_clipping(
+        self, optimizer: torch.optim.Optimizer, gradient_clip_val: float | None = None,
+        gradient_clip_algorithm: str | None = None,
+    ) -> None:  # fmt: skip
+        # the config, not the Trainer, holds the clipping value, so every trainer clips alike
+        clip = self.config.optim.gradient_clip if gradient_clip_val is None else gradient_clip_val
+        if clip is not None:
+            self.clip_gradients(optimizer, gradient_clip_val=clip, gradient_clip_algorithm=gradient_clip_algorithm or "norm")
+
+    def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        checkpoint[LIGHTNING_STAGE_KEY] = 1

@@ -1,0 +1,138 @@
+"""One way to build a Lightning ``Trainer`` for ltmvo's systems (stage 1, stage 2, recipes).
+
+A run directory ``out_dir`` gets:
+
+- ``config.yaml``: the :class:`~ltmvo.config.ExperimentConfig` of the run;
+- ``checkpoints/``: Lightning checkpoints after every epoch and ``last.ckpt``; resume an
+  interrupted run with ``trainer.fit(system, ..., ckpt_path=out_dir / "checkpoints" / "last.ckpt",
+  weights_only=True)`` (ltmvo's systems keep their hyper-parameters plain, so this loads safely);
+  :func:`ltmvo.training.checkpoints.load_model` reads the same files;
+- ``logs/version_<k>/metrics.csv`` (and ``hparams.yaml``): every logged term.
+
+Seeding: :func:`build_trainer` calls ``pl.seed_everything(config.optim.seed, workers=True)``, so
+call it before building the model to make the initialisation reproducible, and
+:class:`ReseedEachStep` seeds Python, NumPy and torch again before every training step from
+(seed, rank, global step). Random draws inside a step (auto-masking's tie-breaking noise) then
+depend only on those, not on what ran before (Lightning checkpoints do not store the generators'
+state), so on the CPU a run resumed from ``last.ckpt`` ends bit-identical to an uninterrupted one
+when the data does not depend on the global generators. Data order and augmentation are the
+data's business: Lightning creates a resumed run's first iterator, and draws from the global
+generator for it, at another point than an uninterrupted run, so a ``shuffle=True`` loader or
+augmentation from the global generators repeats only when seeded from the seed and the epoch
+(and the sample index) in the sampler or dataset. On GPUs, bilinear sampling's backward uses
+atomic additions, so runs agree only to rounding.
+
+Multi-device: ``accelerator``, ``devices`` and ``strategy`` go to Lightning as they are (e.g.
+``devices=2, strategy="ddp"``; on CPUs DDP uses the gloo backend). ``"ddp"`` launches the calling
+script again once per extra device, so call this from a script guarded by
+``if __name__ == "__main__":``; ``"ddp_spawn"`` runs from anywhere but pickles the system and the
+dataloaders.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import random
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytorch_lightning as pl
+import torch
+from pytorch_lightning.callbacks import Callback, ModelCheckpoint, TQDMProgressBar
+from pytorch_lightning.loggers import CSVLogger, Logger
+from pytorch_lightning.utilities.rank_zero import rank_zero_only
+
+from ltmvo.config import ExperimentConfig, save_config
+
+__all__ = ["ReseedEachStep", "build_trainer", "checkpoint_dir", "last_checkpoint"]
+
+
+class ReseedEachStep(Callback):
+    """Seed Python, NumPy and torch from (seed, rank, global step) before every training step.
+
+    What lets a resumed run repeat an uninterrupted one: the generators' state in a step no longer
+    depends on what ran before it.
+
+    Args:
+        seed: the run's seed (``config.optim.seed``).
+    """
+
+    def __init__(self, seed: int) -> None:
+        self.seed = seed
+
+    def on_train_batch_start(self, trainer: pl.Trainer, pl_module: pl.LightningModule, batch: Any, batch_idx: int) -> None:
+        key = f"{self.seed}:{trainer.global_rank}:{trainer.global_step}".encode()
+        value = int.from_bytes(hashlib.sha256(key).digest()[:8], "little")
+        random.seed(value)
+        np.random.seed(value % 2**32)
+        torch.manual_seed(value)
+
+
+def checkpoint_dir(out_dir: str | os.PathLike[str]) -> Path:
+    """Where :func:`build_trainer`'s ``ModelCheckpoint`` writes: ``out_dir / "checkpoints"``."""
+    return Path(out_dir) / "checkpoints"
+
+
+def last_checkpoint(out_dir: str | os.PathLike[str]) -> Path | None:
+    """``out_dir/checkpoints/last.ckpt`` if it exists (the file to resume from), else None."""
+    path = checkpoint_dir(out_dir) / "last.ckpt"
+    return path if path.is_file() else None
+
+
+def build_trainer(
+    config: ExperimentConfig,
+    out_dir: str | os.PathLike[str],
+    *,
+    accelerator: str = "cpu",
+    devices: int | str | Sequence[int] = 1,
+    strategy: str | Any = "auto",
+    max_epochs: int | None = None,
+    max_steps: int = -1,
+    callbacks: Iterable[Callback] = (),
+    quiet: bool = False,
+    logger: bool | Logger | Iterable[Logger] = True,
+) -> pl.Trainer:
+    """A seeded ``Trainer`` that checkpoints and logs into ``out_dir``.
+
+    Args:
+        config: the experiment (its seed; it is also written to ``out_dir/config.yaml``).
+        out_dir: the run directory.
+        accelerator: Lightning's accelerator (``"cpu"``, ``"gpu"``, ``"auto"``).
+        devices: how many (or which) devices.
+        strategy: Lightning's strategy (``"auto"``, ``"ddp"``, ``"ddp_spawn"``, ...).
+        max_epochs: epochs to train; None: ``config.optim.epochs`` (stage 2 passes its own).
+        max_steps: stop after this many optimiser steps (-1: no limit).
+        callbacks: more callbacks (streaming validation, ...), after the checkpointing one.
+        quiet: no progress bar and no model summary (tests, CI).
+        logger: True: a ``CSVLogger`` into ``out_dir/logs``; False: none; or Lightning loggers.
+
+    Returns:
+        the ``Trainer``; ``trainer.checkpoint_callback.dirpath`` is ``out_dir/checkpoints``.
+    """
+    out_dir = Path(out_dir)
+    pl.seed_everything(config.optim.seed, workers=True, verbose=False)
+    if rank_zero_only.rank == 0:  # DDP relaunches this script once per device: write once
+        save_config(out_dir / "config.yaml", config)
+    checkpointing = ModelCheckpoint(dirpath=checkpoint_dir(out_dir), filename="{epoch}-{step}", save_last=True)
+    all_callbacks: list[Callback] = [checkpointing, ReseedEachStep(config.optim.seed), *callbacks]
+    if not quiet:
+        all_callbacks.append(TQDMProgressBar())
+    if logger is True:
+        logger = CSVLogger(save_dir=out_dir, name="logs")
+    return pl.Trainer(
+        accelerator=accelerator,
+        devices=devices,
+        strategy=strategy,
+        max_epochs=config.optim.epochs if max_epochs is None else max_epochs,
+        max_steps=max_steps,
+        callbacks=all_callbacks,
+        logger=logger,
+        default_root_dir=out_dir,
+        enable_progress_bar=not quiet,
+        enable_model_summary=not quiet,
+        num_sanity_val_steps=0,
+        log_every_n_steps=1,
+    )

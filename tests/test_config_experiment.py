@@ -1,0 +1,256 @@
+"""ExperimentConfig: presets per variant and size, YAML/JSON round trips, validation messages."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import pytest
+import yaml
+from hypothesis import given
+from hypothesis import strategies as st
+
+from ltmvo.config import (
+    SIZE_PRESETS,
+    VARIANTS,
+    ConfigError,
+    DataConfig,
+    ExperimentConfig,
+    LossConfig,
+    ModelConfig,
+    OptimConfig,
+    Stage2Config,
+    config_from_dict,
+    experiment_preset,
+    load_config,
+    save_config,
+)
+
+
+def _flatten(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for key, value in d.items():
+        if isinstance(value, dict):
+            out.update(_flatten(value, f"{prefix}{key}."))
+        else:
+            out[f"{prefix}{key}"] = value
+    return out
+
+
+ALL_PRESETS = [(v, s) for v in VARIANTS for s in sorted(SIZE_PRESETS)]
+
+
+@pytest.mark.parametrize(("variant", "size"), ALL_PRESETS)
+@pytest.mark.parametrize("suffix", [".yaml", ".json"])
+def test_every_preset_round_trips_through_files(tmp_path, variant, size, suffix):
+    config = experiment_preset(variant, size)
+    path = save_config(tmp_path / f"run{suffix}", config)
+    assert load_config(path) == config
+    assert ExperimentConfig.from_dict(config.to_dict()) == config
+    text = path.read_text()
+    data = yaml.safe_load(text) if suffix == ".yaml" else json.loads(text)
+    assert data == config.to_dict()  # the file is the plain nested dict, nothing language-specific
+    assert not list(tmp_path.glob(".*tmp"))  # written atomically, no temporary left behind
+
+
+def test_paper_preset_is_the_papers_setting():
+    cfg = experiment_preset("two_stage", "paper")
+    assert (cfg.data.height, cfg.data.width, cfg.model.width) == (192, 640, 1.0)
+    assert (cfg.data.snippet_length, cfg.data.stage2_snippets, cfg.data.stage2_length) == (7, 16, 97)
+    assert cfg.data.batch_size == 2 and cfg.data.augment
+    assert (cfg.loss.alpha, cfg.loss.norm, cfg.loss.smoothness_weight, cfg.loss.cycle_weight) == (0.85, "l2", 1e-3, 1e-3)
+    assert cfg.loss.scales == 4 and cfg.loss.automask
+    opt = cfg.optim
+    assert (opt.lr, opt.lr_drop_epoch, opt.epochs) == (5e-5, 15, 20)
+    assert opt.lr * opt.lr_drop_factor == pytest.approx(5e-6)
+    assert cfg.stage2.enabled and cfg.stage2.snippets == 16 and cfg.stage2.epochs == 20
+    assert cfg.model.memory_capacity == cfg.data.snippet_length
+    assert ExperimentConfig() == cfg  # the defaults are the paper's full method
+
+
+@pytest.mark.parametrize("size", sorted(SIZE_PRESETS))
+def test_sizes_set_image_and_width_from_the_size_preset(size):
+    sizes = SIZE_PRESETS[size]
+    for variant in VARIANTS:
+        cfg = experiment_preset(variant, size)
+        assert (cfg.data.height, cfg.data.width, cfg.model.width) == (sizes.height, sizes.width, sizes.width_multiplier)
+        assert cfg.name == f"{variant}-{size}"
+
+
+@pytest.mark.parametrize("variant", ["baseline", "one_layer"])
+def test_variants_without_a_second_layer_have_no_second_layer_terms_or_stage2(variant):
+    cfg = experiment_preset(variant, "tiny")
+    assert cfg.model.variant == variant
+    assert not cfg.loss.use_abs_appearance and not cfg.loss.use_cycle
+    assert not cfg.stage2.enabled
+
+
+def test_two_layer_is_two_stage_without_stage2():
+    diff = _differences(experiment_preset("two_layer", "tiny"), experiment_preset("two_stage", "tiny"))
+    assert diff == {"stage2.enabled": (False, True)}
+
+
+def _differences(a: ExperimentConfig, b: ExperimentConfig) -> dict:
+    fa, fb = _flatten(a.to_dict()), _flatten(b.to_dict())
+    return {k: (fa[k], fb[k]) for k in fa if fa[k] != fb[k] and k != "name"}
+
+
+@pytest.mark.parametrize(
+    ("variant", "expected"),
+    [
+        ("no_cycle", {"loss.use_cycle": False}),
+        ("no_pose_features", {"model.use_pose_features": False}),
+        ("no_depth_features", {"model.use_depth_features": False}),
+        ("no_memory", {"model.use_memory": False}),
+        ("stage2_49", {"data.stage2_snippets": 8, "stage2.snippets": 8}),
+        ("stage2_73", {"data.stage2_snippets": 12, "stage2.snippets": 12}),
+        ("l1", {"loss.norm": "l1"}),
+    ],
+)
+def test_each_ablation_is_two_stage_with_one_change(variant, expected):
+    # "tiny": its two_stage has M = 16, so stage2_97 is the one variant equal to it
+    diff = _differences(experiment_preset(variant, "tiny"), experiment_preset("two_stage", "tiny"))
+    assert {k: v[0] for k, v in diff.items()} == expected
+
+
+@pytest.mark.parametrize(("variant", "frames"), [("stage2_49", 49), ("stage2_73", 73), ("stage2_97", 97)])
+@pytest.mark.parametrize("size", sorted(SIZE_PRESETS))
+def test_stage2_sequence_lengths(variant, frames, size):
+    assert experiment_preset(variant, size).data.stage2_length == frames
+
+
+def test_cpu_sizes_train_shorter_with_a_higher_rate():
+    paper = experiment_preset("two_stage", "paper").optim
+    for size in ("tiny", "smoke"):
+        opt = experiment_preset("two_stage", size).optim
+        assert opt.epochs < paper.epochs and opt.lr > paper.lr
+
+
+def test_unknown_variant_and_size():
+    with pytest.raises(ConfigError, match="variant.*three_stage"):
+        experiment_preset("three_stage")
+    with pytest.raises(ConfigError, match="size preset.*huge"):
+        experiment_preset("baseline", "huge")
+
+
+@pytest.mark.parametrize(
+    ("data", "key"),
+    [
+        ({"modle": {}}, "modle"),
+        ({"loss": {"alpah": 0.5}}, "loss.alpah"),
+        ({"model": {"variant": "baseline", "hidden": 3}}, "model.hidden"),
+        ({"stage2": {"truncate": 2}}, "stage2.truncate"),
+    ],
+)
+def test_unknown_keys_are_named(data, key):
+    with pytest.raises(ConfigError, match=rf"^{key}: unknown \w+Config key"):
+        config_from_dict(data)
+
+
+def test_unknown_key_in_a_file_names_file_and_key(tmp_path):
+    path = tmp_path / "run.yaml"
+    path.write_text("name: x\noptim:\n  lr: 1.0e-4\n  momentum: 0.9\n")
+    with pytest.raises(ConfigError, match=r"run\.yaml: optim\.momentum: unknown OptimConfig key"):
+        load_config(path)
+
+
+@pytest.mark.parametrize(
+    ("data", "message"),
+    [
+        ({"data": {"augment": "yes"}}, r"data\.augment: expected true or false"),
+        ({"data": {"batch_size": 2.5}}, r"data\.batch_size: expected an integer"),
+        ({"data": {"height": 100}}, r"data\.height: expected a positive multiple of 32"),
+        ({"loss": {"alpha": "much"}}, r"loss\.alpha: expected a number"),
+        ({"loss": {"alpha": 1.5}}, r"loss\.alpha: expected a value in \[0, 1\]"),
+        ({"loss": {"norm": "l3"}}, r"loss\.norm: expected one of \['l1', 'l2'\]"),
+        ({"loss": {"min_depth": 10.0, "max_depth": 5.0}}, r"loss\.max_depth"),
+        ({"optim": {"lr": 0}}, r"optim\.lr: expected > 0"),
+        ({"optim": {"gradient_clip": -1.0}}, r"optim\.gradient_clip"),
+        ({"model": {"variant": "three_layer"}}, r"model\.variant"),
+        ({"model": []}, r"model: expected a mapping of ModelConfig fields"),
+        ({"stage2": {"snippets": 8}}, r"stage2\.snippets: must equal data\.stage2_snippets"),
+        ({"model": {"variant": "one_layer"}}, r"stage2\.enabled: stage 2 trains the second layer"),
+    ],
+)
+def test_bad_values_name_the_dotted_key(data, message):
+    with pytest.raises(ConfigError, match=message):
+        config_from_dict(data)
+
+
+def test_partial_dicts_take_defaults_and_yaml_exponents_are_numbers(tmp_path):
+    path = tmp_path / "short.yml"
+    # YAML 1.1 reads 5e-4 (no dot) as a string; a hand-written file means the number
+    path.write_text("name: mine\noptim:\n  lr: 5e-4\n  gradient_clip: null\nstage2:\n  truncate_every: 4\n")
+    cfg = load_config(path)
+    assert cfg.optim.lr == 5e-4 and isinstance(cfg.optim.lr, float)
+    assert cfg.stage2.truncate_every == 4 and cfg.optim.gradient_clip is None
+    assert cfg.model == ModelConfig() and cfg.loss == LossConfig() and cfg.data == DataConfig()
+    assert config_from_dict({}) == ExperimentConfig()
+
+
+def test_unreadable_files_name_file_and_line(tmp_path):
+    bad_yaml = tmp_path / "bad.yaml"
+    bad_yaml.write_text("name: x\nloss:\n  alpha: [1, 2\n")
+    with pytest.raises(ConfigError, match=r"bad\.yaml, line \d+: invalid YAML"):
+        load_config(bad_yaml)
+    bad_json = tmp_path / "bad.json"
+    bad_json.write_text('{\n  "name": "x",\n  "loss": {,}\n}\n')
+    with pytest.raises(ConfigError, match=r"bad\.json, line 3: invalid JSON"):
+        load_config(bad_json)
+    with pytest.raises(ConfigError, match=r"\.toml"):
+        save_config(tmp_path / "run.toml", ExperimentConfig())
+    with pytest.raises(ConfigError, match="missing.yaml: cannot read"):
+        load_config(tmp_path / "missing.yaml")
+
+
+def test_configs_are_frozen():
+    cfg = experiment_preset("two_stage", "smoke")
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        cfg.optim.lr = 1.0  # type: ignore[misc]
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        cfg.name = "other"  # type: ignore[misc]
+
+
+losses = st.builds(
+    LossConfig,
+    alpha=st.floats(0.0, 1.0),
+    norm=st.sampled_from(["l1", "l2"]),
+    smoothness_weight=st.floats(0.0, 1.0),
+    cycle_weight=st.floats(0.0, 1.0),
+    automask=st.booleans(),
+    min_depth=st.floats(1e-3, 1.0),
+    max_depth=st.floats(2.0, 1e3),
+    use_abs_appearance=st.booleans(),
+    use_cycle=st.booleans(),
+    scales=st.integers(1, 6),
+)
+optims = st.builds(
+    OptimConfig,
+    lr=st.floats(1e-8, 1.0),
+    lr_drop_epoch=st.none() | st.integers(1, 100),
+    lr_drop_factor=st.floats(1e-3, 1.0),
+    epochs=st.integers(1, 100),
+    gradient_clip=st.none() | st.floats(1e-6, 1e3),
+    seed=st.integers(0, 2**31),
+)
+
+
+@st.composite
+def experiments(draw):
+    snippets = draw(st.integers(1, 20))
+    data = DataConfig(
+        snippet_length=draw(st.integers(3, 11)), stage2_snippets=snippets, height=32 * draw(st.integers(1, 8)),
+        width=32 * draw(st.integers(1, 20)), augment=draw(st.booleans()), batch_size=draw(st.integers(1, 8)),
+    )
+    stage2 = Stage2Config(
+        enabled=draw(st.booleans()), snippets=snippets, truncate_every=draw(st.none() | st.integers(1, 16)),
+        lr=draw(st.floats(1e-8, 1.0)),
+    )
+    return ExperimentConfig(draw(st.text(min_size=1, max_size=12)), ModelConfig(), data, draw(losses), draw(optims), stage2)
+
+
+@given(experiments())
+def test_any_valid_config_round_trips_through_yaml_and_json_text(cfg):
+    data = cfg.to_dict()
+    assert config_from_dict(yaml.safe_load(yaml.safe_dump(data))) == cfg
+    assert config_from_dict(json.loads(json.dumps(data))) == cfg

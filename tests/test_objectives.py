@@ -1,0 +1,172 @@
+"""L_full and L_long on a rendered synthetic snippet: conventions, variants, settings, overfitting."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+import torch.nn.functional as F
+
+from envs.sources.synthetic import SyntheticSource
+from ltmvo.config import LossConfig, experiment_preset
+from ltmvo.errors import ShapeError
+from ltmvo.geometry import se3
+from ltmvo.losses.objectives import full_objective, long_term_objective
+from ltmvo.nn.vo_model import VOModel
+
+
+@pytest.fixture(scope="module")
+def snippet() -> dict[str, torch.Tensor]:
+    """7 frames of a synthetic street at 64 x 64 with exact depth and poses (about 0.6 m per frame)."""
+    src = SyntheticSource(seed=1, length=20, height=64, width=64)
+    idx = range(10, 17)
+    frames = torch.stack([torch.from_numpy(src[i].image).permute(2, 0, 1).float() / 255 for i in idx])[None]
+    depth = torch.stack([torch.from_numpy(src.depth(i)).float() for i in idx])[None, :, None]
+    P = torch.stack([torch.from_numpy(src[i].pose) for i in idx])  # camera-to-world, float64
+    # T_{a->b} maps camera-a points to camera b: X_b = P_b^-1 P_a X_a
+    rel = torch.stack([torch.linalg.inv(P[t]) @ P[t - 1] for t in range(1, 7)]).float()[None]
+    absolute = torch.stack([torch.linalg.inv(P[t]) @ P[0] for t in range(1, 7)]).float()[None]
+    return {"frames": frames, "depth": depth, "P": P, "rel": rel, "abs": absolute, "K": torch.from_numpy(src.K).float()[None]}
+
+
+def _true_disps(depth: torch.Tensor, cfg: LossConfig, scales: int = 4) -> list[torch.Tensor]:
+    """The sigmoid disparities that ``disp_to_depth`` maps to the true depth, per scale."""
+    lo, hi = 1 / cfg.max_depth, 1 / cfg.min_depth
+    disp = (1 / depth.clamp(cfg.min_depth, cfg.max_depth) - lo) / (hi - lo)
+    return [disp] + [F.interpolate(disp[0], scale_factor=0.5**s, mode="area")[None] for s in range(1, scales)]
+
+
+def test_true_depth_and_poses_explain_the_snippet_best(snippet):
+    cfg = LossConfig()
+    disps = _true_disps(snippet["depth"], cfg)
+    frames, K = snippet["frames"], snippet["K"]
+    truth = full_objective(frames, disps, {"rel": snippet["rel"], "abs": snippet["abs"]}, K, cfg)
+    inverted = full_objective(frames, disps, {"rel": se3.inverse(snippet["rel"]), "abs": se3.inverse(snippet["abs"])}, K, cfg)
+    still = torch.eye(4).expand(1, 6, 4, 4)
+    static = full_objective(frames, disps, {"rel": still, "abs": still}, K, cfg)
+    # the pose convention of the objective: the true T_{t-1->t} and T_{0->t}, not their inverses
+    for wrong in (inverted, static):
+        assert truth["appearance"] < 0.3 * wrong["appearance"]
+        assert truth["appearance_abs"] < 0.5 * wrong["appearance_abs"]
+    assert truth["cycle"] < 1e-9  # true poses satisfy T_{0->t} = T_{t-1->t} T_{0->t-1}
+    assert truth["appearance"] < 0.01
+
+
+def test_terms_and_total_follow_eq8(snippet):
+    cfg = LossConfig(smoothness_weight=0.3, cycle_weight=0.7)
+    disps = _true_disps(snippet["depth"], cfg)
+    noisy_abs = se3.from_vec(se3.to_vec(snippet["abs"]) + 0.01)  # inconsistent with rel: L_P > 0
+    terms = full_objective(snippet["frames"], disps, {"rel": snippet["rel"], "abs": noisy_abs}, snippet["K"], cfg)
+    assert set(terms) == {"appearance", "smoothness", "appearance_abs", "cycle", "total"}
+    assert all(torch.isfinite(v) and v.ndim == 0 for v in terms.values())
+    assert terms["cycle"] > 1e-6
+    expected = terms["appearance"] + 0.3 * terms["smoothness"] + terms["appearance_abs"] + 0.7 * terms["cycle"]
+    assert torch.allclose(terms["total"], expected)
+
+
+@pytest.mark.parametrize(
+    ("cfg", "with_abs", "expected"),
+    [
+        (LossConfig(), False, {"appearance", "smoothness", "total"}),  # baseline / one-layer: no T_{0->t}
+        (LossConfig(use_cycle=False), True, {"appearance", "smoothness", "appearance_abs", "total"}),
+        (LossConfig(use_abs_appearance=False), True, {"appearance", "smoothness", "cycle", "total"}),
+        (LossConfig(use_abs_appearance=False, use_cycle=False), True, {"appearance", "smoothness", "total"}),
+    ],
+)
+def test_variants_drop_the_second_layer_terms(snippet, cfg, with_abs, expected):
+    poses = {"rel": snippet["rel"], **({"abs": snippet["abs"]} if with_abs else {})}
+    terms = full_objective(snippet["frames"], _true_disps(snippet["depth"], cfg), poses, snippet["K"], cfg)
+    assert set(terms) == expected
+    total = terms["appearance"] + cfg.smoothness_weight * terms["smoothness"]
+    total = total + terms.get("appearance_abs", 0.0) + cfg.cycle_weight * terms.get("cycle", 0.0)
+    assert torch.allclose(terms["total"], total)
+
+
+def test_scales_setting_uses_the_finest_scales(snippet):
+    disps = _true_disps(snippet["depth"], LossConfig())
+    poses = {"rel": snippet["rel"], "abs": snippet["abs"]}
+    frames, K = snippet["frames"], snippet["K"]
+
+    def run(d, cfg):
+        torch.manual_seed(0)  # the same tie-breaking noise of auto-masking
+        return full_objective(frames, d, poses, K, cfg)
+
+    one, only_finest, all_four = run(disps, LossConfig(scales=1)), run(disps[:1], LossConfig()), run(disps, LossConfig())
+    for name in ("appearance", "smoothness", "appearance_abs"):
+        assert torch.equal(one[name], only_finest[name])
+    assert not torch.equal(one["smoothness"], all_four["smoothness"])
+
+
+def test_norm_and_automask_settings_change_the_appearance(snippet):
+    disps = _true_disps(snippet["depth"], LossConfig())
+    poses = {"rel": snippet["rel"]}
+    frames, K = snippet["frames"], snippet["K"]
+    l2 = full_objective(frames, disps, poses, K, LossConfig(norm="l2"))["appearance"]
+    l1 = full_objective(frames, disps, poses, K, LossConfig(norm="l1"))["appearance"]
+    unmasked = full_objective(frames, disps, poses, K, LossConfig(automask=False))["appearance"]
+    # pixel errors are below 1, so their squares are smaller; auto-masking only ever lowers the minimum
+    assert l2 < l1 and l2 <= unmasked
+
+
+def test_long_term_objective_prefers_the_true_anchor_poses(snippet):
+    # M = 2 snippets of N = 4 frames sharing frame 3: anchors 0 and 3
+    cfg = LossConfig()
+    P = snippet["P"]
+    T = torch.stack([torch.stack([torch.linalg.inv(P[a + j + 1]) @ P[a] for j in range(3)]) for a in (0, 3)])[None].float()
+    disp = _true_disps(snippet["depth"], cfg, scales=1)[0][:, [0, 3]]
+    frames, K = snippet["frames"], snippet["K"]
+    truth = long_term_objective(frames, disp, T, K, cfg)
+    assert truth < 0.5 * long_term_objective(frames, disp, se3.inverse(T), K, cfg)
+    assert truth < 0.5 * long_term_objective(frames, disp, torch.eye(4).expand(1, 2, 3, 4, 4), K, cfg)
+    with pytest.raises(ShapeError, match="frames"):
+        long_term_objective(frames[:, :6], disp, T, K, cfg)
+
+
+def test_bad_shapes_are_named(snippet):
+    disps = _true_disps(snippet["depth"], LossConfig())
+    poses = {"rel": snippet["rel"]}
+    with pytest.raises(ShapeError, match="K"):
+        full_objective(snippet["frames"], disps, poses, snippet["K"][0], LossConfig())
+    with pytest.raises(ShapeError, match=r"poses\['rel'\]"):
+        full_objective(snippet["frames"], disps, {"rel": snippet["rel"][:, :3]}, snippet["K"], LossConfig())
+    with pytest.raises(ShapeError, match="at least 3 frames"):
+        full_objective(snippet["frames"][:, :2], disps, {"rel": snippet["rel"][:, :1]}, snippet["K"], LossConfig())
+
+
+def _overfit(snippet, frames: int, steps: int, term: str) -> list[dict[str, float]]:
+    """Adam at the smoke preset on one fixed snippet, minimising ``term``; every term per step."""
+    cfg = experiment_preset("two_layer", "smoke")
+    torch.manual_seed(0)
+    model = VOModel.from_config(cfg.model)
+    optimizer = torch.optim.Adam(model.parameters(), lr=cfg.optim.lr)
+    x, K = snippet["frames"][:, :frames], snippet["K"]
+    history = []
+    for _ in range(steps):
+        out = model(x)
+        terms = full_objective(x, out.disps, out.poses, K, cfg.loss)
+        optimizer.zero_grad()
+        terms[term].backward()
+        optimizer.step()
+        history.append({k: v.item() for k, v in terms.items()})
+    return history
+
+
+def test_overfitting_a_snippet_with_l_full_lowers_the_photometric_terms(snippet):
+    history = _overfit(snippet, frames=5, steps=24, term="total")
+    assert all(math.isfinite(v) for h in history for v in h.values())
+    assert set(history[0]) == {"appearance", "smoothness", "appearance_abs", "cycle", "total"}
+    first, last = history[0], history[-1]
+    for name in ("total", "appearance", "appearance_abs", "smoothness"):
+        assert last[name] < 0.95 * first[name], name
+
+
+@pytest.mark.parametrize("term", ["appearance", "smoothness", "appearance_abs", "cycle"])
+def test_each_term_decreases_when_overfitting_it(snippet, term):
+    # under L_full, lambda_2 = 1e-3 leaves L_P free to grow while the poses learn the motion, so
+    # each term is also trained on its own: its gradient reaches the networks with the right sign
+    history = _overfit(snippet, frames=3, steps=8, term=term)
+    values = [h[term] for h in history]
+    assert all(math.isfinite(v) for v in values)
+    assert values[-1] < 0.95 * values[0]
+    assert sum(b < a for a, b in zip(values, values[1:])) >= 5  # mostly monotone, not one lucky step
