@@ -1,0 +1,133 @@
+"""Run a streaming VO agent through ``VOSequenceEnv`` over a source and score its trajectory.
+
+The agent is anything with ``reset(observation)`` (the first frame) and ``act(observation) ->
+float32 [6]`` (T^_{t-1->t} for the frame just given), e.g. :class:`ltmvo.agent.StreamingVO`.
+
+Protocol. ``VOSequenceEnv.step(action)`` scores ``action`` as the motion from the frame the agent
+saw last to the frame that this very step returns, so an agent would have to answer before seeing
+that frame. A VO agent measures motion between images it has seen, so :func:`evaluate_agent` gives
+it each next frame one step ahead: it reads the frame from the env's own (already resized) source,
+lets the agent act on it, steps the env with that action and checks that the observation the step
+returns is that frame. The env thus chains, rewards and scores exactly the agent's answers.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any, Protocol
+
+import numpy as np
+
+from envs.sources.base import Source
+from envs.vo_sequence import VOSequenceEnv
+from ltmvo.errors import DataError, LtmvoError
+from ltmvo.evaluation.metrics import KITTI_LENGTHS, ate, kitti_relative_errors, trajectory_distances
+
+__all__ = ["Agent", "evaluate_agent", "trajectory_metrics"]
+
+
+class Agent(Protocol):
+    """What :func:`evaluate_agent` drives (:class:`ltmvo.agent.StreamingVO` is one)."""
+
+    def reset(self, observation: dict[str, np.ndarray]) -> Any: ...
+
+    def act(self, observation: dict[str, np.ndarray]) -> np.ndarray: ...
+
+
+def trajectory_metrics(
+    gt: np.ndarray, est: np.ndarray, *, lengths: Sequence[float] = KITTI_LENGTHS, step: int = 10
+) -> dict[str, float]:
+    """ATE after Sim(3) alignment and the KITTI relative errors (after Sim(3)), NaN where undefined.
+
+    Args:
+        gt: ground-truth camera-to-world poses ``[N, 4, 4]``.
+        est: estimated poses ``[N, 4, 4]``, matched by index.
+        lengths: segment lengths (m) of the relative errors. The default is the KITTI benchmark's
+            100..800 m; on sequences shorter than 100 m the relative errors are then NaN (no
+            segment), and shorter lengths give numbers that are not the KITTI figures.
+        step: frames between segment starts (the devkit's 10).
+
+    Returns:
+        ``{"ate_m", "t_rel_percent", "r_rel_deg_per_m", "num_segments", "path_length_m"}``: ATE is
+        NaN when no alignment exists (an estimate that does not move), the relative errors are
+        NaN without segments.
+    """
+    nan = float("nan")
+    metrics = {
+        "ate_m": nan,
+        "t_rel_percent": nan,
+        "r_rel_deg_per_m": nan,
+        "num_segments": 0.0,
+        "path_length_m": float(trajectory_distances(gt)[-1]),
+    }
+    try:
+        metrics["ate_m"] = ate(gt, est, align="sim3")
+        errors = kitti_relative_errors(gt, est, align="sim3", lengths=lengths, step=step)
+    except DataError:  # degenerate alignment: the positions do not move
+        return metrics
+    metrics.update(
+        t_rel_percent=errors.translation_percent,
+        r_rel_deg_per_m=errors.rotation_deg_per_m,
+        num_segments=float(errors.num_segments),
+    )
+    return metrics
+
+
+def evaluate_agent(
+    agent: Agent,
+    source: Source,
+    *,
+    height: int | None = None,
+    width: int | None = None,
+    start: int = 0,
+    length: int | None = None,
+    lengths: Sequence[float] = KITTI_LENGTHS,
+    step: int = 10,
+) -> tuple[np.ndarray, np.ndarray | None, dict[str, float]]:
+    """Stream ``agent`` through one episode of :class:`VOSequenceEnv` on ``source``.
+
+    Args:
+        agent: has ``reset(observation)`` and ``act(observation) -> float32 [6]``.
+        source: the frames.
+        height, width: the env's working size (None: the source's own); an agent with another
+            input size resizes the observations itself.
+        start: first frame of the episode.
+        length: frames of the episode (None: to the end of the source).
+        lengths: segment lengths (m) of the relative errors, see :func:`trajectory_metrics`.
+        step: frames between segment starts of the relative errors.
+
+    Returns:
+        ``(trajectory, gt, metrics)``: the chained estimate ``[N, 4, 4]`` (P_0 = I, the env's
+        ``info["trajectory"]``), the ground truth ``[N, 4, 4]`` in the first camera's frame (None
+        without ground truth) and the metrics: :func:`trajectory_metrics` of the two (with ground
+        truth only) and ``"mean_reward"``, the env's mean per-step reward (0 without ground truth).
+        Each frame is read twice (once ahead for the agent, once by the env's step).
+    """
+    env = VOSequenceEnv(source, height, width)
+    try:
+        options: dict[str, int] = {"start": start}
+        if length is not None:
+            options["length"] = length
+        obs, _ = env.reset(options=options)
+        agent.reset(obs)
+        terminated, rewards, info = False, [], {}
+        while not terminated:
+            upcoming = {"image": env.source.image(env.frame_index + 1), "intrinsics": obs["intrinsics"].copy()}
+            action = np.asarray(agent.act(upcoming))
+            obs, reward, terminated, _, info = env.step(action)
+            if not np.array_equal(obs["image"], upcoming["image"]):
+                raise LtmvoError(
+                    f"{source.name}: frame {info['index']} from VOSequenceEnv differs from its source's frame; "
+                    "the env's stepping protocol is not the one evaluate_agent assumes (see envs/evaluate.py)"
+                )
+            rewards.append(reward)
+    finally:
+        env.close()
+    trajectory = info["trajectory"]
+    gt = info.get("gt_trajectory")
+    metrics: dict[str, float] = {}
+    if gt is not None:
+        metrics = trajectory_metrics(gt, trajectory, lengths=lengths, step=step)
+    metrics["mean_reward"] = float(np.mean(rewards)) if rewards else math.nan
+    return trajectory, gt, metrics

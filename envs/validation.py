@@ -1,0 +1,176 @@
+"""Validation by streaming: a Lightning callback that runs the model being trained as a VO agent.
+
+Every ``every_n_epochs`` epochs the callback wraps the LightningModule's ``model`` (a
+:class:`~ltmvo.nn.vo_model.VOModel`) in a :class:`~ltmvo.agent.StreamingVO`, streams it through
+``VOSequenceEnv`` over each held-out source (:func:`envs.evaluate.evaluate_agent`) and logs the
+trajectory metrics per sequence and their mean over the sequences:
+
+- ``{prefix}/ate_m``: ATE RMSE after Sim(3) alignment, metres (in the ground truth's unit);
+- ``{prefix}/t_rel_percent``, ``{prefix}/r_rel_deg_per_m``: KITTI relative errors (after Sim(3))
+  over segments of ``lengths`` metres;
+
+with ``/{source name}`` appended for the per-sequence values. Only finite values are logged: the
+KITTI errors have no segment on a path shorter than the shortest length (then nothing is logged
+for them, and the mean runs over the sequences that have one). The default lengths are the
+benchmark's 100..800 m; pass shorter ones (e.g. ``(10, 20, 30)``) for short validation sequences,
+knowing the numbers are then not the KITTI figures.
+
+The model runs in eval mode under ``torch.inference_mode`` on the module's device; afterwards every
+submodule gets back the train/eval mode it had (a frozen, eval-mode part stays in eval mode). Under
+DDP the global-zero rank evaluates and broadcasts the numbers, so every rank logs the same values.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any, Literal
+
+import pytorch_lightning as pl
+
+from envs.evaluate import evaluate_agent
+from envs.sources.base import Source
+from ltmvo.agent import StreamingVO
+from ltmvo.config import ExperimentConfig, config_from_dict
+from ltmvo.evaluation.metrics import KITTI_LENGTHS
+from ltmvo.nn.vo_model import VOModel
+
+__all__ = ["StreamingValidation", "METRIC_KEYS"]
+
+#: The metrics logged per sequence and averaged.
+METRIC_KEYS: tuple[str, ...] = ("ate_m", "t_rel_percent", "r_rel_deg_per_m")
+
+
+class StreamingValidation(pl.Callback):
+    """Log streaming-VO metrics of ``pl_module.model`` on held-out sources at the end of epochs.
+
+    Args:
+        sources: the held-out sequences (with ground truth; names must differ).
+        every_n_epochs: evaluate after epochs k - 1, 2k - 1, ... (0-based), i.e. every k-th epoch.
+        on: ``"validation"`` (end of the validation epoch; skipped in the sanity check) or
+            ``"train"`` (end of the training epoch, for runs without a validation loop).
+        snippet_length: N of the agent's two-layer window; None: the module's config, else 7.
+        image_size: the model's input ``(height, width)``; None: the module's config, else each
+            source's own size.
+        length: frames per sequence from its start (None: all).
+        lengths: KITTI segment lengths (m), see the module docstring.
+        step: frames between segment starts.
+        prefix: metric name prefix.
+
+    The module's experiment config is taken from a ``config`` attribute holding an
+    :class:`~ltmvo.config.ExperimentConfig`, or from ``hparams["config"]`` (its ``to_dict()``).
+
+    Attributes:
+        results: after an evaluation, source name -> its metrics (as
+            :func:`envs.evaluate.trajectory_metrics`, NaN included).
+    """
+
+    def __init__(
+        self,
+        sources: Sequence[Source],
+        *,
+        every_n_epochs: int = 1,
+        on: Literal["validation", "train"] = "validation",
+        snippet_length: int | None = None,
+        image_size: tuple[int, int] | None = None,
+        length: int | None = None,
+        lengths: Sequence[float] = KITTI_LENGTHS,
+        step: int = 10,
+        prefix: str = "val",
+    ) -> None:
+        super().__init__()
+        sources = list(sources)
+        if not sources:
+            raise ValueError("sources: expected at least one held-out source")
+        for i, source in enumerate(sources):
+            if not isinstance(source, Source):
+                raise TypeError(f"sources[{i}]: expected an envs.sources.Source, got {type(source).__name__}")
+            if not source.has_ground_truth:
+                raise ValueError(f"sources[{i}] ({source.name}): has no ground truth to validate against")
+        names = [s.name for s in sources]
+        if len(set(names)) != len(names):
+            raise ValueError(f"sources: names must differ (they name the logged metrics), got {names}")
+        if isinstance(every_n_epochs, bool) or not isinstance(every_n_epochs, int) or every_n_epochs < 1:
+            raise ValueError(f"every_n_epochs: expected a positive integer, got {every_n_epochs!r}")
+        if on not in ("validation", "train"):
+            raise ValueError(f"on: expected 'validation' or 'train', got {on!r}")
+        self.sources = sources
+        self.every_n_epochs = every_n_epochs
+        self.on = on
+        self.snippet_length = snippet_length
+        self.image_size = image_size
+        self.length = length
+        self.lengths = tuple(lengths)
+        self.step = step
+        self.prefix = prefix
+        self.results: dict[str, dict[str, float]] = {}
+
+    # -- Lightning hooks ----------------------------------------------------------------------------
+
+    def on_validation_epoch_end(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
+        if self.on == "validation" and not trainer.sanity_checking and self._due(trainer):
+            self.evaluate(trainer, pl_module)
+
+    def on_train_epoch_end(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
+        if self.on == "train" and self._due(trainer):
+            self.evaluate(trainer, pl_module)
+
+    # -- the work -----------------------------------------------------------------------------------
+
+    def evaluate(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> dict[str, float]:
+        """Evaluate now and log; returns the logged name -> value (finite values only)."""
+        results = self.run_sequences(pl_module) if trainer.is_global_zero else None
+        results = trainer.strategy.broadcast(results, src=0)
+        self.results = results
+        logged = self.summarise(results)
+        for name, value in logged.items():
+            pl_module.log(name, value, on_step=False, on_epoch=True)
+        return logged
+
+    def run_sequences(self, pl_module: pl.LightningModule) -> dict[str, dict[str, float]]:
+        """Stream the module's model over every source; source name -> metrics. Restores the modes."""
+        model = getattr(pl_module, "model", None)
+        if not isinstance(model, VOModel):
+            got = type(model).__name__
+            raise TypeError(f"StreamingValidation: expected the LightningModule's 'model' to be a VOModel, got {got}")
+        config = _experiment_config(pl_module)
+        snippet_length = self.snippet_length or (config.data.snippet_length if config else 7)
+        image_size = self.image_size or ((config.data.height, config.data.width) if config else None)
+        modes = {module: module.training for module in model.modules()}
+        try:
+            agent = StreamingVO(model, snippet_length=snippet_length, image_size=image_size, device=None)
+            results = {}
+            for source in self.sources:
+                _, _, metrics = evaluate_agent(agent, source, length=self.length, lengths=self.lengths, step=self.step)
+                results[source.name] = metrics
+        finally:
+            for module, training in modes.items():
+                module.train(training)
+        return results
+
+    def summarise(self, results: dict[str, dict[str, float]]) -> dict[str, float]:
+        """Name -> value to log: each finite per-sequence metric and the mean of each over sequences."""
+        logged: dict[str, float] = {}
+        for key in METRIC_KEYS:
+            values = []
+            for name, metrics in results.items():
+                value = metrics.get(key, math.nan)
+                if math.isfinite(value):
+                    logged[f"{self.prefix}/{key}/{name}"] = float(value)
+                    values.append(float(value))
+            if values:
+                logged[f"{self.prefix}/{key}"] = sum(values) / len(values)
+        return logged
+
+    def _due(self, trainer: pl.Trainer) -> bool:
+        return (trainer.current_epoch + 1) % self.every_n_epochs == 0
+
+
+def _experiment_config(pl_module: pl.LightningModule) -> ExperimentConfig | None:
+    config: Any = getattr(pl_module, "config", None)
+    if isinstance(config, ExperimentConfig):
+        return config
+    hparams = getattr(pl_module, "hparams", None)
+    if hparams is not None and isinstance(hparams.get("config"), dict):
+        return config_from_dict(hparams["config"])
+    return None
