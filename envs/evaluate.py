@@ -3,12 +3,12 @@
 The agent is anything with ``reset(observation)`` (the first frame) and ``act(observation) ->
 float32 [6]`` (T^_{t-1->t} for the frame just given), e.g. :class:`ltmvo.agent.StreamingVO`.
 
-Protocol. ``VOSequenceEnv.step(action)`` scores ``action`` as the motion from the frame the agent
-saw last to the frame that this very step returns, so an agent would have to answer before seeing
-that frame. A VO agent measures motion between images it has seen, so :func:`evaluate_agent` gives
-it each next frame one step ahead: it reads the frame from the env's own (already resized) source,
-lets the agent act on it, steps the env with that action and checks that the observation the step
-returns is that frame. The env thus chains, rewards and scores exactly the agent's answers.
+Protocol (the env's, see :class:`~envs.vo_sequence.VOSequenceEnv`): ``reset()`` returns I_0 and
+each ``step(action)`` takes the estimate of T_{t-1->t} for the frame I_t the agent saw last, then
+returns the next frame. So :func:`evaluate_agent` hands the agent I_0 through ``reset``, steps once
+with a zero action (at t = 0 the env ignores it: I_0 has no predecessor), and from then on steps
+with the agent's answer to each frame the env returned, until the env terminates after the answer
+to the last frame. The env chains, rewards and scores exactly the agent's answers.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ import numpy as np
 
 from envs.sources.base import Source
 from envs.vo_sequence import VOSequenceEnv
-from ltmvo.errors import DataError, LtmvoError
+from ltmvo.errors import DataError
 from ltmvo.evaluation.metrics import KITTI_LENGTHS, ate, kitti_relative_errors, trajectory_distances
 
 __all__ = ["Agent", "evaluate_agent", "trajectory_metrics"]
@@ -101,8 +101,8 @@ def evaluate_agent(
         ``(trajectory, gt, metrics)``: the chained estimate ``[N, 4, 4]`` (P_0 = I, the env's
         ``info["trajectory"]``), the ground truth ``[N, 4, 4]`` in the first camera's frame (None
         without ground truth) and the metrics: :func:`trajectory_metrics` of the two (with ground
-        truth only) and ``"mean_reward"``, the env's mean per-step reward (0 without ground truth).
-        Each frame is read twice (once ahead for the agent, once by the env's step).
+        truth only) and ``"mean_reward"``, the env's mean reward over the N - 1 scored steps (the
+        first step, whose action the env ignores, is left out; 0 without ground truth).
     """
     env = VOSequenceEnv(source, height, width)
     try:
@@ -111,17 +111,13 @@ def evaluate_agent(
             options["length"] = length
         obs, _ = env.reset(options=options)
         agent.reset(obs)
+        action = np.zeros(6, np.float32)  # the first step answers I_0, which has no predecessor: ignored
         terminated, rewards, info = False, [], {}
         while not terminated:
-            upcoming = {"image": env.source.image(env.frame_index + 1), "intrinsics": obs["intrinsics"].copy()}
-            action = np.asarray(agent.act(upcoming))
             obs, reward, terminated, _, info = env.step(action)
-            if not np.array_equal(obs["image"], upcoming["image"]):
-                raise LtmvoError(
-                    f"{source.name}: frame {info['index']} from VOSequenceEnv differs from its source's frame; "
-                    "the env's stepping protocol is not the one evaluate_agent assumes (see envs/evaluate.py)"
-                )
             rewards.append(reward)
+            if not terminated:
+                action = np.asarray(agent.act(obs))
     finally:
         env.close()
     trajectory = info["trajectory"]
@@ -129,5 +125,6 @@ def evaluate_agent(
     metrics: dict[str, float] = {}
     if gt is not None:
         metrics = trajectory_metrics(gt, trajectory, lengths=lengths, step=step)
-    metrics["mean_reward"] = float(np.mean(rewards)) if rewards else math.nan
+    scored = rewards[1:]  # rewards[0] answers I_0: always 0, not a measurement
+    metrics["mean_reward"] = float(np.mean(scored)) if scored else math.nan
     return trajectory, gt, metrics

@@ -1,8 +1,9 @@
 """Training data drawn through ``VOSequenceEnv``: N-frame snippets and long sequences.
 
-Every item is one episode of the env (``reset(options={"start": s, "length": L})`` then
-``L - 1`` steps), so training sees exactly the frames, intrinsics and poses that streaming
-inference and evaluation see. Items are dicts of tensors:
+Every item is one episode of the env (``reset(options={"start": s, "length": L})`` then its
+``L`` steps, the last of which answers the last frame and returns it again), so training sees
+exactly the frames, intrinsics and poses that streaming inference and evaluation see. Items are
+dicts of tensors:
 
 - ``"frames"``: ``[L, 3, H, W]`` float32 in [0, 1], what the losses compare (not colour-jittered);
 - ``"frames_aug"``: ``[L, 3, H, W]`` the network inputs (colour-jittered when augmenting, else
@@ -148,8 +149,9 @@ class SnippetDataset(Dataset):
         action = np.zeros(6, np.float32)
         while not terminated:
             obs, _, terminated, _, info = env.step(action)
-            images.append(obs["image"])
-            poses.append(info.get("pose"))
+            if not terminated:  # the terminating step returns the last frame again
+                images.append(obs["image"])
+                poses.append(info.get("pose"))
         frames = torch.from_numpy(np.stack(images)).permute(0, 3, 1, 2).float().div_(255.0)
         has_pose = poses[0] is not None
         if has_pose:

@@ -51,17 +51,28 @@ def relative_pose_error(T_est: np.ndarray, T_true: np.ndarray) -> tuple[float, f
 
 
 class VOSequenceEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
-    """Visual odometry through one frame sequence: see a frame, estimate the motion, see the next.
+    """Visual odometry through one frame sequence: see a frame, estimate the motion to it, see the next.
 
     ## Description
 
     The environment plays the frames ``start, start + 1, ..., start + length - 1`` of a
     :class:`~envs.sources.Source` (synthetic street scenes by default, or KITTI, TUM RGB-D, a
-    video). After each frame the agent answers with its estimate of the camera motion from the
-    frame it saw last to the next one, T_{t-1->t} (points of camera t-1 to camera t), and
-    receives the next frame. The estimates are chained into a camera trajectory P_0 = I,
-    P_t = P_{t-1} T_{t-1->t}^{-1}, returned (with its metrics when the ground truth is known) on
-    the last step. Training snippets, streaming inference and property tests all go through here.
+    video), I_0 .. I_{N-1} with N = ``length``. The agent answers each frame it is shown with its
+    estimate of the camera motion *to* that frame, T_{t-1->t} (points of camera t-1 to camera
+    t), and is then shown the next frame, so it only ever measures motion between images it has
+    seen. Protocol:
+
+    - ``reset()`` returns I_0 (nothing to estimate yet).
+    - ``step(action)``: ``action`` is the estimate of T_{t-1->t} for the frame I_t the agent saw
+      last (the observation of the previous reset or step). At t = 0 (the first step after a
+      reset) I_0 has no predecessor: the action must still be a valid action (shape, dtype,
+      finite, in the space) but is ignored, the reward is 0 and P_0 = I. For t >= 1 the estimate
+      is chained, P_t = P_{t-1} T_{t-1->t}^{-1}, and rewarded against the true T_{t-1->t}.
+    - The step returns I_{t+1} (``terminated=False``) while I_t was not the last frame; after the
+      last frame (t = N - 1) it returns a copy of I_{N-1} again with ``terminated=True`` and the
+      trajectory of all N frames (see Episode End). An episode of N frames thus takes N steps.
+
+    Training snippets, streaming inference and property tests all go through here.
 
     ## Action Space
 
@@ -92,29 +103,32 @@ class VOSequenceEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
     With ground truth: minus the relative pose error of the action against the true
     T_{t-1->t}, ``-(rotation angle of T_true^-1 T_est + angle between the two translations)``
     in radians, in [-2 pi, 0]. The translation angle ignores the scale, which monocular VO cannot
-    know; it is 0 when neither translation exceeds 1e-6 m and pi/2 when only one does. Without
-    ground truth the reward is 0.
+    know; it is 0 when neither translation exceeds 1e-6 m and pi/2 when only one does. The first
+    step of an episode (whose action is ignored) and every step without ground truth give 0.
 
     ## Starting State
 
     The frame ``options["start"]`` (default 0, or a uniformly random valid start drawn from
-    ``np_random`` when ``random_start=True``). ``info`` of every reset and step holds ``"index"``
-    (frame number in the source), ``"step"`` (0 at reset), ``"timestamp"`` (s) and, with ground
-    truth, ``"pose"`` (4x4 float64 camera-to-world pose from the source).
+    ``np_random`` when ``random_start=True``). ``info`` of every reset and step describes the
+    frame that call returns: ``"index"`` (frame number in the source), ``"timestamp"`` (s) and,
+    with ground truth, ``"pose"`` (4x4 float64 camera-to-world pose from the source); and
+    ``"step"``, the number of steps taken since the reset (0 at reset, N on the last step, whose
+    frame is I_{N-1} again).
 
     ## Episode End
 
-    - Termination: the step that returns the last frame of the episode (``length - 1`` steps
-      after the reset). Its ``info`` also holds ``"trajectory"`` (``[length, 4, 4]`` float64, the
-      chained estimates, first pose I) and, with ground truth, ``"gt_trajectory"`` (the true
-      poses re-expressed in the first camera's frame) and ``"metrics"``: ``"ate_m"`` (ATE RMSE
-      after Sim(3) alignment, m), ``"t_rel_percent"`` and ``"r_rel_deg_per_m"`` (the KITTI
-      relative errors over 100-800 m, after Sim(3) alignment). A metric is NaN where it is not
-      defined: the KITTI errors when the true path is not longer than 100 m, ATE when the
-      estimate does not move (no alignment exists).
+    - Termination: the N-th step after the reset, the one that answers the last frame I_{N-1}
+      (it returns I_{N-1} again). Its ``info`` also holds ``"trajectory"`` (``[N, 4, 4]``
+      float64, the chained estimates P_0 .. P_{N-1}, P_0 = I) and, with ground truth,
+      ``"gt_trajectory"`` (the true poses re-expressed in the first camera's frame) and
+      ``"metrics"``: ``"ate_m"`` (ATE RMSE after Sim(3) alignment, m), ``"t_rel_percent"`` and
+      ``"r_rel_deg_per_m"`` (the KITTI relative errors over 100-800 m, after Sim(3) alignment).
+      A metric is NaN where it is not defined: the KITTI errors when the true path is not longer
+      than 100 m, ATE when the estimate does not move (no alignment exists).
     - Truncation: never (``truncated`` is always False; episodes end with their frames).
 
-    Stepping before ``reset()`` or after the last frame raises ``gymnasium.error.ResetNeeded``.
+    Stepping before ``reset()`` or after the terminating step raises
+    ``gymnasium.error.ResetNeeded``.
 
     ## Arguments
 
@@ -188,7 +202,7 @@ class VOSequenceEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         self._gt = source.poses
         self._start = 0
         self._length = 0
-        self._step = -1  # -1: no episode running
+        self._step = -1  # steps taken since the reset; -1: no episode running
         self._actions: list[np.ndarray] = []
         self._estimate: list[np.ndarray] = []
         self._image: np.ndarray | None = None
@@ -227,23 +241,29 @@ class VOSequenceEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
     def step(self, action: Any) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
         if self._step < 0:
             raise ResetNeeded("VOSequenceEnv: call reset() before step()")
-        if self._step >= self._length - 1:
-            raise ResetNeeded("VOSequenceEnv: the episode has ended (its last frame was returned); call reset()")
-        vec = self._check_action(action)
-        T_est = se3.from_vec(torch.from_numpy(vec.astype(np.float64))).numpy()
-        self._actions.append(vec)
-        self._estimate.append(self._estimate[-1] @ rigid_inverse(T_est))
+        if self._step >= self._length:
+            raise ResetNeeded("VOSequenceEnv: the episode has ended (its last frame was answered); call reset()")
+        vec = self._check_action(action)  # checked at t = 0 too, where it is then ignored
+        t = self._step  # the agent's answer is for I_t, the frame it saw last
         reward = 0.0
-        if self._gt is not None:
-            prev, cur = self._start + self._step, self._start + self._step + 1
-            T_true = rigid_inverse(self._gt[cur]) @ self._gt[prev]
-            reward = -float(sum(relative_pose_error(T_est, T_true)))
+        if t >= 1:
+            T_est = se3.from_vec(torch.from_numpy(vec.astype(np.float64))).numpy()
+            self._actions.append(vec)
+            self._estimate.append(self._estimate[-1] @ rigid_inverse(T_est))
+            if self._gt is not None:
+                prev, cur = self._start + t - 1, self._start + t
+                T_true = rigid_inverse(self._gt[cur]) @ self._gt[prev]
+                reward = -float(sum(relative_pose_error(T_est, T_true)))
         self._step += 1
-        terminated = self._step == self._length - 1
+        terminated = self._step == self._length
+        if terminated:  # I_{N-1} again: nothing is left to show
+            obs = {"image": self._image.copy(), "intrinsics": self._K.copy()}
+        else:
+            obs = self._observe()
         info = self._info()
         if terminated:
             info.update(self._episode_summary())
-        return self._observe(), reward, bool(terminated), False, info
+        return obs, reward, bool(terminated), False, info
 
     def render(self) -> np.ndarray | None:
         if self.render_mode is None:
@@ -253,10 +273,10 @@ class VOSequenceEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
             raise ResetNeeded("VOSequenceEnv: call reset() before render()")
         estimated = np.array([P[:3, 3] for P in self._estimate])
         truth = None
-        if self._gt is not None:
-            frames = self._gt[self._start : self._start + self._step + 1]
+        if self._gt is not None:  # the true path over the same frames as the estimate
+            frames = self._gt[self._start : self._start + len(self._estimate)]
             truth = (rigid_inverse(frames[0]) @ frames)[:, :3, 3]
-        image = self._image if self._image is not None else self.source.image(self._start + self._step)
+        image = self._image if self._image is not None else self.source.image(self.frame_index)
         return side_by_side(image, topdown_panel(estimated, truth, max(image.shape[0], 160)))
 
     def close(self) -> None:
@@ -266,8 +286,8 @@ class VOSequenceEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
 
     @property
     def frame_index(self) -> int:
-        """Source index of the frame the agent saw last (-1 before the first reset)."""
-        return -1 if self._step < 0 else self._start + self._step
+        """Source index of the frame the last reset or step returned (-1 before the first reset)."""
+        return -1 if self._step < 0 else self._start + min(self._step, self._length - 1)
 
     def _check_action(self, action: Any) -> np.ndarray:
         if isinstance(action, np.ndarray):
@@ -292,11 +312,11 @@ class VOSequenceEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         return vec.copy()
 
     def _observe(self) -> dict[str, np.ndarray]:
-        self._image = self.source.image(self._start + self._step)
+        self._image = self.source.image(self.frame_index)
         return {"image": self._image.copy(), "intrinsics": self._K.copy()}
 
     def _info(self) -> dict[str, Any]:
-        index = self._start + self._step
+        index = self.frame_index
         info: dict[str, Any] = {
             "index": index,
             "step": self._step,

@@ -43,6 +43,23 @@ def _true_action(env: VOSequenceEnv, index: int) -> np.ndarray:
     return se3.to_vec(torch.from_numpy(T)).numpy().astype(np.float32)
 
 
+def _answer_truly(env: VOSequenceEnv, first: np.ndarray | None = None, noise: float = 0.0, seed: int = 0):
+    """Play the episode after a reset answering each frame seen with its true T_{t-1->t} (+ noise).
+
+    The first step answers I_0 with ``first`` (zeros by default), which the env ignores.
+    Returns the per-step rewards and the last step's info.
+    """
+    rng = np.random.default_rng(seed)
+    action = np.zeros(6, np.float32) if first is None else first
+    rewards, terminated = [], False
+    while not terminated:
+        _, reward, terminated, _, info = env.step(action)
+        rewards.append(reward)
+        if not terminated:
+            action = _true_action(env, info["index"]) + (noise * rng.standard_normal(6)).astype(np.float32)
+    return rewards, info
+
+
 @pytest.mark.parametrize("kind", ["synthetic", "kitti_odometry", "kitti_raw", "tum", "video"])
 def test_check_env_passes_for_every_source_kind(kind: str, tmp_path: Path, shared_data: Path) -> None:
     env = gym.make(ENV_ID, source=_source(kind, tmp_path, shared_data), height=24, width=64)
@@ -71,14 +88,17 @@ def test_an_episode_plays_the_requested_frames() -> None:
     np.testing.assert_array_equal(obs["image"], src.image(5))
     np.testing.assert_array_equal(obs["intrinsics"], src.K.astype(np.float32))
     np.testing.assert_array_equal(info["pose"], src.poses[5])
-    seen = []
-    for step in range(3):
+    seen, steps = [], []
+    for step in range(4):  # N frames take N steps: the last answers I_{N-1} and returns it again
         obs, reward, terminated, truncated, info = env.step(np.zeros(6, np.float32))
         seen.append(info["index"])
+        steps.append(info["step"])
         assert type(terminated) is bool and truncated is False and isinstance(reward, float)
-        assert terminated == (step == 2)
+        assert terminated == (step == 3) and ("trajectory" in info) == terminated
         np.testing.assert_array_equal(obs["image"], src.image(info["index"]))
-    assert seen == [6, 7, 8]
+        np.testing.assert_array_equal(info["pose"], src.poses[info["index"]])
+        assert info["timestamp"] == pytest.approx(0.1 * info["index"])
+    assert seen == [6, 7, 8, 8] and steps == [1, 2, 3, 4]
     assert info["trajectory"].shape == (4, 4, 4) and info["gt_trajectory"].shape == (4, 4, 4)
     np.testing.assert_allclose(info["gt_trajectory"], np.linalg.inv(src.poses[5]) @ src.poses[5:9], atol=1e-12)
     with pytest.raises(ResetNeeded, match="episode has ended"):
@@ -91,7 +111,9 @@ def test_rewards_measure_the_relative_pose_error() -> None:
     src = SyntheticSource(seed=2, length=30, height=24, width=72)
     env = VOSequenceEnv(src)
     env.reset(options={"start": 10, "length": 6})
-    _, reward, *_ = env.step(_true_action(env, 11))
+    _, reward, *_ = env.step(np.array([0.5, 0, 0, 0, 0, 3.0], np.float32))  # answers I_0: ignored
+    assert reward == 0.0
+    _, reward, *_ = env.step(_true_action(env, 11))  # answers I_1 = frame 11
     assert -1e-5 < reward <= 0.0
     true = _true_action(env, 12)
     off = true.copy()
@@ -102,22 +124,23 @@ def test_rewards_measure_the_relative_pose_error() -> None:
     _, reward, *_ = env.step(scaled)
     assert -1e-4 < reward <= 0.0
     backwards = _true_action(env, 14) * np.array([1, 1, 1, -1, -1, -1], np.float32)
-    _, reward, *_ = env.step(backwards)
-    assert reward == pytest.approx(-np.pi, abs=1e-2)
+    _, reward, terminated, *_ = env.step(backwards)
+    assert reward == pytest.approx(-np.pi, abs=1e-2) and not terminated
+    _, reward, terminated, *_ = env.step(_true_action(env, 14))  # answers frame 15: T_{14->15} is due
+    assert reward < -1e-3 and terminated
+    env.reset(options={"start": 10, "length": 6})
+    rewards, _ = _answer_truly(env)
+    assert rewards[0] == 0.0 and len(rewards) == 6 and all(-1e-4 < r <= 0.0 for r in rewards)
 
 
 def test_final_info_has_the_trajectory_and_its_metrics() -> None:
     src = SyntheticSource(seed=0, length=170, height=16, width=48)
     assert src.path_length > 110.0
     env = VOSequenceEnv(src)
-    rng = np.random.default_rng(0)
     for noise in (0.0, 0.01):
         env.reset(options={"start": 0})
-        terminated, t = False, 0
-        while not terminated:
-            t += 1
-            action = _true_action(env, t) + (noise * rng.standard_normal(6)).astype(np.float32)
-            _, _, terminated, _, info = env.step(action)
+        _, info = _answer_truly(env, noise=noise)
+        assert info["trajectory"].shape == (170, 4, 4)
         metrics = info["metrics"]
         assert set(metrics) == {"ate_m", "t_rel_percent", "r_rel_deg_per_m"}
         if noise == 0.0:
@@ -130,14 +153,13 @@ def test_final_info_has_the_trajectory_and_its_metrics() -> None:
 def test_metrics_that_are_undefined_are_nan() -> None:
     env = VOSequenceEnv(SyntheticSource(seed=0, length=20, height=16, width=48))
     env.reset()
-    for t in range(1, 20):
-        _, _, terminated, _, info = env.step(_true_action(env, t))
-    assert terminated and info["metrics"]["ate_m"] < 1e-3
+    _, info = _answer_truly(env)
+    assert info["metrics"]["ate_m"] < 1e-3
     assert np.isnan(info["metrics"]["t_rel_percent"])  # 15 m of path: no 100 m segment
     env.reset()
-    for _ in range(19):
-        _, _, _, _, info = env.step(np.zeros(6, np.float32))
-    assert np.isnan(info["metrics"]["ate_m"])  # an estimate that never moves cannot be aligned
+    for _ in range(20):
+        _, _, terminated, _, info = env.step(np.zeros(6, np.float32))
+    assert terminated and np.isnan(info["metrics"]["ate_m"])  # an estimate that never moves cannot be aligned
 
 
 def test_without_ground_truth_the_reward_is_zero(tmp_path: Path) -> None:
@@ -149,7 +171,7 @@ def test_without_ground_truth_the_reward_is_zero(tmp_path: Path) -> None:
     while not terminated:
         _, reward, terminated, _, info = env.step(np.full(6, 0.01, np.float32))
         rewards.append(reward)
-    assert rewards == [0.0] * 11 and "metrics" not in info and info["trajectory"].shape == (12, 4, 4)
+    assert rewards == [0.0] * 12 and "metrics" not in info and info["trajectory"].shape == (12, 4, 4)
 
 
 def test_misuse_is_a_clear_error() -> None:
@@ -157,6 +179,7 @@ def test_misuse_is_a_clear_error() -> None:
     with pytest.raises(ResetNeeded, match="reset"):
         env.step(np.zeros(6, np.float32))
     env.reset()
+    # the first step's action is ignored, but it is checked like any other
     with pytest.raises(ValueError, match=r"shape \(6,\)"):
         env.step(np.zeros(5, np.float32))
     with pytest.raises(TypeError, match="float32, got float64"):
@@ -182,6 +205,24 @@ def test_misuse_is_a_clear_error() -> None:
         env.reset(options={"start": 1.5})
 
 
+def test_the_first_action_is_ignored() -> None:
+    """I_0 has no predecessor: whatever answers it, the rewards and the trajectory are the same."""
+    env = VOSequenceEnv(SyntheticSource(seed=3, length=12, height=16, width=48))
+    runs = []
+    for first in (np.zeros(6, np.float32), np.array([1.0, -2.0, 0.5, 40.0, -7.0, 99.0], np.float32)):
+        env.reset(options={"start": 2, "length": 7})
+        runs.append(_answer_truly(env, first=first))
+    (rewards_a, info_a), (rewards_b, info_b) = runs
+    assert rewards_a == rewards_b and rewards_a[0] == 0.0 and len(rewards_a) == 7
+    np.testing.assert_array_equal(info_a["trajectory"], info_b["trajectory"])
+    np.testing.assert_allclose(info_a["trajectory"], info_a["gt_trajectory"], atol=1e-4)
+    # while a wrong answer to a later frame does change them
+    env.reset(options={"start": 2, "length": 7})
+    env.step(np.zeros(6, np.float32))
+    _, reward, *_ = env.step(np.array([0, 0, 0, 0, 0, 1], np.float32))  # driving backwards
+    assert reward < -2.0
+
+
 def test_random_starts_follow_the_seed() -> None:
     env = VOSequenceEnv(SyntheticSource(seed=0, length=50, height=16, width=48), episode_length=5, random_start=True)
     starts = [env.reset(seed=s)[1]["index"] for s in (1, 1, 2, 3, 4, 5)]
@@ -193,6 +234,7 @@ def test_render_shows_the_frame_beside_the_paths() -> None:
     src = SyntheticSource(seed=0, length=10, height=32, width=104)
     env = VOSequenceEnv(src, render_mode="rgb_array")
     obs, _ = env.reset()
+    obs, *_ = env.step(np.zeros(6, np.float32))
     for t in range(1, 4):
         obs, *_ = env.step(_true_action(env, t))
     frame = env.render()
@@ -216,6 +258,8 @@ def test_make_vec_batches_and_autoresets(mode: str) -> None:
     zeros = np.zeros((2, 6), np.float32)
     for _ in range(2):
         obs, rewards, terminated, truncated, info = vec.step(zeros)
+        assert not terminated.any()
+    obs, rewards, terminated, truncated, info = vec.step(zeros)  # 3 frames, 3 steps
     assert rewards.shape == (2,) and terminated.all() and not truncated.any()
     obs, rewards, terminated, truncated, info = vec.step(zeros)  # the step after the end resets
     assert not terminated.any() and (info["step"] == 0).all()
