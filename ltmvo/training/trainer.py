@@ -91,6 +91,7 @@ def build_trainer(
     strategy: str | Any = "auto",
     max_epochs: int | None = None,
     max_steps: int = -1,
+    steps_per_epoch: int | None = None,
     callbacks: Iterable[Callback] = (),
     quiet: bool = False,
     logger: bool | Logger | Iterable[Logger] = True,
@@ -105,6 +106,8 @@ def build_trainer(
         strategy: Lightning's strategy (``"auto"``, ``"ddp"``, ``"ddp_spawn"``, ...).
         max_epochs: epochs to train; None: ``config.optim.epochs`` (stage 2 passes its own).
         max_steps: stop after this many optimiser steps (-1: no limit).
+        steps_per_epoch: training batches per epoch (None: the whole loader; stage 1 passes
+            ``config.optim.steps_per_epoch``, stage 2 ``config.stage2.steps_per_epoch``).
         callbacks: more callbacks (streaming validation, ...), after the checkpointing one.
         quiet: no progress bar and no model summary (tests, CI).
         logger: True: a ``CSVLogger`` into ``out_dir/logs``; False: none; or Lightning loggers.
@@ -128,6 +131,7 @@ def build_trainer(
         strategy=strategy,
         max_epochs=config.optim.epochs if max_epochs is None else max_epochs,
         max_steps=max_steps,
+        limit_train_batches=1.0 if steps_per_epoch is None else steps_per_epoch,
         callbacks=all_callbacks,
         logger=logger,
         default_root_dir=out_dir,

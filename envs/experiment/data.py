@@ -1,0 +1,160 @@
+"""Frame sources for a recipe, from its ``--data``, ``--root``, ``--train``/``--test`` and ``--split``.
+
+Defaults: the built-in synthetic split (train seeds 0-8, test 9-10), and for KITTI odometry the
+paper's split (train 00-08, test 09-10). Every source is resized to the preset's working size,
+with K scaled to match.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from envs.experiment.cli import RecipeArgs
+from envs.sources import KittiOdometry, KittiRaw, Resized, Source, SyntheticSource, TumRgbd, VideoFile, synthetic_split
+from ltmvo.errors import DataError, LtmvoError
+from ltmvo.evaluation.splits import load_split, resolve_split
+from ltmvo.evaluation.trajectory import read_trajectory
+
+__all__ = ["ExperimentData", "WithGroundTruth", "build_data", "SMOKE_SYNTHETIC"]
+
+# Test sequences of the synthetic benchmark are rendered at KITTI's working resolution and resized,
+# as real frames are: the learned methods see the working size, the geometric baseline the native
+# frames (feature matching fails on 64-pixel-high images).
+SYNTHETIC_NATIVE = (192, 640)
+# Tiny synthetic sequences for --preset smoke: recipes run end to end in seconds.
+SMOKE_SYNTHETIC = {"train": ((0, 40), (1, 40)), "test": ((9, 60),)}
+KITTI_ODOMETRY_DEFAULT = {"train": tuple(f"{i:02d}" for i in range(9)), "test": ("09", "10")}
+
+
+@dataclass
+class ExperimentData:
+    """The sources a recipe trains and tests on (already at the working size)."""
+
+    train: list[Source]
+    test: list[Source]
+    skipped: tuple[str, ...] = ()
+
+
+class WithGroundTruth(Source):
+    """``source`` with ground-truth poses taken from elsewhere (e.g. pseudo ground truth files).
+
+    Args:
+        source: the frames.
+        poses: ``[N, 4, 4]`` camera-to-world poses, one per frame of ``source``.
+        origin: where the poses came from, for messages.
+    """
+
+    def __init__(self, source: Source, poses: np.ndarray, origin: str) -> None:
+        if len(poses) != len(source):
+            raise DataError(f"{origin}: {len(poses)} poses for {len(source)} frames of {source.name}")
+        self.source = source
+        super().__init__(name=source.name, K=source.K, timestamps=source.timestamps, poses=poses,
+                         image_size=source.image_size)
+
+    def close(self) -> None:
+        self.source.close()
+
+    def _read_image(self, index: int) -> np.ndarray:
+        return self.source.image(index)
+
+
+def _synthetic(args: RecipeArgs, height: int, width: int) -> tuple[list[Source], list[Source]]:
+    if args.preset == "smoke" and not (args.train or args.test):
+        train = [SyntheticSource(seed, n, height, width) for seed, n in SMOKE_SYNTHETIC["train"]]
+        test = [SyntheticSource(seed, n, *SYNTHETIC_NATIVE) for seed, n in SMOKE_SYNTHETIC["test"]]
+        return train, test
+    split = synthetic_split()
+    lengths = {s.seed: s.length for s in (*split.train, *split.test)}
+
+    def pick(names: tuple[str, ...], default, size: tuple[int, int]) -> list[Source]:
+        if not names:
+            return [s.source(*size) for s in default]
+        return [SyntheticSource(int(n), lengths.get(int(n), 1000), *size) for n in names]
+
+    return pick(args.train, split.train, (height, width)), pick(args.test, split.test, SYNTHETIC_NATIVE)
+
+
+def _kitti_raw(root: Path, name: str, camera: int) -> Source:
+    """``2011_09_26_drive_0036_sync``, ``2011_09_26/2011_09_26_drive_0036_sync`` or ``2011_09_26/0036``."""
+    tail = name.rstrip("/").split("/")[-1]
+    if "_drive_" in tail:
+        date, drive = tail.split("_drive_", 1)
+        drive = drive.removesuffix("_sync")
+    elif "/" in name:
+        date, drive = name.split("/", 1)
+    else:
+        raise LtmvoError(f"KITTI raw sequence {name!r}: expected DATE_drive_XXXX_sync or DATE/XXXX")
+    return KittiRaw(root, date, int(drive), camera)
+
+
+def _tum(root: Path, name: str) -> Source:
+    for candidate in (root / name, root / f"rgbd_dataset_{name}", root / f"rgbd_dataset_freiburg{name}"):
+        if candidate.is_dir():
+            return TumRgbd(candidate)
+    raise LtmvoError(f"TUM sequence {name!r}: no folder {root / name} (nor rgbd_dataset_{name})")
+
+
+def _one(args: RecipeArgs, name: str) -> Source:
+    root = args.root
+    assert root is not None  # parse_recipe_args demands --root for datasets
+    if args.data == "kitti_odometry":
+        return KittiOdometry(root, name, args.camera)
+    if args.data == "kitti_raw":
+        return _kitti_raw(root, name, args.camera)
+    if args.data == "tum":
+        return _tum(root, name)
+    raise LtmvoError(f"--data {args.data}: unknown kind")
+
+
+def _with_gt_dir(source: Source, name: str, gt_dir: Path | None) -> Source:
+    if gt_dir is None:
+        return source
+    path = gt_dir / f"{name}.txt"
+    if not path.is_file():
+        return source
+    poses, _ = read_trajectory(path, fmt="kitti")
+    return WithGroundTruth(source, poses, str(path))
+
+
+def build_data(args: RecipeArgs, height: int, width: int) -> ExperimentData:
+    """The recipe's train and test sources at ``height`` x ``width``.
+
+    A missing root, sequence, calibration or split member (unless ``--allow-missing``) ends the
+    recipe with one clear line on stderr naming it (exit status 1), before any training starts.
+    """
+    try:
+        return _build_data(args, height, width)
+    except (LtmvoError, OSError) as error:
+        raise SystemExit(f"error: {error}") from None
+
+
+def _build_data(args: RecipeArgs, height: int, width: int) -> ExperimentData:
+    skipped: tuple[str, ...] = ()
+    if args.data == "synthetic":
+        train, test = _synthetic(args, height, width)
+    elif args.data == "video":
+        if args.root is None or not args.root.is_file():
+            raise LtmvoError(f"--root: expected a video file for --data video, got {args.root}")
+        if args.fov_deg is None:
+            raise LtmvoError("--data video needs --fov-deg (the camera's horizontal field of view)")
+        video = VideoFile(args.root, fov_deg=args.fov_deg)
+        train, test = [video], [video]
+    else:
+        train_names, test_names = args.train, args.test
+        if args.split:
+            split = load_split(args.split)
+            _, missing = resolve_split(split, args.root, part="all", allow_missing=args.allow_missing)
+            skipped = tuple(missing)
+            train_names = tuple(n for n in split.train if n not in missing)
+            test_names = tuple(n for n in split.test if n not in missing)
+        elif args.data == "kitti_odometry" and not (train_names or test_names):
+            train_names, test_names = KITTI_ODOMETRY_DEFAULT["train"], KITTI_ODOMETRY_DEFAULT["test"]
+        if not test_names:
+            raise LtmvoError(f"--data {args.data}: no test sequences (give --test or --split)")
+        train = [_one(args, n) for n in train_names]
+        test = [_with_gt_dir(_one(args, n), n, args.gt_dir) for n in test_names]
+    resize = [Resized(s, height, width) if s.image_size != (height, width) else s for s in (*train, *test)]
+    return ExperimentData(resize[: len(train)], resize[len(train) :], skipped)

@@ -1,0 +1,328 @@
+"""Evaluate methods on the test sources and write what every recipe writes.
+
+    DIR/metrics.json                  per test sequence and method: ate_m, t_rel_percent,
+                                      r_rel_deg_per_m, snippet_ate (+ depth where ground truth exists)
+    DIR/results.md                    the table in the paper's layout (methods x sequences)
+    DIR/trajectories/<seq>.txt        the estimate (KITTI format; TUM format for TUM sources)
+    DIR/trajectories/<seq>_gt.txt     the ground truth, when known
+    DIR/plots/<seq>.png               top-down trajectories (Sim(3)-aligned) of every method
+    DIR/plots/losses.png              training curves of every stage
+
+The KITTI relative errors use the benchmark's 100..800 m segments; a sequence shorter than 800 m
+uses eight lengths spread over its own path instead (recorded as ``lengths_m``, and the results
+table says so): those numbers are not KITTI figures.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from envs.evaluate import evaluate_agent
+from envs.sources.base import Resized, Source
+from envs.sources.tum import TumRgbd
+from ltmvo.agent import StreamingVO
+from ltmvo.config import LossConfig
+from ltmvo.errors import DataError
+from ltmvo.evaluation.depth import evaluate_depth, resize_depth
+from ltmvo.evaluation.geometric_baseline import GeometricVO
+from ltmvo.evaluation.metrics import (
+    KITTI_LENGTHS,
+    align_trajectory,
+    ate,
+    kitti_relative_errors,
+    snippet_ate,
+    trajectory_distances,
+)
+from ltmvo.evaluation.plots import plot_trajectories
+from ltmvo.evaluation.results import ResultRow, write_results_markdown
+from ltmvo.evaluation.trajectory import atomic_write, chain, write_trajectory
+from ltmvo.nn.depth_net import disp_to_depth
+from ltmvo.training.checkpoints import load_model
+
+__all__ = [
+    "GEOMETRIC",
+    "SequenceResult",
+    "evaluate_geometric",
+    "evaluate_model",
+    "evaluation_lengths",
+    "plot_losses",
+    "write_report",
+]
+
+GEOMETRIC = "geometric_baseline"
+
+
+@dataclass
+class SequenceResult:
+    """One method's estimate of one test sequence and its metrics."""
+
+    method: str
+    source: Source
+    trajectory: np.ndarray
+    gt: np.ndarray | None
+    metrics: dict[str, float] = field(default_factory=dict)
+    row: ResultRow | None = None
+
+
+def evaluation_lengths(gt: np.ndarray) -> tuple[float, ...]:
+    """KITTI's 100..800 m when the path is long enough, else eight lengths over the path itself."""
+    path = float(trajectory_distances(gt)[-1])
+    if path > KITTI_LENGTHS[-1]:
+        return tuple(KITTI_LENGTHS)
+    return tuple(round(path * k / 10.0, 3) for k in range(1, 9))
+
+
+def _score(method: str, source: Source, trajectory: np.ndarray, gt: np.ndarray | None) -> SequenceResult:
+    result = SequenceResult(method, source, trajectory, gt)
+    if gt is None:
+        return result
+    lengths = evaluation_lengths(gt)
+    try:
+        relative = kitti_relative_errors(gt, trajectory, align="sim3", lengths=lengths)
+        rmse = ate(gt, trajectory, align="sim3")
+    except DataError as error:  # e.g. an estimate that never moves: no Sim(3) alignment exists
+        result.metrics = {"error": str(error)}
+        return result
+    snippet_mean, snippet_std = snippet_ate(gt, trajectory, n=5)
+    result.row = ResultRow.from_metrics(method, source.name, rmse, relative, align="sim3", num_poses=len(gt))
+    result.metrics = {
+        "ate_m": rmse,
+        "t_rel_percent": relative.translation_percent,
+        "r_rel_deg_per_m": relative.rotation_deg_per_m,
+        "snippet_ate": snippet_mean,
+        "snippet_ate_std": snippet_std,
+        "num_segments": relative.num_segments,
+        "lengths_m": list(lengths),
+        "path_length_m": float(trajectory_distances(gt)[-1]),
+        "still_camera_ate_m": float(np.sqrt(((gt[:, :3, 3] - gt[:, :3, 3].mean(0)) ** 2).sum(1).mean())),
+    }
+    return result
+
+
+def evaluate_model(
+    checkpoint: Path, sources: Sequence[Source], method: str, *, quiet: bool = False, depth: bool = False
+) -> list[SequenceResult]:
+    """Stream a trained model through ``VOSequenceEnv`` on every test source and score it."""
+    model, config = load_model(checkpoint)
+    agent = StreamingVO.from_model_and_config(model, config)
+    results = []
+    for source in tqdm(sources, desc=f"evaluate {method}", disable=quiet):
+        trajectory, gt, _ = evaluate_agent(agent, source)
+        result = _score(method, source, trajectory, gt)
+        if depth and source.has_depth:
+            result.metrics["depth"] = _depth_metrics(agent, source, config.loss)
+        results.append(result)
+    return results
+
+
+def _depth_metrics(agent: StreamingVO, source: Source, loss: LossConfig, every: int = 10) -> dict[str, float]:
+    """Single-view depth (median scaling, 1e-3..80 m) on every ``every``-th frame with exact depth."""
+    model = agent.model
+    gts, preds = [], []
+    with torch.inference_mode():
+        for index in range(0, len(source), every):
+            image = torch.from_numpy(source.image(index)).permute(2, 0, 1).float().div(255.0)[None, None]
+            disps, _ = model.depth(image.to(agent.device))
+            _, depth = disp_to_depth(disps[0][0, 0, 0], loss.min_depth, loss.max_depth)
+            gt = source.depth(index)
+            gts.append(gt)
+            preds.append(resize_depth(depth.cpu().numpy(), gt.shape))
+    return evaluate_depth(gts, preds).mean.as_dict()
+
+
+def evaluate_geometric(sources: Sequence[Source], *, quiet: bool = False) -> list[SequenceResult]:
+    """The OpenCV frame-to-frame baseline (essential matrix + RANSAC) on every test source.
+
+    It runs on the source's native resolution where the working size is a resize of it (feature
+    matching gains from every pixel; the learned methods are bound to their input size).
+    """
+    results = []
+    for source in tqdm(sources, desc="evaluate geometric baseline", disable=quiet):
+        native = source.source if isinstance(source, Resized) else source
+        motions = GeometricVO().run((frame.image, frame.K) for frame in native)
+        gt = source.poses
+        if gt is not None:
+            gt = np.linalg.inv(gt[0]) @ gt  # in the first camera's frame, as the env reports it
+        results.append(_score(GEOMETRIC, source, chain(motions), gt))
+    return results
+
+
+def _finite(value):
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_finite(v) for v in value]
+    return value
+
+
+def write_report(out: Path, results: Sequence[SequenceResult], *, primary: str) -> dict:
+    """Write metrics.json, results.md, trajectories/ and plots/ for ``results`` (all methods).
+
+    Args:
+        out: the run folder.
+        results: every method's :class:`SequenceResult` on every test sequence.
+        primary: the method whose estimate goes to ``trajectories/<seq>.txt`` (the others are written
+            as ``trajectories/<seq>_<method>.txt``).
+
+    Returns:
+        the metrics dict that was written to ``metrics.json``.
+    """
+    (out / "trajectories").mkdir(parents=True, exist_ok=True)
+    (out / "plots").mkdir(parents=True, exist_ok=True)
+    metrics: dict[str, dict] = {}
+    by_sequence: dict[str, list[SequenceResult]] = {}
+    for result in results:
+        by_sequence.setdefault(result.source.name, []).append(result)
+    for name, seq_results in by_sequence.items():
+        source = seq_results[0].source
+        tum = isinstance(getattr(source, "source", source), TumRgbd)
+        fmt, stamps = ("tum", source.timestamps) if tum else ("kitti", None)
+        entry: dict = {}
+        gt = seq_results[0].gt
+        if gt is not None:
+            write_trajectory(out / "trajectories" / f"{name}_gt.txt", gt, fmt, stamps)
+        aligned = {}
+        for result in seq_results:
+            suffix = "" if result.method == primary else f"_{result.method}"
+            write_trajectory(out / "trajectories" / f"{name}{suffix}.txt", result.trajectory, fmt, stamps)
+            if result.method == primary:
+                entry.update(result.metrics)
+            else:
+                entry[result.method] = result.metrics
+            if result.row is not None:  # scored, so a Sim(3) alignment exists
+                aligned[result.method] = align_trajectory(gt, result.trajectory, align="sim3")[0]
+        if gt is not None:
+            plot_trajectories(out / "plots" / f"{name}.png", gt, aligned, title=f"{name} (Sim(3)-aligned)")
+        metrics[name] = entry
+    metrics = _finite(metrics)
+    atomic_write(out / "metrics.json", json.dumps(metrics, indent=2, sort_keys=True) + "\n")
+    rows = [r.row for r in results if r.row is not None]
+    if rows:
+        write_results_markdown(out / "results.md", rows)
+        depth = depth_markdown(results)
+        if depth:
+            with (out / "results.md").open("a") as handle:
+                handle.write("\n" + depth)
+    else:
+        atomic_write(out / "results.md", "No test sequence has ground truth: trajectories only.\n")
+    return metrics
+
+
+DEPTH_COLUMNS = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
+
+
+def depth_markdown(results: Sequence[SequenceResult]) -> str:
+    """Single-view depth per method and sequence (median scaling), where depth ground truth exists."""
+    rows = [r for r in results if "depth" in r.metrics]
+    if not rows:
+        return ""
+    header = "| Method | Sequence | Abs Rel | Sq Rel | RMSE | log RMSE | d<1.25 | d<1.25^2 | d<1.25^3 |"
+    lines = ["Single-view depth (per-image median scaling, depths clamped to [1e-3, 80] m):", "", header,
+             "|:---|:---|" + "---:|" * len(DEPTH_COLUMNS)]
+    for r in rows:
+        cells = " | ".join(f"{r.metrics['depth'][k]:.3f}" for k in DEPTH_COLUMNS)
+        lines.append(f"| {r.method} | {r.source.name} | {cells} |")
+    return "\n".join(lines) + "\n"
+
+
+def _read_curves(log_dir: Path) -> dict[str, list[tuple[int, float]]]:
+    curves: dict[str, list[tuple[int, float]]] = {}
+    for path in sorted(log_dir.glob("**/metrics.csv")):
+        with path.open(newline="") as handle:
+            for row in csv.DictReader(handle):
+                step = int(float(row.get("step") or 0))
+                for key, value in row.items():
+                    if key.startswith("train/") and value not in ("", None):
+                        curves.setdefault(key, []).append((step, float(value)))
+    return curves
+
+
+def plot_losses(out: Path, stages: Mapping[str, Path], smooth: Callable[[np.ndarray], np.ndarray] | None = None) -> Path:
+    """``DIR/plots/losses.png``: every logged training term of every stage against the step."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(10, 4 * max(1, len(stages))), dpi=100)
+    for i, (stage, log_dir) in enumerate(stages.items()):
+        ax = fig.add_subplot(len(stages), 1, i + 1)
+        for key, points in sorted(_read_curves(log_dir).items()):
+            steps, values = zip(*points)
+            values = np.asarray(values)
+            ax.plot(steps, smooth(values) if smooth else values, label=key)
+        ax.set_title(stage)
+        ax.set_xlabel("step")
+        ax.set_yscale("log")
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    (out / "plots").mkdir(parents=True, exist_ok=True)
+    path = out / "plots" / "losses.png"
+    fig.savefig(path)
+    return path
+
+
+def summary(out: Path, results: Sequence[SequenceResult]) -> str:
+    """What a recipe prints at the end: the results table and where everything was written."""
+    rows = [r.row for r in results if r.row is not None]
+    from ltmvo.evaluation.results import results_markdown
+
+    table = results_markdown(rows) if rows else "(no ground truth: no metrics)"
+    return (
+        f"{table}\n"
+        f"Results in {out}/: metrics.json, results.md, config.yaml, trajectories/, plots/ "
+        f"(trajectories per test sequence and plots/losses.png), checkpoints and CSV logs per stage."
+    )
+
+
+def write_table(path: Path, title: str, results: Sequence[SequenceResult], labels: Mapping[str, str]) -> str:
+    """One table of the paper's layout (methods x sequences x RMSE / Rel. trans. / Rel. rot.).
+
+    Args:
+        path: the markdown file to write.
+        title: its heading.
+        results: the rows' results; methods not in ``labels`` are left out.
+        labels: method -> row label, in the table's row order.
+
+    Returns:
+        the markdown written.
+    """
+    from dataclasses import replace as replace_row
+
+    from ltmvo.evaluation.results import results_markdown
+
+    order = list(labels)
+    rows = [
+        replace_row(r.row, method=labels[r.method])
+        for r in sorted(results, key=lambda r: order.index(r.method) if r.method in order else len(order))
+        if r.row is not None and r.method in labels
+    ]
+    text = f"## {title}\n\n{results_markdown(rows) if rows else '(no results with ground truth)'}\n"
+    atomic_write(path, text)
+    return text
+
+
+def seed_summary(path: Path, title: str, per_seed: Mapping[int, Sequence[SequenceResult]]) -> str:
+    """Mean +- std over seeds of each sequence's ATE and relative errors (markdown, written to ``path``)."""
+    keys = ("ate_m", "t_rel_percent", "r_rel_deg_per_m")
+    sequences = sorted({r.source.name for results in per_seed.values() for r in results})
+    lines = [f"## {title}", "", f"Seeds: {', '.join(str(s) for s in per_seed)}.", "",
+             "| Sequence | RMSE (m) | Rel. trans. (%) | Rel. rot. (deg/m) |", "|:---|---:|---:|---:|"]
+    for name in sequences:
+        cells = []
+        for key in keys:
+            values = np.array([r.metrics.get(key, math.nan) for results in per_seed.values()
+                               for r in results if r.source.name == name], dtype=float)
+            cells.append(f"{np.nanmean(values):.4g} ± {np.nanstd(values):.2g}" if np.isfinite(values).any() else "–")
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    text = "\n".join(lines) + "\n"
+    atomic_write(path, text)
+    return text

@@ -1,0 +1,69 @@
+"""The paper's comparison and ablation tables, on the same data.
+
+- Table 1: baseline, one-layer, two-layer (stage 1 only), two-layer + two-stage training;
+- supplementary Table 7: the full method without cycle consistency, without pose features,
+  without depth features, without the memory buffer;
+- supplementary Table 8: stage-2 sequences of 49, 73 and 97 frames;
+- rho with L1 instead of L2 (the paper says L2; Monodepth2 uses L1);
+- the full method over several seeds (mean +- std).
+
+Each table has the OpenCV geometric baseline as a reference row. Variants that share a stage train
+it once (two-layer and two-stage share stage 1; the stage-2 lengths share stage 1 and its cache).
+
+    python recipes/ablations.py [--seeds 0 1 2] [--data kitti_odometry --root PATH] [--preset tiny]
+"""
+
+from envs.experiment.cli import parse_recipe_args, recipe_parser
+from envs.experiment.data import build_data
+from envs.experiment.pipeline import prepare_run, run_method, with_seed
+from envs.experiment.report import (
+    GEOMETRIC,
+    evaluate_geometric,
+    evaluate_model,
+    seed_summary,
+    write_report,
+    write_table,
+)
+from ltmvo.config import experiment_preset
+
+TABLE_1 = {"baseline": "Baseline", "one_layer": "1-layer ConvLSTM", "two_layer": "2-layer ConvLSTM",
+           "two_stage": "2-layer + two-stage"}
+TABLE_7 = {"two_stage": "Full", "no_cycle": "w/o cycle consistency", "no_pose_features": "w/o pose features",
+           "no_depth_features": "w/o depth features", "no_memory": "w/o memory buffer"}
+TABLE_8 = {"stage2_49": "49 frames", "stage2_73": "73 frames", "two_stage": "97 frames"}
+NORMS = {"l1": "rho with L1", "two_stage": "rho with L2 (paper)"}
+REFERENCE = {GEOMETRIC: "Geometric (OpenCV E + RANSAC)"}
+
+parser = recipe_parser(__doc__)
+parser.add_argument("--seeds", type=int, nargs="+", default=[0], help="seeds of the full method (mean +- std)")
+args, ns = parse_recipe_args(parser, "ablations")
+variants = dict.fromkeys([*TABLE_1, *TABLE_7, *TABLE_8, *NORMS])
+config0, out = prepare_run(experiment_preset("two_stage", args.preset), args)
+data = build_data(args, config0.data.height, config0.data.width)
+
+# Train every variant (shared stages once) and stream it through the test sequences.
+runs: dict = {}
+results = []
+for variant in variants:
+    config = with_seed(experiment_preset(variant, args.preset), args.seed)
+    checkpoint = run_method(config, data, out / variant, args, runs)
+    results += evaluate_model(checkpoint, data.test, variant, quiet=args.quiet, depth=True)
+results += evaluate_geometric(data.test, quiet=args.quiet)
+
+# The full method over more seeds.
+per_seed = {args.seed: [r for r in results if r.method == "two_stage"]}
+for seed in (s for s in ns.seeds if s != args.seed):
+    config = with_seed(experiment_preset("two_stage", args.preset), seed)
+    checkpoint = run_method(config, data, out / f"two_stage_seed{seed}", args, runs)
+    per_seed[seed] = evaluate_model(checkpoint, data.test, "two_stage", quiet=args.quiet)
+
+write_report(out, results, primary="two_stage")
+tables = [
+    write_table(out / "table1.md", "Table 1: architectures and training", results, {**TABLE_1, **REFERENCE}),
+    write_table(out / "table7.md", "Table 7: component ablations", results, {**TABLE_7, **REFERENCE}),
+    write_table(out / "table8.md", "Table 8: stage-2 sequence length", results, {**TABLE_8, **REFERENCE}),
+    write_table(out / "table_norm.md", "rho: L1 vs L2", results, {**NORMS, **REFERENCE}),
+    seed_summary(out / "seeds.md", "2-layer + two-stage over seeds", per_seed),
+]
+print("\n".join(tables))
+print(f"Tables in {out}/: table1.md, table7.md, table8.md, table_norm.md, seeds.md; per-variant runs in {out}/<variant>/")

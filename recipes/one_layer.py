@@ -1,0 +1,26 @@
+"""One-layer ConvLSTM pose net: the first layer alone predicts T_{t-1->t} with its hidden state
+carried through the snippet, trained with L_A + lambda_1 L_S (Table 1, second row).
+
+Every test sequence is then streamed through VOSequenceEnv and scored (ATE after Sim(3), KITTI
+relative errors) beside the OpenCV geometric baseline.
+
+    python recipes/one_layer.py [--data kitti_odometry --root PATH] [--preset paper|tiny|smoke]
+"""
+
+from envs.experiment.cli import parse_recipe_args, recipe_parser
+from envs.experiment.data import build_data
+from envs.experiment.pipeline import prepare_run, run_stage1
+from envs.experiment.report import evaluate_geometric, evaluate_model, plot_losses, summary, write_report
+from ltmvo.config import experiment_preset
+
+args, _ = parse_recipe_args(recipe_parser(__doc__), "one_layer")
+config, out = prepare_run(experiment_preset("one_layer", args.preset), args)
+data = build_data(args, config.data.height, config.data.width)
+
+stage1 = run_stage1(config, data.train, data.test, out, args)
+
+results = evaluate_model(stage1, data.test, "one_layer", quiet=args.quiet, depth=True)
+results += evaluate_geometric(data.test, quiet=args.quiet)
+write_report(out, results, primary="one_layer")
+plot_losses(out, {"stage 1": out / "stage1"})
+print(summary(out, results))

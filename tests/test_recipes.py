@@ -1,0 +1,166 @@
+"""The recipes end to end, as users type them, at ``--preset smoke`` on tiny synthetic data.
+
+Each recipe runs in a subprocess (as ``python recipes/X.py``) and must write every file the
+recipes promise, with well-formed contents.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import yaml
+
+from ltmvo.evaluation.trajectory import read_trajectory
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def run_recipe(name: str, *args: str, timeout: float = 300) -> subprocess.CompletedProcess:
+    env = {**os.environ, "OMP_NUM_THREADS": "2", "PYTHONWARNINGS": "ignore"}
+    return subprocess.run(
+        [sys.executable, str(ROOT / "recipes" / f"{name}.py"), *args],
+        cwd=ROOT, env=env, capture_output=True, text=True, timeout=timeout,
+    )
+
+
+def assert_ran(proc: subprocess.CompletedProcess) -> None:
+    assert proc.returncode == 0, f"recipe failed:\n{proc.stdout[-3000:]}\n{proc.stderr[-5000:]}"
+
+
+def assert_run_folder(out: Path, method: str, sequences: list[str], *, stages: tuple[str, ...]) -> dict:
+    """Every file a recipe writes, well formed; returns metrics.json."""
+    config = yaml.safe_load((out / "config.yaml").read_text())
+    assert config["name"].startswith(method)
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert sorted(metrics) == sorted(sequences)
+    table = (out / "results.md").read_text()
+    assert table.startswith("| Method |") and "geometric_baseline" in table and method in table
+    assert "Single-view depth" in table and "| Abs Rel |" in table  # synthetic sources have exact depth
+    for seq in sequences:
+        entry = metrics[seq]
+        for key in ("ate_m", "t_rel_percent", "r_rel_deg_per_m", "snippet_ate"):
+            assert math.isfinite(entry[key]), (seq, key, entry[key])
+        assert "geometric_baseline" in entry
+        assert entry["depth"]["abs_rel"] >= 0 and 0 <= entry["depth"]["a1"] <= 1
+        est, _ = read_trajectory(out / "trajectories" / f"{seq}.txt", fmt="kitti")
+        gt, _ = read_trajectory(out / "trajectories" / f"{seq}_gt.txt", fmt="kitti")
+        lines = (out / "trajectories" / f"{seq}.txt").read_text().splitlines()
+        assert all(len(line.split()) == 12 for line in lines)
+        assert len(lines) == len(est) == len(gt)
+        np.testing.assert_allclose(gt[0], np.eye(4), atol=1e-9)  # trajectories start at the first camera
+        plot = cv2.imread(str(out / "plots" / f"{seq}.png"))
+        assert plot is not None and plot.shape[0] > 100
+    assert cv2.imread(str(out / "plots" / "losses.png")) is not None
+    for stage in stages:
+        assert (out / stage / "checkpoints" / "last.ckpt").is_file()
+        assert list((out / stage / "logs").glob("**/metrics.csv"))
+    return metrics
+
+
+@pytest.fixture(scope="module")
+def two_stage_run(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("two_stage")
+    assert_ran(run_recipe("two_stage", "--preset", "smoke", "--quiet", "--out", str(out)))
+    return out
+
+
+def test_two_stage_writes_every_output(two_stage_run):
+    metrics = assert_run_folder(two_stage_run, "two_stage", ["synthetic-009"], stages=("stage1", "stage2"))
+    assert (two_stage_run / "stage2" / "stage2.pt").is_file()
+    assert (two_stage_run / "cache").is_dir()
+    # a still camera's ATE is the scale of the problem: the entry records it for comparison
+    assert metrics["synthetic-009"]["still_camera_ate_m"] > 1.0
+
+
+@pytest.mark.parametrize("recipe", ["baseline", "one_layer", "two_layer"])
+def test_stage1_recipes_write_every_output(recipe, tmp_path):
+    assert_ran(run_recipe(recipe, "--preset", "smoke", "--quiet", "--out", str(tmp_path)))
+    assert_run_folder(tmp_path, recipe, ["synthetic-009"], stages=("stage1",))
+    assert not (tmp_path / "stage2").exists()
+
+
+def test_evaluate_reproduces_the_recipe_metrics(two_stage_run, tmp_path):
+    proc = run_recipe(
+        "evaluate", "--checkpoint", str(two_stage_run / "stage2" / "stage2.pt"), "--preset", "smoke", "--quiet",
+        "--out", str(tmp_path), "--depth",
+    )
+    assert_ran(proc)
+    assert "| Method |" in proc.stdout
+    ours = json.loads((tmp_path / "metrics.json").read_text())["synthetic-009"]
+    recipe = json.loads((two_stage_run / "metrics.json").read_text())["synthetic-009"]
+    assert ours["ate_m"] == pytest.approx(recipe["ate_m"], rel=1e-6)
+
+
+def test_a_kitti_layout_folder_runs(shared_data, tmp_path):
+    """The real KITTI clip (sequence 06, grey camera 0) through the two-stage recipe."""
+    proc = run_recipe(
+        "two_stage", "--data", "kitti_odometry", "--root", str(shared_data / "kitti_odometry"),
+        "--train", "06", "--test", "06", "--camera", "0", "--preset", "smoke", "--quiet", "--out", str(tmp_path),
+    )
+    assert_ran(proc)
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    (name,) = metrics
+    assert metrics[name]["path_length_m"] == pytest.approx(60, rel=0.2)
+    assert math.isfinite(metrics[name]["ate_m"]) and math.isfinite(metrics[name]["geometric_baseline"]["ate_m"])
+    assert len(read_trajectory(tmp_path / "trajectories" / f"{name}.txt", fmt="kitti")[0]) == 51
+
+
+def test_a_wrong_root_is_a_clear_error(tmp_path):
+    proc = run_recipe("two_stage", "--data", "kitti_odometry", "--root", str(tmp_path / "nowhere"), "--out", str(tmp_path))
+    assert proc.returncode == 2
+    assert "--root" in proc.stderr and "nowhere" in proc.stderr and "does not exist" in proc.stderr
+
+
+def test_an_unknown_option_is_a_clear_error(tmp_path):
+    proc = run_recipe("baseline", "--preset", "smoke", "--epochz", "3")
+    assert proc.returncode == 2
+    assert "unrecognized arguments: --epochz" in proc.stderr
+
+
+def test_a_missing_sequence_names_its_folder(shared_data, tmp_path):
+    proc = run_recipe(
+        "baseline", "--data", "kitti_odometry", "--root", str(shared_data / "kitti_odometry"), "--train", "06",
+        "--test", "07", "--camera", "0", "--preset", "smoke", "--quiet", "--out", str(tmp_path),
+    )
+    assert proc.returncode != 0
+    assert "07" in proc.stderr and "sequence" in proc.stderr
+
+
+def test_ablations_write_the_papers_tables(tmp_path):
+    proc = run_recipe("ablations", "--preset", "smoke", "--quiet", "--out", str(tmp_path), "--seeds", "0", "1",
+                      timeout=900)
+    assert_ran(proc)
+    tables = {
+        "table1.md": ["Baseline", "1-layer ConvLSTM", "2-layer ConvLSTM", "2-layer + two-stage"],
+        "table7.md": ["Full", "w/o cycle consistency", "w/o pose features", "w/o depth features", "w/o memory buffer"],
+        "table8.md": ["49 frames", "73 frames", "97 frames"],
+        "table_norm.md": ["rho with L1", "rho with L2 (paper)"],
+    }
+    for name, rows in tables.items():
+        text = (tmp_path / name).read_text()
+        assert "synthetic-009 RMSE (m)" in text and "Rel. trans. (%)" in text and "Rel. rot. (deg/m)" in text
+        for row in [*rows, "Geometric (OpenCV E + RANSAC)"]:
+            assert f"| {row} |" in text, (name, row)
+    seeds = (tmp_path / "seeds.md").read_text()
+    assert "Seeds: 0, 1." in seeds and "| synthetic-009 |" in seeds and "±" in seeds
+    # variants that share a stage trained it once: two_layer's stage 1 is two_stage's
+    assert (tmp_path / "two_layer" / "stage1.pt").is_file()
+    assert not (tmp_path / "two_stage" / "stage1.pt").exists()
+
+
+def test_a_split_with_missing_sequences_lists_them(shared_data, tmp_path):
+    proc = run_recipe(
+        "baseline", "--data", "kitti_odometry", "--root", str(shared_data / "kitti_odometry"), "--split",
+        "kitti_odometry", "--camera", "0", "--preset", "smoke", "--quiet", "--out", str(tmp_path),
+    )
+    assert proc.returncode != 0
+    for missing in ("00", "05", "07", "09", "10"):
+        assert missing in proc.stderr
