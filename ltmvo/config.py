@@ -4,7 +4,8 @@ An :class:`ExperimentConfig` gathers everything a run needs: the networks (:clas
 the data (:class:`DataConfig`), the objective (:class:`LossConfig`), stage-1 optimisation
 (:class:`OptimConfig`) and stage 2 (:class:`Stage2Config`). :func:`experiment_preset` builds the
 paper's variants and ablations at a size; :func:`save_config` / :func:`load_config` write and read
-them as YAML or JSON, so that every run records the configuration it used.
+them as YAML or JSON, so that every run records the configuration it used. Those two and
+:func:`config_from_dict` live in :mod:`ltmvo.config_io` and are importable from here too.
 
 The networks a :class:`ModelConfig` describes are built where they live:
 :func:`ltmvo.nn.pose_net.build_pose_net` and :func:`ltmvo.nn.depth_net.build_depth_net`.
@@ -13,17 +14,13 @@ The networks a :class:`ModelConfig` describes are built where they live:
 from __future__ import annotations
 
 import dataclasses
-import json
-import math
-import os
-import tempfile
-import types
-import typing
 from dataclasses import dataclass, field, replace
-from pathlib import Path
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 from ltmvo.errors import LtmvoError
+
+if TYPE_CHECKING:
+    from ltmvo.config_io import config_from_dict, load_config, save_config
 
 __all__ = [
     "ConfigError",
@@ -276,6 +273,8 @@ class OptimConfig:
             (the paper: 15, so 5e-6 from epoch 16 on); None keeps it constant.
         lr_drop_factor: the decay factor (0.1).
         epochs: training epochs (the paper: 20).
+        steps_per_epoch: optimiser steps per epoch, or None for whole passes over the data (the
+            paper's epochs); CPU presets bound an epoch's cost with it.
         gradient_clip: clip the gradients' global norm to this value, or None.
         seed: seeds Python, NumPy and torch (``pl.seed_everything``), data workers included.
     """
@@ -284,6 +283,7 @@ class OptimConfig:
     lr_drop_epoch: int | None = 15
     lr_drop_factor: float = 0.1
     epochs: int = 20
+    steps_per_epoch: int | None = None
     gradient_clip: float | None = None
     seed: int = 0
 
@@ -292,6 +292,8 @@ class OptimConfig:
         _positive_int("epochs", self.epochs)
         if self.lr_drop_epoch is not None:
             _positive_int("lr_drop_epoch", self.lr_drop_epoch)
+        if self.steps_per_epoch is not None:
+            _positive_int("steps_per_epoch", self.steps_per_epoch)
         if not 0.0 < self.lr_drop_factor <= 1.0:
             raise ConfigError(f"lr_drop_factor: expected a value in (0, 1], got {self.lr_drop_factor!r}")
         if self.gradient_clip is not None:
@@ -314,6 +316,7 @@ class Stage2Config:
         lr_drop_epoch: the epoch after which the rate is multiplied by ``lr_drop_factor`` (None: never).
         lr_drop_factor: the decay factor.
         epochs: training epochs (the paper: 20).
+        steps_per_epoch: optimiser steps per epoch, or None for whole passes over the cache.
     """
 
     enabled: bool = True
@@ -323,6 +326,7 @@ class Stage2Config:
     lr_drop_epoch: int | None = 15
     lr_drop_factor: float = 0.1
     epochs: int = 20
+    steps_per_epoch: int | None = None
 
     def __post_init__(self) -> None:
         _choice("enabled", self.enabled, (True, False))
@@ -335,6 +339,8 @@ class Stage2Config:
         if not 0.0 < self.lr_drop_factor <= 1.0:
             raise ConfigError(f"lr_drop_factor: expected a value in (0, 1], got {self.lr_drop_factor!r}")
         _positive_int("epochs", self.epochs)
+        if self.steps_per_epoch is not None:
+            _positive_int("steps_per_epoch", self.steps_per_epoch)
 
 
 @dataclass(frozen=True)
@@ -379,141 +385,22 @@ class ExperimentConfig:
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> ExperimentConfig:
         """Inverse of :meth:`to_dict`; see :func:`config_from_dict`."""
+        from ltmvo.config_io import config_from_dict  # lazily: config_io imports this module
+
         return config_from_dict(data)
 
 
-# --- dicts, YAML and JSON ---------------------------------------------------------------------
+_IO_NAMES = ("config_from_dict", "save_config", "load_config")
 
 
-def _coerce(path: str, hint: Any, value: Any) -> Any:
-    """``value`` checked against the type hint of a config field (``path`` names it in errors)."""
-    origin = typing.get_origin(hint)
-    if origin is typing.Union or origin is types.UnionType:
-        options = typing.get_args(hint)
-        if value is None and type(None) in options:
-            return None
-        rest = [o for o in options if o is not type(None)]
-        if len(rest) != 1:
-            raise TypeError(f"config field {path}: unsupported type {hint}")  # a bug in this module
-        return _coerce(path, rest[0], value)
-    if origin is Literal:
-        return value  # checked by __post_init__ with the allowed values in the message
-    if dataclasses.is_dataclass(hint):
-        return _from_dict(hint, value, path)
-    if hint is bool:
-        if not isinstance(value, bool):
-            raise ConfigError(f"{path}: expected true or false, got {value!r}")
-        return value
-    if hint is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{path}: expected an integer, got {value!r}")
-        return value
-    if hint is float:
-        if isinstance(value, str):
-            # YAML 1.1 reads "5e-5" (no dot) as a string; accept it as the number it spells
-            try:
-                value = float(value)
-            except ValueError:
-                raise ConfigError(f"{path}: expected a number, got {value!r}") from None
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-            raise ConfigError(f"{path}: expected a finite number, got {value!r}")
-        return float(value)
-    if hint is str:
-        if not isinstance(value, str):
-            raise ConfigError(f"{path}: expected a string, got {value!r}")
-        return value
-    raise TypeError(f"config field {path}: unsupported type {hint}")  # a bug in this module
+def __getattr__(name: str) -> Any:
+    # the I/O functions are served from ltmvo.config_io on first use: importing it here at load time
+    # would be circular (it needs ExperimentConfig), whichever of the two modules is imported first
+    if name in _IO_NAMES:
+        from ltmvo import config_io
 
-
-def _from_dict(cls: type, data: Any, prefix: str = "") -> Any:
-    where = prefix or "config"
-    if not isinstance(data, dict):
-        raise ConfigError(f"{where}: expected a mapping of {cls.__name__} fields, got {type(data).__name__}")
-    hints = typing.get_type_hints(cls)
-    names = [f.name for f in dataclasses.fields(cls)]
-    unknown = [k for k in data if k not in names]
-    if unknown:
-        key = f"{prefix}.{unknown[0]}" if prefix else str(unknown[0])
-        raise ConfigError(f"{key}: unknown {cls.__name__} key; expected one of {names}")
-    values = {k: _coerce(f"{prefix}.{k}" if prefix else k, hints[k], v) for k, v in data.items()}
-    try:
-        return cls(**values)
-    except ConfigError as error:
-        if prefix:
-            raise ConfigError(f"{prefix}.{error}") from None
-        raise
-
-
-def config_from_dict(data: dict[str, Any]) -> ExperimentConfig:
-    """Build an :class:`ExperimentConfig` from a (possibly partial) nested dict.
-
-    Missing keys take their defaults, so a hand-written file needs only what it changes; unknown
-    keys and wrongly typed values raise :class:`ConfigError` naming the dotted key
-    (``"loss.alpah: unknown LossConfig key; ..."``).
-    """
-    return _from_dict(ExperimentConfig, data)
-
-
-def _format(path: Path) -> str:
-    suffix = path.suffix.lower()
-    if suffix in (".yaml", ".yml"):
-        return "yaml"
-    if suffix == ".json":
-        return "json"
-    raise ConfigError(f"{path}: expected a .yaml, .yml or .json file")
-
-
-def save_config(path: str | os.PathLike[str], config: ExperimentConfig) -> Path:
-    """Write ``config`` to ``path`` as YAML (``.yaml``/``.yml``) or JSON (``.json``), atomically.
-
-    Returns:
-        the path written.
-    """
-    import yaml
-
-    path = Path(path)
-    kind = _format(path)
-    data = config.to_dict()
-    text = yaml.safe_dump(data, sort_keys=False) if kind == "yaml" else json.dumps(data, indent=2) + "\n"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as handle:
-            handle.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
-
-
-def load_config(path: str | os.PathLike[str]) -> ExperimentConfig:
-    """Read an :class:`ExperimentConfig` written by :func:`save_config` (or by hand).
-
-    Raises:
-        ConfigError: unreadable syntax (with the file and 1-based line), an unknown key or a bad
-            value (with the file and the dotted key).
-    """
-    import yaml
-
-    path = Path(path)
-    kind = _format(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as error:
-        raise ConfigError(f"{path}: cannot read the config ({error.strerror or error})") from None
-    try:
-        data = yaml.safe_load(text) if kind == "yaml" else json.loads(text)
-    except yaml.YAMLError as error:
-        mark = getattr(error, "problem_mark", None)
-        line = f", line {mark.line + 1}" if mark is not None else ""
-        raise ConfigError(f"{path}{line}: invalid YAML ({getattr(error, 'problem', None) or error})") from None
-    except json.JSONDecodeError as error:
-        raise ConfigError(f"{path}, line {error.lineno}: invalid JSON ({error.msg})") from None
-    try:
-        return config_from_dict(data if data is not None else {})
-    except ConfigError as error:
-        raise ConfigError(f"{path}: {error}") from None
+        return getattr(config_io, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 # --- presets ----------------------------------------------------------------------------------
@@ -538,14 +425,16 @@ VARIANTS: tuple[str, ...] = (
 # budget of minutes; tests overfit one snippet at "smoke" in a few dozen steps.
 _SIZE_OPTIM: dict[str, tuple[OptimConfig, Stage2Config, int]] = {
     "paper": (OptimConfig(), Stage2Config(), 2),
+    # about 30 minutes for the whole two-stage recipe on a 2-core CPU (README, RESULTS.md)
     "tiny": (
-        OptimConfig(lr=2e-4, lr_drop_epoch=8, epochs=10),
-        Stage2Config(lr=2e-4, lr_drop_epoch=8, epochs=10),
+        OptimConfig(lr=2e-4, lr_drop_epoch=8, epochs=10, steps_per_epoch=150),
+        Stage2Config(lr=2e-4, lr_drop_epoch=8, epochs=10, steps_per_epoch=40),
         2,
     ),
+    # seconds: recipes end to end in tests
     "smoke": (
-        OptimConfig(lr=1e-3, lr_drop_epoch=None, epochs=2),
-        Stage2Config(snippets=2, lr=1e-3, lr_drop_epoch=None, epochs=2),
+        OptimConfig(lr=1e-3, lr_drop_epoch=None, epochs=2, steps_per_epoch=3),
+        Stage2Config(snippets=2, lr=1e-3, lr_drop_epoch=None, epochs=1, steps_per_epoch=2),
         1,
     ),
 }

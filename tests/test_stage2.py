@@ -171,7 +171,8 @@ def test_stage2_trains_only_the_second_layer(model, config, cache_root, tmp_path
 def test_train_stage2_from_a_checkpoint_resumes_and_refuses_a_foreign_cache(model, config, cache_root, tmp_path):
     stage1 = save_checkpoint(tmp_path / "stage1.pt", model, config, stage=1)
     quiet = {"quiet": True, "logger": False}
-    whole = train_stage2(stage1, cache_root, tmp_path / "whole", max_epochs=2, **quiet)
+    whole_epochs = {**quiet, "steps_per_epoch": None}  # every window each epoch: 3 steps
+    whole = train_stage2(stage1, cache_root, tmp_path / "whole", max_epochs=2, **whole_epochs)
     loaded = load_checkpoint(whole)
     assert loaded.stage == 2 and loaded.extra["stage1_state_dict_hash"]
     result, _ = load_model(whole)
@@ -179,8 +180,8 @@ def test_train_stage2_from_a_checkpoint_resumes_and_refuses_a_foreign_cache(mode
     for key, value in result.state_dict().items():
         assert torch.equal(value, original[key]) != key.startswith(SECOND), key
     # interrupted after one epoch, then resumed from last.ckpt: the same weights, bit for bit
-    train_stage2(stage1, cache_root, tmp_path / "resumed", max_epochs=1, **quiet)
-    resumed, _ = load_model(train_stage2(stage1, cache_root, tmp_path / "resumed", max_epochs=2, **quiet))
+    train_stage2(stage1, cache_root, tmp_path / "resumed", max_epochs=1, **whole_epochs)
+    resumed, _ = load_model(train_stage2(stage1, cache_root, tmp_path / "resumed", max_epochs=2, **whole_epochs))
     assert load_checkpoint(tmp_path / "resumed" / "checkpoints" / "last.ckpt").extra["global_step"] == 6
     for key, value in result.state_dict().items():
         assert torch.equal(value, resumed.state_dict()[key]), key

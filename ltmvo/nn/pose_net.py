@@ -12,22 +12,33 @@ Recurrent net, for t = 1 .. N-1 of a snippet I_0 .. I_{N-1} (PEnc: FlowNet-S, DE
               T^_{0->t} = g2(GAP(O_abs)) * 0.01
 
 Ablations drop PEnc(I_0, I_t) or the DEnc maps from ``fuse``; without memory M_t = H_t.
+
+Layer 1, layer 2 and the pose head live in :mod:`ltmvo.nn.recurrent_layers` (re-exported here);
+this module assembles them with PEnc into :class:`RecurrentPoseNet`, holds the :class:`PairPoseNet`
+baseline, the streaming states and :func:`build_pose_net`.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-from typing import TYPE_CHECKING, Literal
+from typing import TYPE_CHECKING
 
 import torch
-import torch.nn.functional as F
 from torch import nn
 
 from ltmvo.errors import ShapeError, check_shape
-from ltmvo.geometry import se3
-from ltmvo.nn.convlstm import ConvLSTMCell, LSTMState
+from ltmvo.nn.convlstm import LSTMState
 from ltmvo.nn.flownet import FlowNetSEncoder
-from ltmvo.nn.memory import MemoryBuffer
+from ltmvo.nn.recurrent_layers import (
+    POSE_SCALE,
+    FirstLayer,
+    MemoryQuery,
+    PoseHead,  # noqa: F401  (re-exported: the layers moved to recurrent_layers)
+    SecondLayer,
+    SecondLayerInputs,
+    SecondLayerState,
+    pose_outputs,
+)
 from ltmvo.nn.resnet import scaled_channels
 
 if TYPE_CHECKING:
@@ -45,29 +56,11 @@ __all__ = [
     "build_pose_net",
 ]
 
-MemoryQuery = Literal["prev_second_layer", "current_first_layer"]
-POSE_SCALE = 0.01
-
-
-def _poses(vec: torch.Tensor, key: str) -> dict[str, torch.Tensor]:
-    return {key: se3.from_vec(vec), f"{key}_vec": vec}
-
 
 def _check_frames(frames: torch.Tensor) -> None:
     check_shape(frames, ["B", "N", 3, "H", "W"], "frames")
     if frames.shape[1] < 2:
         raise ShapeError(f"frames: expected N >= 2 frames, got {frames.shape[1]}")
-
-
-class PoseHead(nn.Module):
-    """g: global average pooling, a linear layer to 6 values, times 0.01: ``[B, C, h, w] -> [B, 6]``."""
-
-    def __init__(self, channels: int) -> None:
-        super().__init__()
-        self.fc = nn.Linear(channels, 6)
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.fc(x.mean(dim=(2, 3))) * POSE_SCALE
 
 
 @dataclass(frozen=True)
@@ -113,7 +106,7 @@ class PairPoseNet(nn.Module):
         _check_frames(frames)
         b, n = frames.shape[:2]
         vec = self.pair(frames[:, :-1].flatten(0, 1), frames[:, 1:].flatten(0, 1))
-        return _poses(vec.view(b, n - 1, 6), "rel")
+        return pose_outputs(vec.view(b, n - 1, 6), "rel")
 
     def init_state(self, frame: torch.Tensor, depth_feature: torch.Tensor | None = None) -> PairState:
         """Start streaming at ``frame`` (``[B, 3, H, W]``); ``depth_feature`` is ignored."""
@@ -124,224 +117,7 @@ class PairPoseNet(nn.Module):
         self, frame: torch.Tensor, state: PairState, depth_feature: torch.Tensor | None = None
     ) -> tuple[dict[str, torch.Tensor], PairState]:
         """T^_{t-1->t} for the next frame: ``({"rel": [B, 4, 4], "rel_vec": [B, 6]}, state)``."""
-        return _poses(self.pair(state.previous, frame), "rel"), PairState(frame)
-
-
-class FirstLayer(nn.Module):
-    """Layer 1: 1x1 reduction (+ReLU) of PEnc(I_{t-1}, I_t), ConvLSTM, g1.
-
-    Args:
-        in_channels: PEnc's channels.
-        reduce_channels: channels after the 1x1 reduction.
-        hidden_channels: ConvLSTM hidden channels.
-        kernel_size: ConvLSTM kernel.
-    """
-
-    def __init__(self, in_channels: int, reduce_channels: int, hidden_channels: int, kernel_size: int = 3) -> None:
-        super().__init__()
-        self.reduce = nn.Sequential(nn.Conv2d(in_channels, reduce_channels, 1), nn.ReLU(inplace=True))
-        self.lstm = ConvLSTMCell(reduce_channels, hidden_channels, kernel_size)
-        self.head = PoseHead(hidden_channels)
-
-    def step(self, feature: torch.Tensor, state: LSTMState | None) -> tuple[torch.Tensor, LSTMState]:
-        """``[B, in_channels, h, w]`` -> (6-vector of T^_{t-1->t} ``[B, 6]``, new ``(H_t, C_t)``)."""
-        out, state = self.lstm(self.reduce(feature), state)
-        return self.head(out), state
-
-    def forward_sequence(
-        self, features: torch.Tensor, state: LSTMState | None = None
-    ) -> tuple[torch.Tensor, torch.Tensor, LSTMState]:
-        """Run over ``[B, T, in_channels, h, w]``: (vectors ``[B, T, 6]``, hidden ``[B, T, C1, h, w]``, state)."""
-        vecs, hidden = [], []
-        for t in range(features.shape[1]):
-            vec, state = self.step(features[:, t], state)
-            vecs.append(vec)
-            hidden.append(state[0])
-        return torch.stack(vecs, 1), torch.stack(hidden, 1), state
-
-
-@dataclass(frozen=True)
-class SecondLayerInputs:
-    """Everything the second layer reads for frames t = 1 .. T of a snippet with anchor frame 0.
-
-    These are what stage 2 caches; the second layer needs no image, encoder or first layer.
-
-    Attributes:
-        first_hidden: first-layer hidden states H_t, ``[B, T, C1, h, w]`` (h x w: PEnc's grid).
-        pose_features: PEnc(I_0, I_t), ``[B, T, Cp, h, w]``; None if the net does not use them.
-        depth_anchor: DEnc(I_0), ``[B, Cd, hd, wd]`` (any grid; average-pooled to h x w); None if
-            unused.
-        depth_current: DEnc(I_t), ``[B, T, Cd, hd, wd]``; None if unused.
-    """
-
-    first_hidden: torch.Tensor
-    pose_features: torch.Tensor | None = None
-    depth_anchor: torch.Tensor | None = None
-    depth_current: torch.Tensor | None = None
-
-
-@dataclass(frozen=True)
-class SecondLayerState:
-    """Carried second-layer state: ConvLSTM ``(h, c)`` (None before the first step) and the memory."""
-
-    lstm: LSTMState | None
-    memory: MemoryBuffer
-
-
-class SecondLayer(nn.Module):
-    """Layer 2: memory readout, 3x3 fusion conv (+ReLU), ConvLSTM, g2 -> T^_{0->t}.
-
-    Args:
-        first_hidden_channels: C1, channels of the first-layer hidden state (and of M_t).
-        pose_channels: Cp, PEnc's channels.
-        depth_channels: Cd, channels of the DEnc map.
-        fusion_channels: output channels of the fusion conv.
-        hidden_channels: ConvLSTM hidden channels (must equal C1 when the query is the previous
-            second-layer state, since it is compared with the memory slots).
-        kernel_size: ConvLSTM kernel.
-        use_memory: read M_t from the memory; False feeds the current H_t instead.
-        use_pose_features: fuse PEnc(I_0, I_t).
-        use_depth_features: fuse DEnc(I_0) and DEnc(I_t).
-        memory_query: ``"prev_second_layer"`` (q = H_{t-1,abs}, zero at the first step, which
-            gives uniform weights) or ``"current_first_layer"`` (q = H_t).
-        memory_capacity: slots kept (the snippet length).
-        memory_temperature: softmax temperature of the readout.
-    """
-
-    def __init__(
-        self,
-        first_hidden_channels: int,
-        pose_channels: int,
-        depth_channels: int,
-        fusion_channels: int,
-        hidden_channels: int,
-        kernel_size: int = 3,
-        *,
-        use_memory: bool = True,
-        use_pose_features: bool = True,
-        use_depth_features: bool = True,
-        memory_query: MemoryQuery = "prev_second_layer",
-        memory_capacity: int = 7,
-        memory_temperature: float = 1.0,
-    ) -> None:
-        super().__init__()
-        if memory_query not in ("prev_second_layer", "current_first_layer"):
-            raise ValueError(
-                f"memory_query: expected 'prev_second_layer' or 'current_first_layer', got {memory_query!r}"
-            )
-        if use_memory and memory_query == "prev_second_layer" and hidden_channels != first_hidden_channels:
-            raise ValueError(
-                f"hidden_channels: the query 'prev_second_layer' needs second-layer hidden channels equal "
-                f"to the first layer's ({first_hidden_channels}), got {hidden_channels}"
-            )
-        if memory_capacity < 1:
-            raise ValueError(f"memory_capacity: expected >= 1, got {memory_capacity}")
-        if memory_temperature <= 0:
-            raise ValueError(f"memory_temperature: expected > 0, got {memory_temperature}")
-        self.use_memory = use_memory
-        self.use_pose_features = use_pose_features
-        self.use_depth_features = use_depth_features
-        self.memory_query = memory_query
-        self.memory_capacity = memory_capacity
-        self.memory_temperature = memory_temperature
-        self.first_hidden_channels = first_hidden_channels
-        self.pose_channels = pose_channels
-        self.depth_channels = depth_channels
-        fused = first_hidden_channels
-        fused += pose_channels if use_pose_features else 0
-        fused += 2 * depth_channels if use_depth_features else 0
-        self.fuse = nn.Sequential(nn.Conv2d(fused, fusion_channels, 3, padding=1), nn.ReLU(inplace=True))
-        self.lstm = ConvLSTMCell(fusion_channels, hidden_channels, kernel_size)
-        self.head = PoseHead(hidden_channels)
-
-    def init_state(self) -> SecondLayerState:
-        """Zero recurrent state and an empty memory."""
-        return SecondLayerState(None, MemoryBuffer(self.memory_capacity))
-
-    def step(
-        self,
-        first_hidden: torch.Tensor,
-        state: SecondLayerState,
-        *,
-        pose_feature: torch.Tensor | None = None,
-        depth_anchor: torch.Tensor | None = None,
-        depth_current: torch.Tensor | None = None,
-    ) -> tuple[torch.Tensor, torch.Tensor | None, SecondLayerState]:
-        """One frame t (inputs as one time slice of :class:`SecondLayerInputs`).
-
-        Args:
-            first_hidden: H_t, ``[B, C1, h, w]``.
-            state: from :meth:`init_state` or the previous step.
-            pose_feature: PEnc(I_0, I_t), ``[B, Cp, h, w]`` (required iff ``use_pose_features``).
-            depth_anchor: DEnc(I_0), ``[B, Cd, hd, wd]`` (required iff ``use_depth_features``).
-            depth_current: DEnc(I_t), ``[B, Cd, hd, wd]`` (required iff ``use_depth_features``).
-
-        Returns:
-            ``(vec, weights, state)``: the 6-vector of T^_{0->t} ``[B, 6]``, the memory weights over
-            the slots, oldest first, ``[B, S]`` (None without memory), and the new state.
-        """
-        check_shape(first_hidden, ["B", self.first_hidden_channels, "h", "w"], "first_hidden")
-        parts = []
-        if self.use_pose_features:
-            parts.append(self._required(pose_feature, "pose_feature", self.pose_channels, first_hidden))
-        if self.use_depth_features:
-            for value, name in ((depth_anchor, "depth_anchor"), (depth_current, "depth_current")):
-                value = self._required(value, name, self.depth_channels, first_hidden, pool=True)
-                parts.append(value)
-        memory, weights = state.memory, None
-        if self.use_memory:
-            memory = memory.write(first_hidden)
-            if self.memory_query == "current_first_layer":
-                query = first_hidden
-            else:
-                query = torch.zeros_like(first_hidden) if state.lstm is None else state.lstm[0]
-            readout, weights = memory.read(query, temperature=self.memory_temperature)
-        else:
-            readout = first_hidden
-        out, lstm = self.lstm(self.fuse(torch.cat([*parts, readout], dim=1)), state.lstm)
-        return self.head(out), weights, SecondLayerState(lstm, memory)
-
-    def forward_sequence(
-        self, inputs: SecondLayerInputs, state: SecondLayerState | None = None
-    ) -> tuple[dict[str, torch.Tensor], SecondLayerState]:
-        """Run over T frames of one snippet, from ``state`` (fresh when None).
-
-        Returns:
-            ``({"abs": [B, T, 4, 4], "abs_vec": [B, T, 6], "memory_weights": [B, T, capacity]},
-            state)``; entry t-1 is T^_{0->t}; memory weights (oldest slot first, zero-padded) only
-            with memory.
-        """
-        check_shape(inputs.first_hidden, ["B", "T", self.first_hidden_channels, "h", "w"], "first_hidden")
-        state = self.init_state() if state is None else state
-        vecs, weights = [], []
-        for t in range(inputs.first_hidden.shape[1]):
-            vec, w, state = self.step(
-                inputs.first_hidden[:, t],
-                state,
-                pose_feature=None if inputs.pose_features is None else inputs.pose_features[:, t],
-                depth_anchor=inputs.depth_anchor,
-                depth_current=None if inputs.depth_current is None else inputs.depth_current[:, t],
-            )
-            vecs.append(vec)
-            if w is not None:
-                weights.append(F.pad(w, (0, self.memory_capacity - w.shape[1])))
-        out = _poses(torch.stack(vecs, 1), "abs")
-        if weights:
-            out["memory_weights"] = torch.stack(weights, 1)
-        return out, state
-
-    @staticmethod
-    def _required(
-        value: torch.Tensor | None, name: str, channels: int, like: torch.Tensor, *, pool: bool = False
-    ) -> torch.Tensor:
-        if value is None:
-            raise ValueError(f"{name}: required by this second layer (its ablation flag is on), got None")
-        if pool:
-            check_shape(value, [like.shape[0], channels, "hd", "wd"], name)
-            # DEnc's grid (H/32) is finer than PEnc's (H/64): average onto PEnc's cells
-            return F.adaptive_avg_pool2d(value, like.shape[-2:])
-        check_shape(value, [like.shape[0], channels, *like.shape[-2:]], name)
-        return value
+        return pose_outputs(self.pair(state.previous, frame), "rel"), PairState(frame)
 
 
 @dataclass(frozen=True)
@@ -446,7 +222,7 @@ class RecurrentPoseNet(nn.Module):
             ``"memory_weights"`` ``[B, N-1, memory_capacity]`` (see :meth:`SecondLayer.forward_sequence`).
         """
         rel_vec, inputs = self._first_pass(frames, depth_features)
-        out = _poses(rel_vec, "rel")
+        out = pose_outputs(rel_vec, "rel")
         if self.second is not None:
             out.update(self.second.forward_sequence(inputs)[0])
         return out
@@ -515,7 +291,7 @@ class RecurrentPoseNet(nn.Module):
         t = state.t + 1
         rel_feat = self.encoder(state.previous, frame)
         rel_vec, first = self.first.step(rel_feat, state.first)
-        out = _poses(rel_vec, "rel")
+        out = pose_outputs(rel_vec, "rel")
         second = state.second
         if self.second is not None:
             abs_feat = None
@@ -528,7 +304,7 @@ class RecurrentPoseNet(nn.Module):
                 depth_anchor=state.anchor_depth,
                 depth_current=depth_feature,
             )
-            out.update(_poses(abs_vec, "abs"))
+            out.update(pose_outputs(abs_vec, "abs"))
             if weights is not None:
                 out["memory_weights"] = weights
         return out, RecurrentState(t, state.anchor, frame, state.anchor_depth, depth_feature, first, second)

@@ -1,42 +1,19 @@
-"""Stage-2 feature cache: the frozen stage-1 model's outputs for every training frame, on disk.
+"""Stage-2 feature cache, extraction side: the frozen stage-1 model's outputs for every training frame, on disk.
 
 In stage 2 only the second layer trains (Zou et al., Sec. 3.3); the depth net, PEnc and the first
 layer are frozen, so their outputs are computed once per sequence (:func:`extract`) and stage 2
-reads one window at a time from memory-mapped files (:class:`FeatureCache`), so its memory does not
-grow with the dataset.
+reads one window at a time from memory-mapped files
+(:class:`~ltmvo.training.cache_reader.FeatureCache`), so its memory does not grow with the dataset.
 
 Semantics (shared with the streaming agent and stage 2): the first layer runs continuously over the
 whole sequence from frame 0 (its ConvLSTM state is never reset); the second layer's anchor is re-set
 every N-1 frames, so frame t >= 1 has the anchor a(t) = (N-1) ceil(t / (N-1)) - (N-1)
-(:func:`anchor_index`). Per frame t the cache holds, as arrays over frames:
+(:func:`anchor_index`).
 
-=================  =========  ====================  ===================================================
-array              dtype      per-frame shape       content
-=================  =========  ====================  ===================================================
-``images``         uint8      ``[H, W, 3]``         I_t as given (the loss warps these)
-``disparity``      float16    ``[1, H, W]``         scale-0 sigmoid disparity, which the loss warps
-                                                    with (float16: half the bytes of float32, rounding
-                                                    error <= 2.5e-4 on (0, 1))
-``depth_features`` float32    ``[Cd, H/32, W/32]``  DEnc(I_t) (only if the second layer fuses depth)
-``first_hidden``   float32    ``[C1, h, w]``        H_t after frame t; row 0 is the zero initial state
-``pose_features``  float32    ``[Cp, h, w]``        PEnc(I_{a(t)}, I_t) (only if fused); row 0 zeros
-=================  =========  ====================  ===================================================
-
-(h x w: PEnc's grid, H/64 x W/64 rounded up.) Each chunk also stores ``first_cell``, the first
-layer's cell state after its last frame, so that an interrupted extraction resumes bit-exactly.
-
-Layout of ``root/<sequence>/``: ``progress.json`` (the extraction's identity, written first),
-``c00000.<array>.npy`` ... (chunk k holds frames [k S, (k+1) S), S = chunk_size), ``c00000.json``
-(the chunk's sha256s, written after its arrays: its presence marks the chunk complete) and
-``manifest.json`` (written last: identity, dtypes, shapes, the chunk list with sha256s). Every file is
-written to a temporary name and renamed (atomic on POSIX), so a crash leaves no half-written file
-under a final name.
-
-The identity of a cache: the model's ``state_dict_hash`` (:func:`~ltmvo.training.checkpoints.state_dict_hash`
-of the whole stage-1 model), its ``frozen_hash`` (the same over everything but the second layer:
-what stage 2 checks, since stage 2 changes the second layer only), the model config, N, the image
-size, K and the frame count. :func:`extract` refuses to add to a cache of another identity and
-:meth:`FeatureCache.check_model` refuses a model whose frozen part or config differs.
+The cached arrays, the files' layout and a cache's identity are described in
+:mod:`ltmvo.training.cache_format`; reading is :mod:`ltmvo.training.cache_reader`. The reading
+classes (:class:`FeatureCache`, :class:`CachedWindow`, :class:`WindowDataset`), :class:`CacheError`
+and :func:`frozen_state_dict_hash` are re-exported here.
 """
 
 from __future__ import annotations
@@ -55,9 +32,20 @@ from typing import Any, Protocol
 import numpy as np
 import torch
 
-from ltmvo.errors import DataError, LtmvoError
+from ltmvo.errors import DataError
 from ltmvo.nn.pose_net import RecurrentPoseNet
 from ltmvo.nn.vo_model import VOModel
+from ltmvo.training.cache_format import (
+    CACHE_FORMAT,
+    CACHE_VERSION,
+    IDENTITY_KEYS,
+    CacheError,
+    differences,
+    frozen_state_dict_hash,
+    read_json,
+    sha256_file,
+)
+from ltmvo.training.cache_reader import CachedWindow, FeatureCache, WindowDataset
 from ltmvo.training.checkpoints import state_dict_hash
 
 __all__ = [
@@ -71,19 +59,7 @@ __all__ = [
     "frozen_state_dict_hash",
 ]
 
-CACHE_FORMAT = "ltmvo-feature-cache"
-CACHE_VERSION = 1
-SECOND_LAYER_PREFIX = "pose_net.second."
-# what must agree between a cache and the model / settings that use it
-IDENTITY_KEYS = (
-    "format", "version", "sequence", "num_frames", "state_dict_hash", "frozen_hash", "model_config",
-    "snippet_length", "image_size", "K", "arrays",
-)  # fmt: skip
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
-
-
-class CacheError(LtmvoError):
-    """A feature cache is incomplete, corrupt, or does not match the model or settings using it."""
 
 
 class FrameSequence(Protocol):
@@ -127,21 +103,7 @@ def anchor_index(t: int, snippet_length: int) -> int:
     return step * ((t - 1) // step)
 
 
-def frozen_state_dict_hash(model: VOModel) -> str:
-    """:func:`state_dict_hash` of everything but the second layer (what stage 2 must not change)."""
-    sd = model.state_dict()
-    return state_dict_hash({k: v for k, v in sd.items() if not k.startswith(SECOND_LAYER_PREFIX)})
-
-
 # ----------------------------------------------------------------------------------------------- files
-
-
-def _sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 def _write_atomic(path: Path, data: bytes) -> None:
@@ -157,16 +119,6 @@ def _write_json(path: Path, value: Mapping[str, Any]) -> None:
     _write_atomic(path, json.dumps(value, indent=1, sort_keys=True).encode())
 
 
-def _read_json(path: Path) -> dict[str, Any]:
-    try:
-        value = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as err:
-        raise CacheError(f"{path}: unreadable ({err})") from err
-    if not isinstance(value, dict):
-        raise CacheError(f"{path}: expected a JSON object")
-    return value
-
-
 def _save_npy(path: Path, array: np.ndarray) -> str:
     """Write ``array`` atomically; return the sha256 of the file's bytes."""
     buf = io.BytesIO()
@@ -174,20 +126,6 @@ def _save_npy(path: Path, array: np.ndarray) -> str:
     data = buf.getvalue()
     _write_atomic(path, data)
     return hashlib.sha256(data).hexdigest()
-
-
-def _differences(expected: Mapping[str, Any], found: Mapping[str, Any], keys: Iterable[str]) -> list[str]:
-    out = []
-    for key in keys:
-        want, got = expected.get(key), found.get(key)
-        if want == got:
-            continue
-        if isinstance(want, dict) and isinstance(got, dict):
-            sub = sorted(k for k in set(want) | set(got) if want.get(k) != got.get(k))
-            out.extend(f"{key}.{k}: cache has {got.get(k)!r}, expected {want.get(k)!r}" for k in sub)
-        else:
-            out.append(f"{key}: cache has {got!r}, expected {want!r}")
-    return out
 
 
 # ------------------------------------------------------------------------------------------ extraction
@@ -250,7 +188,7 @@ def _valid_record(seq_dir: Path, k: int, start: int, stop: int, arrays: Iterable
             return None
         for entry in files.values():
             file = seq_dir / entry["file"]
-            if not file.is_file() or _sha256(file) != entry["sha256"]:
+            if not file.is_file() or sha256_file(file) != entry["sha256"]:
                 return None
     except (OSError, ValueError, KeyError, TypeError):
         return None
@@ -368,7 +306,7 @@ def _extract_one(
     for existing, keys in ((seq_dir / "manifest.json", IDENTITY_KEYS), (seq_dir / "progress.json", header)):
         if not existing.is_file():
             continue
-        diff = _differences(header, _read_json(existing), keys)
+        diff = differences(header, read_json(existing), keys)
         if diff and not overwrite:
             raise CacheError(
                 f"{existing}: the cache was made with other settings ({'; '.join(diff)}); remove {seq_dir} "
@@ -380,7 +318,7 @@ def _extract_one(
     seq_dir.mkdir(parents=True, exist_ok=True)
     manifest_path = seq_dir / "manifest.json"
     if manifest_path.is_file():
-        header["chunk_size"] = _read_json(manifest_path)["chunk_size"]  # a complete cache keeps its layout
+        header["chunk_size"] = read_json(manifest_path)["chunk_size"]  # a complete cache keeps its layout
     else:
         _write_json(seq_dir / "progress.json", header)
     size = header["chunk_size"]
@@ -474,236 +412,3 @@ def extract(
         ]  # fmt: skip
     finally:
         model.train(was_training)
-
-
-# -------------------------------------------------------------------------------------------- reading
-
-
-@dataclass(frozen=True)
-class CachedWindow:
-    """The cached inputs of one stage-2 window: frames s .. s+L-1, L = M(N-1)+1, row j is frame s+j.
-
-    Attributes:
-        images: ``[L, 3, H, W]`` uint8 (divide by 255 for the loss).
-        anchor_disps: ``[M, 1, H, W]`` float32 disparities of the anchors s + m(N-1), m < M.
-        first_hidden: ``[L, C1, h, w]`` H_t (row 0, the state at s, is not read by the second layer).
-        pose_features: ``[L, Cp, h, w]`` PEnc(I_{a(t)}, I_t) (row 0 unused), or None.
-        depth_features: ``[L, Cd, hd, wd]`` DEnc(I_t), or None.
-        K: ``[3, 3]`` float32 intrinsics.
-    """
-
-    images: torch.Tensor
-    anchor_disps: torch.Tensor
-    first_hidden: torch.Tensor
-    pose_features: torch.Tensor | None
-    depth_features: torch.Tensor | None
-    K: torch.Tensor
-
-    def as_dict(self) -> dict[str, torch.Tensor]:
-        """The tensors by field name, without the absent ones (collatable by a DataLoader)."""
-        return {k: v for k, v in self.__dict__.items() if v is not None}
-
-
-class FeatureCache:
-    """Read access to a cache written by :func:`extract` (every sequence of ``root``).
-
-    Windows are read through ``np.load(mmap_mode="r")``, so only the window in hand is in memory. A
-    chunk file is checked against its sha256 the first time this object reads it (``verify=True``),
-    or all at once by :meth:`verify_all`.
-
-    Args:
-        root: the cache directory.
-        verify: check each chunk file's sha256 on its first read.
-
-    Raises:
-        CacheError: no sequence, an incomplete sequence (no manifest), an unknown format, or
-            sequences made with different models or settings.
-    """
-
-    def __init__(self, root: str | os.PathLike[str], *, verify: bool = True) -> None:
-        self.root = Path(root)
-        if not self.root.is_dir():
-            raise CacheError(f"{self.root}: no such cache directory")
-        self.verify = verify
-        self._manifests: dict[str, dict[str, Any]] = {}
-        for seq_dir in sorted(p for p in self.root.iterdir() if p.is_dir()):
-            path = seq_dir / "manifest.json"
-            if not path.is_file():
-                raise CacheError(f"{seq_dir}: no manifest.json, the extraction is incomplete (run extract to resume)")
-            manifest = _read_json(path)
-            if manifest.get("format") != CACHE_FORMAT or manifest.get("version") != CACHE_VERSION:
-                raise CacheError(f"{path}: not a version-{CACHE_VERSION} {CACHE_FORMAT} manifest")
-            self._manifests[seq_dir.name] = manifest
-        if not self._manifests:
-            raise CacheError(f"{self.root}: the cache holds no sequence")
-        first_name, first = next(iter(self._manifests.items()))
-        shared = ("state_dict_hash", "frozen_hash", "model_config", "snippet_length", "image_size", "arrays")
-        for name, manifest in self._manifests.items():
-            diff = _differences(first, manifest, shared)
-            if diff:
-                raise CacheError(f"{self.root / name}: made with other settings than {first_name} ({'; '.join(diff)})")
-        self._verified: set[str] = set()
-
-    @property
-    def sequences(self) -> list[str]:
-        """Names of the cached sequences, sorted."""
-        return list(self._manifests)
-
-    def manifest(self, sequence: str) -> dict[str, Any]:
-        """The manifest of ``sequence`` (a copy)."""
-        return json.loads(json.dumps(self._get(sequence)))
-
-    @property
-    def snippet_length(self) -> int:
-        """N of the extraction."""
-        return int(self._any["snippet_length"])
-
-    @property
-    def image_size(self) -> tuple[int, int]:
-        """``(H, W)`` of the cached frames."""
-        return tuple(self._any["image_size"])  # type: ignore[return-value]
-
-    @property
-    def model_config(self) -> dict[str, Any]:
-        """The ModelConfig (as a dict) of the model the cache was made with."""
-        return dict(self._any["model_config"])
-
-    @property
-    def state_dict_hash(self) -> str:
-        """:func:`state_dict_hash` of the whole model the cache was made with."""
-        return str(self._any["state_dict_hash"])
-
-    def num_frames(self, sequence: str) -> int:
-        """Frames of ``sequence``."""
-        return int(self._get(sequence)["num_frames"])
-
-    def check_model(self, model: VOModel, *, snippet_length: int | None = None) -> None:
-        """Refuse a model whose frozen parts (all but the second layer) or config differ from the cache's.
-
-        Raises:
-            CacheError: naming the cache and what differs.
-        """
-        expected = {"frozen_hash": frozen_state_dict_hash(model), "model_config": asdict(model.config)}
-        keys = ["frozen_hash", "model_config"]
-        if snippet_length is not None:
-            expected["snippet_length"] = snippet_length
-            keys.append("snippet_length")
-        diff = _differences(expected, self._any, keys)
-        if diff:
-            raise CacheError(f"{self.root}: the cache does not match this model ({'; '.join(diff)})")
-
-    def windows(self, length: int) -> list[tuple[str, int]]:
-        """Every stage-2 window ``(sequence, start)`` of ``length`` = M(N-1)+1 frames, start % (N-1) == 0."""
-        step = self.snippet_length - 1
-        if length < step + 1 or (length - 1) % step:
-            raise ValueError(f"length: expected M * {step} + 1 frames with M >= 1, got {length}")
-        return [(name, s) for name in self._manifests for s in range(0, self.num_frames(name) - length + 1, step)]
-
-    def load_window(self, sequence: str, start: int, length: int) -> CachedWindow:
-        """Read the frames ``start .. start+length-1`` of ``sequence`` (a window of :meth:`windows`).
-
-        Raises:
-            ValueError: ``start`` or ``length`` do not describe a window.
-            CacheError: a chunk file is missing, has another shape, or fails its sha256.
-        """
-        manifest = self._get(sequence)
-        step = self.snippet_length - 1
-        n = int(manifest["num_frames"])
-        if length < step + 1 or (length - 1) % step or start < 0 or start % step or start + length > n:
-            raise ValueError(
-                f"start, length: expected start % {step} == 0, length = M * {step} + 1 and start + length <= {n}, "
-                f"got {start}, {length}"
-            )
-        rows = np.arange(start, start + length)
-        arrays = manifest["arrays"]
-
-        def read(name: str, which: np.ndarray) -> torch.Tensor:
-            return torch.from_numpy(self._rows(sequence, name, which))
-
-        images = read("images", rows).permute(0, 3, 1, 2).contiguous()
-        disps = read("disparity", rows[:-1:step]).float()
-        return CachedWindow(
-            images=images,
-            anchor_disps=disps,
-            first_hidden=read("first_hidden", rows),
-            pose_features=read("pose_features", rows) if "pose_features" in arrays else None,
-            depth_features=read("depth_features", rows) if "depth_features" in arrays else None,
-            K=torch.tensor(manifest["K"], dtype=torch.float32),
-        )
-
-    def verify_all(self) -> None:
-        """Check every chunk file of every sequence against its sha256 (reads the whole cache once).
-
-        Raises:
-            CacheError: naming the first corrupt or missing file.
-        """
-        for sequence, manifest in self._manifests.items():
-            for chunk in manifest["chunks"]:
-                for name in manifest["arrays"]:
-                    self._open(sequence, chunk, name, force=True)
-
-    @property
-    def _any(self) -> dict[str, Any]:
-        return next(iter(self._manifests.values()))
-
-    def _get(self, sequence: str) -> dict[str, Any]:
-        try:
-            return self._manifests[sequence]
-        except KeyError:
-            raise KeyError(f"sequence: {sequence!r} is not in the cache {self.root} ({self.sequences})") from None
-
-    def _open(self, sequence: str, chunk: Mapping[str, Any], name: str, *, force: bool = False) -> np.ndarray:
-        entry = chunk["files"][name]
-        path = self.root / sequence / entry["file"]
-        if not path.is_file():
-            raise CacheError(f"{path}: chunk file missing")
-        if (force or self.verify) and str(path) not in self._verified:
-            if _sha256(path) != entry["sha256"]:
-                raise CacheError(
-                    f"{path}: corrupt chunk (sha256 differs from the manifest); run extract to re-create it"
-                )
-            self._verified.add(str(path))
-        try:
-            array = np.load(path, mmap_mode="r", allow_pickle=False)
-        except (OSError, ValueError) as err:
-            raise CacheError(f"{path}: unreadable chunk ({err})") from err
-        if list(array.shape) != entry["shape"] or str(array.dtype) != entry["dtype"]:
-            raise CacheError(
-                f"{path}: expected {entry['dtype']} {entry['shape']}, got {array.dtype} {list(array.shape)}"
-            )
-        return array
-
-    def _rows(self, sequence: str, name: str, rows: np.ndarray) -> np.ndarray:
-        manifest = self._manifests[sequence]
-        size = int(manifest["chunk_size"])
-        parts = []
-        for k in np.unique(rows // size):
-            chunk = manifest["chunks"][int(k)]
-            mine = rows[(rows >= chunk["start"]) & (rows < chunk["stop"])]
-            parts.append(np.asarray(self._open(sequence, chunk, name)[mine - chunk["start"]]))
-        return np.concatenate(parts)
-
-
-class WindowDataset(torch.utils.data.Dataset):
-    """The stage-2 windows of a cache, M snippets each, as :meth:`CachedWindow.as_dict` items.
-
-    Args:
-        cache: a :class:`FeatureCache` (or its root directory).
-        snippets: M; windows have M(N-1)+1 frames.
-    """
-
-    def __init__(self, cache: FeatureCache | str | os.PathLike[str], snippets: int) -> None:
-        self.cache = cache if isinstance(cache, FeatureCache) else FeatureCache(cache)
-        if snippets < 1:
-            raise ValueError(f"snippets: expected >= 1, got {snippets}")
-        self.length = snippets * (self.cache.snippet_length - 1) + 1
-        self.index = self.cache.windows(self.length)
-        if not self.index:
-            raise CacheError(f"{self.cache.root}: no sequence has the {self.length} frames of a window")
-
-    def __len__(self) -> int:
-        return len(self.index)
-
-    def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
-        sequence, start = self.index[i]
-        return self.cache.load_window(sequence, start, self.length).as_dict()

@@ -385,6 +385,7 @@ def train_stage2(
                            num_workers=config.data.num_workers, seed=config.optim.seed)  # fmt: skip
     data.check_model(model, config.data.snippet_length)  # before any device is set up
     trainer_kwargs.setdefault("max_epochs", config.stage2.epochs)
+    trainer_kwargs.setdefault("steps_per_epoch", config.stage2.steps_per_epoch)
     trainer = build_trainer(config, out_dir, **trainer_kwargs)
     ckpt = last_checkpoint(out_dir) if resume else None
     trainer.fit(system, datamodule=data, ckpt_path=ckpt, weights_only=True)

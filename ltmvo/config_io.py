@@ -1,0 +1,154 @@
+"""Configuration I/O: :class:`~ltmvo.config.ExperimentConfig` to and from dicts, YAML and JSON.
+
+:func:`config_from_dict` checks a (possibly partial) nested dict against the dataclasses' type hints
+and names the dotted key of any bad value; :func:`save_config` / :func:`load_config` write and read
+a config file (``.yaml``, ``.yml`` or ``.json``), errors naming the file and its 1-based line. All
+three are also importable from :mod:`ltmvo.config`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import tempfile
+import types
+import typing
+from pathlib import Path
+from typing import Any, Literal
+
+from ltmvo.config import ConfigError, ExperimentConfig
+
+__all__ = ["config_from_dict", "save_config", "load_config"]
+
+
+def _coerce(path: str, hint: Any, value: Any) -> Any:
+    """``value`` checked against the type hint of a config field (``path`` names it in errors)."""
+    origin = typing.get_origin(hint)
+    if origin is typing.Union or origin is types.UnionType:
+        options = typing.get_args(hint)
+        if value is None and type(None) in options:
+            return None
+        rest = [o for o in options if o is not type(None)]
+        if len(rest) != 1:
+            raise TypeError(f"config field {path}: unsupported type {hint}")  # a bug in this module
+        return _coerce(path, rest[0], value)
+    if origin is Literal:
+        return value  # checked by __post_init__ with the allowed values in the message
+    if dataclasses.is_dataclass(hint):
+        return _from_dict(hint, value, path)
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{path}: expected true or false, got {value!r}")
+        return value
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{path}: expected an integer, got {value!r}")
+        return value
+    if hint is float:
+        if isinstance(value, str):
+            # YAML 1.1 reads "5e-5" (no dot) as a string; accept it as the number it spells
+            try:
+                value = float(value)
+            except ValueError:
+                raise ConfigError(f"{path}: expected a number, got {value!r}") from None
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise ConfigError(f"{path}: expected a finite number, got {value!r}")
+        return float(value)
+    if hint is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{path}: expected a string, got {value!r}")
+        return value
+    raise TypeError(f"config field {path}: unsupported type {hint}")  # a bug in this module
+
+
+def _from_dict(cls: type, data: Any, prefix: str = "") -> Any:
+    where = prefix or "config"
+    if not isinstance(data, dict):
+        raise ConfigError(f"{where}: expected a mapping of {cls.__name__} fields, got {type(data).__name__}")
+    hints = typing.get_type_hints(cls)
+    names = [f.name for f in dataclasses.fields(cls)]
+    unknown = [k for k in data if k not in names]
+    if unknown:
+        key = f"{prefix}.{unknown[0]}" if prefix else str(unknown[0])
+        raise ConfigError(f"{key}: unknown {cls.__name__} key; expected one of {names}")
+    values = {k: _coerce(f"{prefix}.{k}" if prefix else k, hints[k], v) for k, v in data.items()}
+    try:
+        return cls(**values)
+    except ConfigError as error:
+        if prefix:
+            raise ConfigError(f"{prefix}.{error}") from None
+        raise
+
+
+def config_from_dict(data: dict[str, Any]) -> ExperimentConfig:
+    """Build an :class:`ExperimentConfig` from a (possibly partial) nested dict.
+
+    Missing keys take their defaults, so a hand-written file needs only what it changes; unknown
+    keys and wrongly typed values raise :class:`ConfigError` naming the dotted key
+    (``"loss.alpah: unknown LossConfig key; ..."``).
+    """
+    return _from_dict(ExperimentConfig, data)
+
+
+def _format(path: Path) -> str:
+    suffix = path.suffix.lower()
+    if suffix in (".yaml", ".yml"):
+        return "yaml"
+    if suffix == ".json":
+        return "json"
+    raise ConfigError(f"{path}: expected a .yaml, .yml or .json file")
+
+
+def save_config(path: str | os.PathLike[str], config: ExperimentConfig) -> Path:
+    """Write ``config`` to ``path`` as YAML (``.yaml``/``.yml``) or JSON (``.json``), atomically.
+
+    Returns:
+        the path written.
+    """
+    import yaml
+
+    path = Path(path)
+    kind = _format(path)
+    data = config.to_dict()
+    text = yaml.safe_dump(data, sort_keys=False) if kind == "yaml" else json.dumps(data, indent=2) + "\n"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as handle:
+            handle.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def load_config(path: str | os.PathLike[str]) -> ExperimentConfig:
+    """Read an :class:`ExperimentConfig` written by :func:`save_config` (or by hand).
+
+    Raises:
+        ConfigError: unreadable syntax (with the file and 1-based line), an unknown key or a bad
+            value (with the file and the dotted key).
+    """
+    import yaml
+
+    path = Path(path)
+    kind = _format(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as error:
+        raise ConfigError(f"{path}: cannot read the config ({error.strerror or error})") from None
+    try:
+        data = yaml.safe_load(text) if kind == "yaml" else json.loads(text)
+    except yaml.YAMLError as error:
+        mark = getattr(error, "problem_mark", None)
+        line = f", line {mark.line + 1}" if mark is not None else ""
+        raise ConfigError(f"{path}{line}: invalid YAML ({getattr(error, 'problem', None) or error})") from None
+    except json.JSONDecodeError as error:
+        raise ConfigError(f"{path}, line {error.lineno}: invalid JSON ({error.msg})") from None
+    try:
+        return config_from_dict(data if data is not None else {})
+    except ConfigError as error:
+        raise ConfigError(f"{path}: {error}") from None
