@@ -12,13 +12,13 @@ import dataclasses
 import json
 import math
 import os
-import tempfile
 import types
 import typing
 from pathlib import Path
 from typing import Any, Literal
 
 from ltmvo.config import ConfigError, ExperimentConfig
+from ltmvo.files import atomic_write
 
 __all__ = ["config_from_dict", "save_config", "load_config"]
 
@@ -113,16 +113,7 @@ def save_config(path: str | os.PathLike[str], config: ExperimentConfig) -> Path:
     kind = _format(path)
     data = config.to_dict()
     text = yaml.safe_dump(data, sort_keys=False) if kind == "yaml" else json.dumps(data, indent=2) + "\n"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as handle:
-            handle.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    return atomic_write(path, text)
 
 
 def load_config(path: str | os.PathLike[str]) -> ExperimentConfig:

@@ -109,3 +109,15 @@ def test_read_image_errors(tmp_path: Path) -> None:
     cv2.imwrite(str(tmp_path / "deep.png"), np.zeros((4, 4), np.uint16))
     with pytest.raises(DataError, match="8-bit"):
         read_image(tmp_path / "deep.png")
+
+
+def test_resized_synthetic_depth_follows_the_images():
+    from envs.sources import Resized, SyntheticSource
+
+    native = SyntheticSource(seed=2, length=3, height=96, width=320)
+    small = Resized(native, 48, 160)
+    assert small.has_depth
+    depth = small.depth(1)
+    assert depth.shape == (48, 160)
+    # nearest neighbour: every value is one of the native map's exact depths
+    assert np.isin(depth, native.depth(1)).all()

@@ -44,7 +44,8 @@ from ltmvo.evaluation.metrics import (
 )
 from ltmvo.evaluation.plots import plot_trajectories
 from ltmvo.evaluation.results import ResultRow, write_results_markdown
-from ltmvo.evaluation.trajectory import atomic_write, chain, write_trajectory
+from ltmvo.evaluation.trajectory import chain, write_trajectory
+from ltmvo.files import atomic_write
 from ltmvo.nn.depth_net import disp_to_depth
 from ltmvo.training.checkpoints import load_model
 
@@ -127,13 +128,14 @@ def evaluate_model(
 def _depth_metrics(agent: StreamingVO, source: Source, loss: LossConfig, every: int = 10) -> dict[str, float]:
     """Single-view depth (median scaling, 1e-3..80 m) on every ``every``-th frame with exact depth."""
     model = agent.model
+    native = source.source if isinstance(source, Resized) else source
     gts, preds = [], []
     with torch.inference_mode():
         for index in range(0, len(source), every):
             image = torch.from_numpy(source.image(index)).permute(2, 0, 1).float().div(255.0)[None, None]
             disps, _ = model.depth(image.to(agent.device))
             _, depth = disp_to_depth(disps[0][0, 0, 0], loss.min_depth, loss.max_depth)
-            gt = source.depth(index)
+            gt = native.depth(index)  # full-resolution ground truth; the prediction is upsampled
             gts.append(gt)
             preds.append(resize_depth(depth.cpu().numpy(), gt.shape))
     return evaluate_depth(gts, preds).mean.as_dict()

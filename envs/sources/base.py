@@ -258,6 +258,18 @@ class Resized(Source):
             name=source.name, K=K, timestamps=source.timestamps, poses=source.poses, image_size=(height, width)
         )
 
+    @property
+    def has_depth(self) -> bool:
+        return self.source.has_depth
+
+    def depth(self, index: int) -> np.ndarray:
+        """The source's exact depth resized to the working size by nearest neighbour (no depth is
+        blended across occlusion edges); evaluate against ``self.source.depth(i)`` for full resolution."""
+        depth = self.source.depth(index)
+        if depth.shape == self.image_size:
+            return depth
+        return cv2.resize(depth, (self.image_size[1], self.image_size[0]), interpolation=cv2.INTER_NEAREST)
+
     def close(self) -> None:
         self.source.close()
 

@@ -17,7 +17,8 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from ltmvo.evaluation.metrics import KittiErrors
-from ltmvo.evaluation.trajectory import atomic_write, check_poses
+from ltmvo.evaluation.trajectory import check_poses
+from ltmvo.files import atomic_write
 
 Plane = Literal["xz", "xy", "yz"]
 _AXES = {"x": 0, "y": 1, "z": 2}

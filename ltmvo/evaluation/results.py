@@ -17,7 +17,8 @@ from typing import Any
 
 from ltmvo.errors import DataError
 from ltmvo.evaluation.metrics import KITTI_LENGTHS, Align, KittiErrors, ate, kitti_relative_errors
-from ltmvo.evaluation.trajectory import atomic_write, check_poses
+from ltmvo.evaluation.trajectory import check_poses
+from ltmvo.files import atomic_write
 
 #: The paper's column headers, in order, and the :class:`ResultRow` field behind each.
 COLUMNS: tuple[tuple[str, str], ...] = (

@@ -15,7 +15,6 @@ File formats:
 from __future__ import annotations
 
 import os
-import tempfile
 from pathlib import Path
 from typing import Any, Literal
 
@@ -23,6 +22,7 @@ import numpy as np
 from evo.core.trajectory import PosePath3D, PoseTrajectory3D
 from scipy.spatial.transform import Rotation
 
+from ltmvo.files import atomic_write
 from ltmvo.errors import DataError, ShapeError, check_shape
 
 TrajectoryFormat = Literal["kitti", "tum"]
@@ -229,28 +229,6 @@ def read_trajectory(path: str | os.PathLike, fmt: TrajectoryFormat = "kitti") ->
         poses[:, 3, 3] = 1.0
         return poses, rows[:, 0].copy()
     raise ValueError(f"fmt: expected 'kitti' or 'tum', got {fmt!r}")
-
-
-def atomic_write(path: str | os.PathLike, data: str | bytes) -> Path:
-    """Write ``data`` (text as UTF-8) to ``path`` via a temporary file in the same folder and ``os.replace``.
-
-    Readers never see a half-written file, and a failed write leaves the old file in place.
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    payload = data.encode("utf-8") if isinstance(data, str) else data
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            handle.write(payload)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
 
 
 def write_trajectory(
