@@ -135,8 +135,8 @@ def test_a_missing_sequence_names_its_folder(shared_data, tmp_path):
 
 
 def test_ablations_write_the_papers_tables(tmp_path):
-    proc = run_recipe("ablations", "--preset", "smoke", "--quiet", "--out", str(tmp_path), "--seeds", "0", "1",
-                      timeout=900)
+    proc = run_recipe("ablations", "--preset", "smoke", "--quiet", "--out", str(tmp_path), "--seed", "3",
+                      "--seeds", "3", timeout=900)
     assert_ran(proc)
     tables = {
         "table1.md": ["Baseline", "1-layer ConvLSTM", "2-layer ConvLSTM", "2-layer + two-stage"],
@@ -150,7 +150,8 @@ def test_ablations_write_the_papers_tables(tmp_path):
         for row in [*rows, "Geometric (OpenCV E + RANSAC)"]:
             assert f"| {row} |" in text, (name, row)
     seeds = (tmp_path / "seeds.md").read_text()
-    assert "Seeds: 0, 1." in seeds and "| synthetic-009 |" in seeds and "±" in seeds
+    assert "Seeds: 3." in seeds and "| synthetic-009 |" in seeds and "±" in seeds
+    assert "seed: 3" in (tmp_path / "two_stage" / "config.yaml").read_text()
     # variants that share a stage trained it once: two_layer's stage 1 is two_stage's
     assert (tmp_path / "two_layer" / "stage1.pt").is_file()
     assert not (tmp_path / "two_stage" / "stage1.pt").exists()

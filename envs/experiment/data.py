@@ -25,7 +25,7 @@ __all__ = ["ExperimentData", "WithGroundTruth", "build_data", "SMOKE_SYNTHETIC"]
 # frames (feature matching fails on 64-pixel-high images).
 SYNTHETIC_NATIVE = (192, 640)
 # Tiny synthetic sequences for --preset smoke: recipes run end to end in seconds.
-SMOKE_SYNTHETIC = {"train": ((0, 40), (1, 40)), "test": ((9, 60),)}
+SMOKE_SYNTHETIC = {"train": ((0, 100), (1, 100)), "test": ((9, 60),)}  # 100: the 97-frame stage-2 windows
 KITTI_ODOMETRY_DEFAULT = {"train": tuple(f"{i:02d}" for i in range(9)), "test": ("09", "10")}
 
 

@@ -33,6 +33,7 @@ import torch
 from ltmvo.config import ConfigError, ExperimentConfig
 from ltmvo.errors import ShapeError, check_shape
 from ltmvo.losses.objectives import full_objective
+from ltmvo.training.optim import adam_with_step_decay
 from ltmvo.nn.vo_model import SnippetOutputs, VOModel
 from ltmvo.training.checkpoints import LIGHTNING_STAGE_KEY
 
@@ -116,10 +117,7 @@ class Stage1System(pl.LightningModule):
 
     def configure_optimizers(self) -> dict[str, Any]:
         optim = self.config.optim
-        optimizer = torch.optim.Adam(self.model.parameters(), lr=optim.lr)
-        milestones = [] if optim.lr_drop_epoch is None else [optim.lr_drop_epoch]
-        scheduler = torch.optim.lr_scheduler.MultiStepLR(optimizer, milestones=milestones, gamma=optim.lr_drop_factor)
-        return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "interval": "epoch"}}
+        return adam_with_step_decay(self.model.parameters(), optim.lr, optim.lr_drop_epoch, optim.lr_drop_factor)
 
     def configure_gradient_clipping(
         self, optimizer: torch.optim.Optimizer, gradient_clip_val: float | None = None,

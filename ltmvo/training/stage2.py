@@ -48,6 +48,7 @@ from ltmvo.losses.objectives import long_term_frame_loss
 from ltmvo.nn.memory import MemoryBuffer
 from ltmvo.nn.pose_net import SecondLayer, SecondLayerState
 from ltmvo.nn.vo_model import VOModel
+from ltmvo.training.optim import adam_with_step_decay
 from ltmvo.training.checkpoints import LIGHTNING_STAGE_KEY, load_model, save_checkpoint, state_dict_hash
 from ltmvo.training.feature_cache import FeatureCache, WindowDataset
 from ltmvo.training.trainer import build_trainer, last_checkpoint
@@ -270,10 +271,7 @@ class Stage2System(pl.LightningModule):
 
     def configure_optimizers(self) -> dict[str, Any]:
         cfg = self.config.stage2
-        optimizer = torch.optim.Adam(self.second.parameters(), lr=cfg.lr)
-        milestones = [] if cfg.lr_drop_epoch is None else [cfg.lr_drop_epoch]
-        scheduler = torch.optim.lr_scheduler.MultiStepLR(optimizer, milestones=milestones, gamma=cfg.lr_drop_factor)
-        return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "interval": "epoch"}}
+        return adam_with_step_decay(self.second.parameters(), cfg.lr, cfg.lr_drop_epoch, cfg.lr_drop_factor)
 
     def on_fit_start(self) -> None:
         datamodule = getattr(self.trainer, "datamodule", None)
