@@ -292,3 +292,26 @@ def test_raw_bad_input(tmp_path: Path) -> None:
     stamps.write_text("\n".join(lines[:1] + ["13:02:25.1"] + lines[2:]) + "\n")
     with pytest.raises(DataError, match=r"timestamps\.txt:2: expected a timestamp"):
         KittiRaw(root, "2011_09_26", 1)
+
+
+def test_raw_depth_comes_from_the_velodyne_scans(tmp_path: Path) -> None:
+    root, _ = write_raw(tmp_path, n=2)
+    src = KittiRaw(root, "2011_09_26", 1, camera=2)
+    assert not src.has_depth  # no scans yet
+    velo = root / "2011_09_26" / "2011_09_26_drive_0001_sync" / "velodyne_points" / "data"
+    velo.mkdir(parents=True)
+    cal = _raw_calibration()
+    # points 10 m and 20 m in front of the rectified camera, expressed in velodyne coordinates
+    in_cam = np.array([[0.0, 0.0, 10.0, 1.0], [0.1, 0.05, 20.0, 1.0]])
+    in_velo = (np.linalg.inv(cal["rect"] @ cal["velo_cam"]) @ in_cam.T).T
+    scan = np.concatenate([in_velo[:, :3], np.ones((2, 1))], 1).astype(np.float32)
+    for i in range(2):
+        scan.tofile(velo / f"{i:010d}.bin")
+    src = KittiRaw(root, "2011_09_26", 1, camera=2)
+    assert src.has_depth
+    depth = src.depth(1)
+    assert depth.shape == src.image_size
+    assert sorted(np.round(depth[depth > 0], 2).tolist()) == pytest.approx([10.0 + 0.003, 20.0 + 0.003], abs=0.02)
+    (velo / "0000000001.bin").write_bytes(b"\x00" * 10)  # truncated scan: named in the error
+    with pytest.raises(DataError, match="0000000001.bin"):
+        src.depth(1)

@@ -17,6 +17,7 @@ import numpy as np
 
 from envs.sources.base import Source
 from envs.sources.io import read_image, read_lines, require_dir, require_file
+from ltmvo.evaluation.velodyne import project_velodyne, read_velodyne_bin, velo_to_image
 from ltmvo.errors import DataError
 from ltmvo.evaluation.trajectory import read_trajectory
 
@@ -298,6 +299,26 @@ class KittiRaw(Source):
             name=f"kitti-raw-{date}-{int(drive):04d}-cam{camera}", K=K, timestamps=stamps, poses=poses,
             image_size=first.shape[:2],
         )
+        # Depth ground truth from the velodyne scans, when every frame has one (read lazily).
+        velo_dir = drive_dir / "velodyne_points" / "data"
+        self._scans = [velo_dir / f"{number:010d}.bin" for number in numbers]
+        self._date_dir, self._camera = date_dir, camera
+        self._velo_to_image = None
+
+    @property
+    def has_depth(self) -> bool:
+        """Whether every frame has a velodyne scan (projected ground truth, sparse: 0 = none)."""
+        return all(path.is_file() for path in self._scans)
+
+    def depth(self, index: int) -> np.ndarray:
+        """Sparse depth of frame ``index`` from its velodyne scan, as the KITTI raw devkit projects it
+        (nearest point per pixel, 0 where none): ``[H, W]`` float32 metres."""
+        path = self._scans[self._index(index)]
+        if not path.is_file():
+            raise DataError(f"{path}: no velodyne scan for frame {index}")
+        if self._velo_to_image is None:
+            self._velo_to_image = velo_to_image(self._date_dir, self._camera)[0]
+        return project_velodyne(read_velodyne_bin(path), self._velo_to_image, self.image_size)
 
     def _read_image(self, index: int) -> np.ndarray:
         return read_image(self.files[index])
