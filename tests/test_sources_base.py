@@ -121,3 +121,13 @@ def test_resized_synthetic_depth_follows_the_images():
     assert depth.shape == (48, 160)
     # nearest neighbour: every value is one of the native map's exact depths
     assert np.isin(depth, native.depth(1)).all()
+
+
+def test_depth_of_a_source_without_depth_is_a_clear_error(shared_data):
+    from envs.sources import KittiOdometry
+    from ltmvo.errors import DataError
+
+    src = KittiOdometry(shared_data / "kitti_odometry", "06", camera=0)
+    assert not src.has_depth
+    with pytest.raises(DataError, match="no depth ground truth"):
+        src.depth(0)

@@ -162,8 +162,12 @@ class Source(abc.ABC):
         return image
 
     def depth(self, index: int) -> np.ndarray:
-        """``[H, W]`` float32 camera-z depth (m) of frame ``index``, where :attr:`has_depth`."""
-        raise NotImplementedError(f"{self.name}: this source has no depth ground truth")
+        """``[H, W]`` float32 camera-z depth (m) of frame ``index``, where :attr:`has_depth`.
+
+        Raises:
+            DataError: the source has no depth ground truth (check :attr:`has_depth` first).
+        """
+        raise DataError(f"{self.name}: this source has no depth ground truth (has_depth is False)")
 
     def close(self) -> None:
         """Release open files (a later access reopens them)."""
