@@ -25,7 +25,8 @@ import numpy as np
 import torch
 
 ROOT = Path(__file__).resolve().parents[1]
-KITTI_ROOT = Path("/work/shared/data/kitti_odometry")
+# the real KITTI clip, where the tests find it (shared/data beside the project; never copied into it)
+KITTI_ROOT = ROOT.parent / "shared" / "data" / "kitti_odometry"
 # figures one benchmark measures and a later one divides by, within one run of bench/run.py
 RESULTS: dict[str, Any] = {}
 
@@ -287,21 +288,20 @@ def train_step_seconds(size: str, device_name: str, steps: int, batch: int = 2, 
 # --------------------------------------------------------------------------------------- subprocesses
 
 
-def run_worker(module: str, args: Sequence[str], timeout: float, env: dict[str, str] | None = None) -> dict[str, Any]:
+def run_worker(module: str, args: Sequence[str], timeout: float) -> dict[str, Any]:
     """Run ``python -m bench.<module> --worker ...`` in a fresh process and parse its last JSON line.
 
     Args:
         module: the module under ``bench``.
         args: its arguments after ``--worker``.
         timeout: seconds before the worker is killed.
-        env: extra environment variables for the worker.
 
     Returns:
         the worker's dict, or ``{"error": ...}`` when it failed or ran past ``timeout`` seconds.
     """
     command = [sys.executable, "-m", f"bench.{module}", "--worker", *args]
     path = os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))
-    env = {**os.environ, **(env or {}), "PYTHONPATH": path}
+    env = {**os.environ, "PYTHONPATH": path}
     start = time.perf_counter()
     try:
         done = subprocess.run(command, cwd=ROOT, env=env, capture_output=True, text=True, timeout=timeout)

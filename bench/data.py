@@ -75,8 +75,10 @@ def run(options: Options) -> Section:
     tiny_step = RESULTS.get("tiny_step_s") or train_step_seconds("tiny", device, steps, warmup=warmup)
     mid_step = train_step_seconds("tiny", device, steps, height=128, width=416, warmup=warmup)
     paper_step = RESULTS.get("paper_step_s")
+    kept = RESULTS.get("tiny_threads_kept")
+    tiny_what = "tiny preset step" + (f" ({kept} thread(s), the efficiency benchmark's fastest)" if kept else "")
     consumers = {
-        "64x128": (frames_per_step / tiny_step, "tiny preset step"),
+        "64x128": (frames_per_step / tiny_step, tiny_what),
         "128x416": (frames_per_step / mid_step, "tiny network on 128x416"),
     }
     if paper_step:
@@ -86,9 +88,15 @@ def run(options: Options) -> Section:
         section.figures.append(Figure(f"training consumes, {size}", rate, "frames/s",
                                       f"{what}: {frames_per_step} frames per step"))  # fmt: skip
 
-    measured = [
-        ("KITTI 06 decode + resize", 64, 128, lambda: kitti_fps(64, 128, 20 if quick else 51)),
-        ("KITTI 06 decode + resize", 192, 640, lambda: kitti_fps(192, 640, 20 if quick else 51)),
+    measured = []
+    if (KITTI_ROOT / "sequences" / "06").is_dir():
+        measured += [
+            ("KITTI 06 decode + resize", 64, 128, lambda: kitti_fps(64, 128, 20 if quick else 51)),
+            ("KITTI 06 decode + resize", 192, 640, lambda: kitti_fps(192, 640, 20 if quick else 51)),
+        ]
+    else:
+        section.notes.append(f"KITTI clip not found at {KITTI_ROOT}: its decoding is not timed")
+    measured += [
         ("synthetic render", 128, 416, lambda: synthetic_fps(128, 416, 40 if quick else 150)),
         ("synthetic render", 64, 128, lambda: synthetic_fps(64, 128, 80 if quick else 300)),
     ]

@@ -9,10 +9,11 @@
   of the ceiling. The counter counts matmuls and convolutions, not elementwise work or ``grid_sample``.
 - Settings tried for streaming, each on its own agent, timed round-robin frame by frame so that
   load from other processes hits them alike: the agent as it is, the model in ``channels_last``,
-  other thread counts (CPU), ``torch.compile`` of the encoders (not in ``--quick``: compiling takes
-  half a minute or more on a CPU), bf16 autocast (CUDA). One frame's network work (DEnc + two PEnc pairs) is also
-  timed with autograd on, under ``no_grad`` and under ``inference_mode``. A setting is kept when it is
-  at least 5 % faster than the agent as it is.
+  other thread counts (CPU, also with ``channels_last``), ``torch.compile`` of the encoders (not in
+  ``--quick``: compiling takes half a minute or more on a CPU), bf16 autocast (CUDA, also with
+  ``channels_last``). One frame's network work (DEnc + two PEnc pairs) is also timed with autograd
+  on, under ``no_grad`` and under ``inference_mode``. The fastest setting is kept (for the frames/s
+  and the fraction of the ceiling) when it is at least 5 % faster than the agent as it is.
 - Training at the tiny preset: stage-1 steps (batch 2 x 7 frames, L_full, Adam) per second, with the
   thread counts tried the same way. ``channels_last`` is not tried for training: channels-last inputs
   made torch 2.13's CPU conv backward crash intermittently (see ``ltmvo.nn.vo_model``).
@@ -105,13 +106,19 @@ def _variants(base: StreamingVO, config: Any, options: Options, threads: int) ->
     cl_model = copy.deepcopy(base.model).to(memory_format=torch.channels_last)
     variants["channels_last"] = {"agent": StreamingVO.from_model_and_config(cl_model, config, device=device),
                                  "threads": threads}  # fmt: skip
+    channels_last = variants["channels_last"]["agent"]
     if device.type == "cpu":
         for k in thread_candidates():
             if k != threads:
                 variants[f"{k} threads"] = {"agent": copy.deepcopy(base), "threads": k}
+                variants[f"channels_last, {k} threads"] = {"agent": copy.deepcopy(channels_last), "threads": k}
     if device.type == "cuda":
-        variants["bf16 autocast"] = {"agent": copy.deepcopy(base), "threads": threads,
-                                     "context": lambda: torch.autocast("cuda", dtype=torch.bfloat16)}  # fmt: skip
+        def bf16() -> contextlib.AbstractContextManager[None]:
+            return torch.autocast("cuda", dtype=torch.bfloat16)
+
+        variants["bf16 autocast"] = {"agent": copy.deepcopy(base), "threads": threads, "context": bf16}
+        variants["channels_last, bf16 autocast"] = {"agent": copy.deepcopy(channels_last), "threads": threads,
+                                                    "context": bf16}  # fmt: skip
     if not options.quick:
         compiled = copy.deepcopy(base.model)
         _compile_encoders(compiled)
@@ -154,11 +161,11 @@ def streaming(options: Options, section: Section) -> None:
     failed: dict[str, str] = {}
     times: dict[str, list[float]] = {name: [] for name in variants}
     for name, v in variants.items():
-        v["agent"].reset({"image": frames[0]})
         torch.set_num_threads(v["threads"])
         start = time.perf_counter()
         try:
-            for t in range(1, warmup + 1):  # compiles the compiled variant
+            v["agent"].reset({"image": frames[0]})  # reset and the first frames compile the compiled variant
+            for t in range(1, warmup + 1):
                 _act(v, {"image": frames[t]})
         except Exception as error:  # torch.compile may not work here: report it, keep going
             failed[name] = f"{type(error).__name__}: {str(error).splitlines()[0][:160]}"
@@ -189,7 +196,7 @@ def streaming(options: Options, section: Section) -> None:
         extra = ""
         if "compile" in name:
             took = variants[name]["warmup_s"]
-            extra = f"; first {warmup} frames (compiling) took {took:.1f} s"
+            extra = f"; reset + first {warmup} frames (compiling) took {took:.1f} s"
         note = f"{1e3 * value:.0f} ms/frame, mean of {len(times[name])} frames{extra}"
         section.figures.append(Figure(f"streaming 640x192, {name}", 1.0 / value, "frames/s", note))
     for name, why in failed.items():

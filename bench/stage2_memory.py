@@ -10,9 +10,11 @@ layer's hidden states, PEnc and DEnc maps), at the paper preset's network width.
 
 Each configuration runs in a fresh process (``python -m bench.stage2_memory --worker ...``):
 
-- CPU: peak RSS (``ru_maxrss``) minus the RSS after setup (imports, the whole model as the stage-2
-  system holds it, the optimiser), with glibc's mmap threshold fixed (``WORKER_ENV``) so that freed
-  tensors leave the RSS. Adam's moment buffers are allocated after the baseline (a
+- CPU: peak RSS (VmHWM, the kernel's high-water mark that ``ru_maxrss`` reports, but without what
+  ``ru_maxrss`` inherits across ``execve`` from the forking parent) minus the RSS after setup
+  (imports, the whole model as the stage-2 system holds it, the optimiser). The peak is reset to the
+  current RSS at the baseline (``/proc/self/clear_refs``), since building the model peaks higher than
+  some short steps; repeated runs then agree to about 1 MB. Adam's moment buffers are allocated after the baseline (a
   zero-gradient step, which moves no weight), so the peak is that of a steady-state step.
 - CUDA: ``torch.cuda.max_memory_allocated`` minus ``memory_allocated`` after the same setup.
 
@@ -38,10 +40,6 @@ import torch
 from bench.common import RESULTS, Figure, Options, Ratio, Section, kitti_like_K, run_worker
 
 FRAMES = (97, 193, 385, 769)
-# glibc: serve every allocation of 128 KiB or more by mmap and unmap it when freed (a fixed threshold
-# turns off glibc's adaptive one), so the RSS follows the live tensors and ru_maxrss is their peak;
-# with the adaptive threshold, freed blocks stay in the heap and the peak of a run varied by ~40 MB
-WORKER_ENV = {"MALLOC_MMAP_THRESHOLD_": str(128 * 1024)}
 TWELVE_GB = 12e9  # bytes: the 12 GB of the paper's GPU (a Titan-class card)
 MB = 1e6
 
@@ -55,6 +53,19 @@ def _rss_bytes() -> int:
 
 
 def _peak_rss_bytes() -> int:
+    """The process's peak RSS: VmHWM where /proc has it, else ``ru_maxrss``.
+
+    ``getrusage``'s ``ru_maxrss`` survives ``execve``: a worker forked from a parent with a larger
+    RSS reports the parent's RSS at fork time as its own peak (a bench/run.py process holding 3 GB
+    made a 300 MB step read as 2.3 GB). VmHWM belongs to the worker's own address space.
+    """
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) * 1024  # kB
+    except OSError:
+        pass
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024  # KiB on Linux
 
 
@@ -64,14 +75,22 @@ class _Meter:
     def __init__(self, device: torch.device) -> None:
         self.device = device
         self.base = 0
+        self.peak_reset = True
 
     def start(self) -> None:
         if self.device.type == "cuda":
             torch.cuda.synchronize(self.device)
             torch.cuda.reset_peak_memory_stats(self.device)
             self.base = torch.cuda.memory_allocated(self.device)
-        else:
-            self.base = _rss_bytes()
+            return
+        # the peak RSS covers the process's whole life, setup included (building the model and the
+        # probe pass peak above the baseline): Linux resets it to the current RSS on "5"
+        try:
+            with open("/proc/self/clear_refs", "w") as f:
+                f.write("5")
+        except OSError:
+            self.peak_reset = False
+        self.base = _rss_bytes()
 
     def peak_increase(self) -> int:
         if self.device.type == "cuda":
@@ -152,7 +171,7 @@ def stage2_worker(frames: int, height: int, width: int, batch: int, device: torc
         torch.cuda.synchronize(device)
     seconds = time.perf_counter() - start
     return {"peak_bytes": meter.peak_increase(), "input_bytes": inputs, "param_bytes": params, "step_s": seconds,
-            "grid": [int(c1h), int(c1w), int(dh), int(dw)]}  # fmt: skip
+            "grid": [int(c1h), int(c1w), int(dh), int(dw)], "peak_reset": meter.peak_reset}  # fmt: skip
 
 
 def stage1_worker(frames: int, height: int, width: int, batch: int, steps: int, device: torch.device) -> dict[str, Any]:
@@ -179,7 +198,8 @@ def stage1_worker(frames: int, height: int, width: int, batch: int, steps: int, 
             torch.cuda.synchronize(device)
         times.append(time.perf_counter() - start)
     inputs = sum(v.numel() * v.element_size() for v in data.values())
-    return {"peak_bytes": meter.peak_increase(), "input_bytes": inputs, "param_bytes": params, "step_s": times}
+    return {"peak_bytes": meter.peak_increase(), "input_bytes": inputs, "param_bytes": params, "step_s": times,
+            "peak_reset": meter.peak_reset}
 
 
 # --------------------------------------------------------------------------------------- driver
@@ -207,7 +227,7 @@ def _plan(options: Options) -> dict[str, Any]:
 def _stage2(frames: int, size: tuple[int, int], options: Options, timeout: float) -> dict[str, Any]:
     args = ["stage2", "--frames", str(frames), "--height", str(size[0]), "--width", str(size[1]), "--batch", "2",
             "--device", str(options.device), "--threads", str(torch.get_num_threads())]  # fmt: skip
-    return run_worker("stage2_memory", args, timeout, WORKER_ENV)
+    return run_worker("stage2_memory", args, timeout)
 
 
 def _line(points: dict[int, float]) -> tuple[float, float, float]:
@@ -239,7 +259,7 @@ def run(options: Options) -> Section:
     h1, w1 = plan["stage1_size"]
     s1_args = ["stage1", "--frames", "7", "--height", str(h1), "--width", str(w1), "--batch", str(batch1),
                "--steps", str(steps1), "--device", str(options.device), "--threads", str(torch.get_num_threads())]
-    stage1 = run_worker("stage2_memory", s1_args, timeout, WORKER_ENV)
+    stage1 = run_worker("stage2_memory", s1_args, timeout)
 
     for (size, frames), r in runs.items():
         name = f"stage-2 step peak, {frames} frames, {_size(size)}"
@@ -249,8 +269,8 @@ def run(options: Options) -> Section:
             continue
         grids = f"{r['grid'][0]}x{r['grid'][1]} / {r['grid'][2]}x{r['grid'][3]}"
         note = f"batch 2; window inputs {r['input_bytes'] / MB:.0f} MB; grids {grids}; step {r['step_s']:.1f} s"
-        if options.device.type == "cpu":
-            note += " (slowed by the fixed mmap threshold)"
+        if not r.get("peak_reset", True):
+            note += "; peak RSS could not be reset after setup: an upper bound"
         section.figures.append(Figure(name, r["peak_bytes"] / MB, "MB", note))
 
     def peaks(size: tuple[int, int]) -> dict[int, float]:
@@ -316,7 +336,9 @@ def run(options: Options) -> Section:
     section.notes.append(f"memory: {what} over the setup (imports, model, optimiser) in a fresh process per run, "
                          "Adam's buffers included; random inputs shaped like a CachedWindow batch, paper network "
                          "width")  # fmt: skip
-    if options.device.type == "cpu":
+    if options.device.type == "cpu" and options.quick:
+        section.notes.append("CPU --quick: 97 and 193 frames at 48x160 only, stage 1 at 96x320 batch 1")
+    elif options.device.type == "cpu":
         section.notes.append(
             "CPU: the length curve runs at 48x160 (same networks, grids of 48x160 images) since 385 and 769 frames "
             "at 192x640 take over 2 minutes per step here; at 192x640 the 97- and 193-frame steps are measured and "
