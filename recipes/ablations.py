@@ -47,7 +47,7 @@ results = []
 for variant in variants:
     config = with_seed(experiment_preset(variant, args.preset), args.seed)
     checkpoint = run_method(config, data, out / variant, args, runs)
-    results += evaluate_model(checkpoint, data.test, variant, quiet=args.quiet, depth=True)
+    results += evaluate_model(checkpoint, data.test, variant, quiet=args.quiet, device=args.device, depth=True)
 results += evaluate_geometric(data.test, quiet=args.quiet)
 
 # The full method over more seeds.
@@ -55,7 +55,7 @@ per_seed = {args.seed: [r for r in results if r.method == "two_stage"]}
 for seed in (s for s in ns.seeds if s != args.seed):
     config = with_seed(experiment_preset("two_stage", args.preset), seed)
     checkpoint = run_method(config, data, out / f"two_stage_seed{seed}", args, runs)
-    per_seed[seed] = evaluate_model(checkpoint, data.test, "two_stage", quiet=args.quiet)
+    per_seed[seed] = evaluate_model(checkpoint, data.test, "two_stage", quiet=args.quiet, device=args.device)
 
 write_report(out, results, primary="two_stage")
 tables = [

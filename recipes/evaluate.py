@@ -22,7 +22,7 @@ config = load_checkpoint(args.checkpoint).config
 data = build_data(args, config.data.height, config.data.width)
 args.out.mkdir(parents=True, exist_ok=True)
 
-results = evaluate_model(args.checkpoint, data.test, config.name, quiet=args.quiet, depth=args.depth)
+results = evaluate_model(args.checkpoint, data.test, config.name, quiet=args.quiet, device=args.device, depth=args.depth)
 results += evaluate_geometric(data.test, quiet=args.quiet)
 write_report(args.out, results, primary=config.name)
 print(summary(args.out, results))

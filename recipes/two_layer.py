@@ -19,7 +19,7 @@ data = build_data(args, config.data.height, config.data.width)
 
 stage1 = run_stage1(config, data.train, data.test, out, args)
 
-results = evaluate_model(stage1, data.test, "two_layer", quiet=args.quiet, depth=True)
+results = evaluate_model(stage1, data.test, "two_layer", quiet=args.quiet, device=args.device, depth=True)
 results += evaluate_geometric(data.test, quiet=args.quiet)
 write_report(out, results, primary="two_layer")
 plot_losses(out, {"stage 1": out / "stage1"})

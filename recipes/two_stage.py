@@ -25,11 +25,11 @@ data = build_data(args, config.data.height, config.data.width)
 stage1 = run_stage1(config, data.train, data.test, out, args)
 
 # Stage 2: pre-extract the frozen features once, then train the second layer on long sequences.
-cache = run_feature_cache(stage1, config, data.train, out, quiet=args.quiet)
+cache = run_feature_cache(stage1, config, data.train, out, args)
 stage2 = run_stage2(stage1, cache, config, out, args)
 
 # Evaluation: stream every test sequence through the environment, as a deployed VO would run.
-results = evaluate_model(stage2, data.test, "two_stage", quiet=args.quiet, depth=True)
+results = evaluate_model(stage2, data.test, "two_stage", quiet=args.quiet, device=args.device, depth=True)
 results += evaluate_geometric(data.test, quiet=args.quiet)
 write_report(out, results, primary="two_stage")
 plot_losses(out, {"stage 1": out / "stage1", "stage 2": out / "stage2"})

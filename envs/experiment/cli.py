@@ -11,6 +11,10 @@ import argparse
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    import torch
 
 __all__ = ["DATA_KINDS", "RecipeArgs", "recipe_parser", "parse_recipe_args"]
 
@@ -40,6 +44,13 @@ class RecipeArgs:
     quiet: bool = False
     depth: bool = False
     checkpoint: Path | None = None
+
+    @property
+    def device(self) -> torch.device:
+        """Where this process runs inference (evaluation, feature cache): its GPU or the CPU."""
+        from envs.experiment.distributed import process_device
+
+        return process_device(self.accelerator)
 
 
 def _sequences(text: str) -> tuple[str, ...]:

@@ -23,6 +23,7 @@ from tqdm.auto import tqdm
 
 from envs.experiment.cli import RecipeArgs
 from envs.experiment.data import ExperimentData
+from envs.experiment.distributed import rank_and_world_size, wait_for_all_ranks
 from envs.sources.base import Source
 from envs.validation import StreamingValidation
 from ltmvo.config import ExperimentConfig, save_config
@@ -107,19 +108,24 @@ def run_stage1(
     trainer.fit(system, datamodule=data, ckpt_path=resume_from, weights_only=True)
     if trainer.is_global_zero:
         save_checkpoint(target, system.model, config, stage=1)
+    wait_for_all_ranks()  # the other ranks read the checkpoint next (feature cache, evaluation)
     return target
 
 
 def run_feature_cache(
-    checkpoint: Path, config: ExperimentConfig, train: Sequence[Source], out: Path, *, quiet: bool = False
+    checkpoint: Path, config: ExperimentConfig, train: Sequence[Source], out: Path, args: RecipeArgs
 ) -> Path:
     """Run the frozen stage-1 model once over every training sequence; returns ``DIR/cache``.
 
-    An interrupted extraction continues where it stopped (complete chunks are kept).
+    An interrupted extraction continues where it stopped (complete chunks are kept). In a DDP run
+    each rank extracts its share of the sequences on its own device, and all wait for the whole
+    cache before returning.
     """
+    rank, world_size = rank_and_world_size()
     model, _ = load_model(checkpoint)
+    model.to(args.device)
     sequences = [CacheSequence(source.name, SourceFrames(source), source.K) for source in train]
-    with tqdm(desc="feature cache", unit="chunk", disable=quiet) as bar:
+    with tqdm(desc="feature cache", unit="chunk", disable=args.quiet or rank != 0) as bar:
 
         def progress(name: str, k: int, total: int) -> None:
             bar.total = total
@@ -127,13 +133,17 @@ def run_feature_cache(
             bar.n = k
             bar.refresh()
 
-        extract(model.eval(), sequences, out / "cache", snippet_length=config.data.snippet_length, on_chunk=progress)
+        extract(model.eval(), sequences, out / "cache", snippet_length=config.data.snippet_length, on_chunk=progress,
+                rank=rank, world_size=world_size)  # fmt: skip
+    wait_for_all_ranks()
     return out / "cache"
 
 
 def run_stage2(checkpoint: Path, cache: Path, config: ExperimentConfig, out: Path, args: RecipeArgs) -> Path:
     """Stage 2: only the second layer, on long sequences from the cache, with L_long."""
-    return train_stage2(checkpoint, cache, out / "stage2", config=config, resume=args.resume, **trainer_options(args))
+    path = train_stage2(checkpoint, cache, out / "stage2", config=config, resume=args.resume, **trainer_options(args))
+    wait_for_all_ranks()  # rank 0 writes the checkpoint that every rank returns
+    return path
 
 
 def _stage1_key(config: ExperimentConfig) -> str:
@@ -162,6 +172,6 @@ def run_method(config: ExperimentConfig, data: ExperimentData, out: Path, args: 
         return stage1
     key2 = json.dumps({**config.to_dict(), "name": None}, sort_keys=True)
     if key2 not in runs:
-        cache = run_feature_cache(stage1, config, data.train, stage1.parent, quiet=args.quiet)
+        cache = run_feature_cache(stage1, config, data.train, stage1.parent, args)
         runs[key2] = run_stage2(stage1, cache, config, out, args)
     return runs[key2]

@@ -11,6 +11,9 @@
 The KITTI relative errors use the benchmark's 100..800 m segments; a sequence shorter than 800 m
 uses eight lengths spread over its own path instead (recorded as ``lengths_m``, and the results
 table says so): those numbers are not KITTI figures.
+
+In a DDP run (every rank runs the recipe) evaluation and writing happen on rank 0; the other
+ranks get empty results and write nothing.
 """
 
 from __future__ import annotations
@@ -27,6 +30,7 @@ import torch
 from tqdm.auto import tqdm
 
 from envs.evaluate import evaluate_agent
+from envs.experiment.distributed import is_global_zero, rank_and_world_size
 from envs.sources.base import Resized, Source
 from envs.sources.tum import TumRgbd
 from ltmvo.agent import StreamingVO
@@ -110,11 +114,19 @@ def _score(method: str, source: Source, trajectory: np.ndarray, gt: np.ndarray |
 
 
 def evaluate_model(
-    checkpoint: Path, sources: Sequence[Source], method: str, *, quiet: bool = False, depth: bool = False
+    checkpoint: Path,
+    sources: Sequence[Source],
+    method: str,
+    *,
+    quiet: bool = False,
+    depth: bool = False,
+    device: str | torch.device = "cpu",
 ) -> list[SequenceResult]:
-    """Stream a trained model through ``VOSequenceEnv`` on every test source and score it."""
+    """Stream a trained model through ``VOSequenceEnv`` on every test source and score it (on ``device``)."""
+    if not is_global_zero():
+        return []
     model, config = load_model(checkpoint)
-    agent = StreamingVO.from_model_and_config(model, config)
+    agent = StreamingVO.from_model_and_config(model, config, device=device)
     results = []
     for source in tqdm(sources, desc=f"evaluate {method}", disable=quiet):
         trajectory, gt, _ = evaluate_agent(agent, source)
@@ -147,6 +159,8 @@ def evaluate_geometric(sources: Sequence[Source], *, quiet: bool = False) -> lis
     It runs on the source's native resolution where the working size is a resize of it (feature
     matching gains from every pixel; the learned methods are bound to their input size).
     """
+    if not is_global_zero():
+        return []
     results = []
     for source in tqdm(sources, desc="evaluate geometric baseline", disable=quiet):
         native = source.source if isinstance(source, Resized) else source
@@ -178,8 +192,10 @@ def write_report(out: Path, results: Sequence[SequenceResult], *, primary: str) 
             as ``trajectories/<seq>_<method>.txt``).
 
     Returns:
-        the metrics dict that was written to ``metrics.json``.
+        the metrics dict that was written to ``metrics.json`` (empty on ranks other than 0).
     """
+    if not is_global_zero():
+        return {}
     (out / "trajectories").mkdir(parents=True, exist_ok=True)
     (out / "plots").mkdir(parents=True, exist_ok=True)
     metrics: dict[str, dict] = {}
@@ -251,8 +267,12 @@ def _read_curves(log_dir: Path) -> dict[str, list[tuple[int, float]]]:
 
 
 def plot_losses(out: Path, stages: Mapping[str, Path], smooth: Callable[[np.ndarray], np.ndarray] | None = None) -> Path:
-    """``DIR/plots/losses.png``: every logged training term of every stage against the step."""
+    """``DIR/plots/losses.png``: every logged training term of every stage against the step (rank 0 writes it)."""
     from matplotlib.figure import Figure
+
+    path = out / "plots" / "losses.png"
+    if not is_global_zero():
+        return path
 
     fig = Figure(figsize=(10, 4 * max(1, len(stages))), dpi=100)
     for i, (stage, log_dir) in enumerate(stages.items()):
@@ -267,13 +287,15 @@ def plot_losses(out: Path, stages: Mapping[str, Path], smooth: Callable[[np.ndar
         ax.legend(fontsize=8)
     fig.tight_layout()
     (out / "plots").mkdir(parents=True, exist_ok=True)
-    path = out / "plots" / "losses.png"
     fig.savefig(path)
     return path
 
 
 def summary(out: Path, results: Sequence[SequenceResult]) -> str:
     """What a recipe prints at the end: the results table and where everything was written."""
+    rank, world_size = rank_and_world_size()
+    if rank != 0:
+        return f"rank {rank} of {world_size}: training done; rank 0 evaluates and writes the results in {out}/"
     rows = [r.row for r in results if r.row is not None]
     from ltmvo.evaluation.results import results_markdown
 
@@ -301,6 +323,8 @@ def write_table(path: Path, title: str, results: Sequence[SequenceResult], label
 
     from ltmvo.evaluation.results import results_markdown
 
+    if not is_global_zero():
+        return ""
     order = list(labels)
     rows = [
         replace_row(r.row, method=labels[r.method])
@@ -314,6 +338,8 @@ def write_table(path: Path, title: str, results: Sequence[SequenceResult], label
 
 def seed_summary(path: Path, title: str, per_seed: Mapping[int, Sequence[SequenceResult]]) -> str:
     """Mean +- std over seeds of each sequence's ATE and relative errors (markdown, written to ``path``)."""
+    if not is_global_zero():
+        return ""
     keys = ("ate_m", "t_rel_percent", "r_rel_deg_per_m")
     sequences = sorted({r.source.name for results in per_seed.values() for r in results})
     lines = [f"## {title}", "", f"Seeds: {', '.join(str(s) for s in per_seed)}.", "",
