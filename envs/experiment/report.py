@@ -32,6 +32,7 @@ from tqdm.auto import tqdm
 from envs.evaluate import evaluate_agent
 from envs.experiment.distributed import is_global_zero, rank_and_world_size
 from envs.sources.base import Resized, Source
+from envs.sources.kitti import KittiRaw
 from envs.sources.tum import TumRgbd
 from ltmvo.agent import StreamingVO
 from ltmvo.config import LossConfig
@@ -138,9 +139,14 @@ def evaluate_model(
 
 
 def _depth_metrics(agent: StreamingVO, source: Source, loss: LossConfig, every: int = 10) -> dict[str, float]:
-    """Single-view depth (median scaling, 1e-3..80 m) on every ``every``-th frame with exact depth."""
+    """Single-view depth (median scaling, 1e-3..80 m) on every ``every``-th frame with depth ground truth.
+
+    KITTI raw ground truth (projected velodyne scans) is scored inside the Garg crop, as the KITTI
+    depth tables are; the synthetic source's exact depth covers the whole image and is scored there.
+    """
     model = agent.model
     native = source.source if isinstance(source, Resized) else source
+    crop = "garg" if isinstance(native, KittiRaw) else None
     gts, preds = [], []
     with torch.inference_mode():
         for index in range(0, len(source), every):
@@ -150,7 +156,7 @@ def _depth_metrics(agent: StreamingVO, source: Source, loss: LossConfig, every: 
             gt = native.depth(index)  # full-resolution ground truth; the prediction is upsampled
             gts.append(gt)
             preds.append(resize_depth(depth.cpu().numpy(), gt.shape))
-    return evaluate_depth(gts, preds).mean.as_dict()
+    return evaluate_depth(gts, preds, crop=crop).mean.as_dict()
 
 
 def evaluate_geometric(sources: Sequence[Source], *, quiet: bool = False) -> list[SequenceResult]:
