@@ -169,10 +169,10 @@ def test_constant_work_per_frame(models, name):
             # one new frame: one DEnc call where the pose net reads DEnc, never the decoder
             assert denc.take() == ([1] if two_layer and cfg.use_depth_features else [])
             assert decoder.take() == []
-            # (I_{t-1}, I_t) and, two-layer with pose features, (I_a, I_t) unless t = a + 1
+            # (I_{t-1}, I_t) and, two-layer with pose features, (I_a, I_t) unless t = a + 1: one call
             first_of_window = (t - 1) % (N - 1) == 0
             wants_anchor_pair = two_layer and cfg.use_pose_features and not first_of_window
-            assert penc.take() == [1] * (1 + wants_anchor_pair)
+            assert penc.take() == [1 + wants_anchor_pair]
         if two_layer and cfg.use_memory:
             assert len(agent._state.second.memory) == cfg.memory_capacity  # bounded, not growing with t
     finally:

@@ -98,13 +98,14 @@ def test_streaming_equals_snippet_and_encodes_only_new_pairs(nets, name):
                 out, state = net.step(frames[:, t], state, depth[:, t])
                 for key, value in out.items():
                     torch.testing.assert_close(value, snippet[key][:, t - 1, ..., : value.shape[-1]], atol=1e-5, rtol=0)
-                # only the new frame's pairs: (I_{t-1}, I_t) and, if fused, (I_0, I_t) (the same pair at t = 1)
+                # only the new frame's pairs: (I_{t-1}, I_t) and, if fused, (I_0, I_t) (the same pair at t = 1),
+                # both in one encoder call
                 wants_anchor = VARIANTS[name].variant == "two_layer" and VARIANTS[name].use_pose_features and t > 1
-                assert len(recorder.calls) == 1 + wants_anchor
-                assert all(torch.equal(later, frames[:, t]) for _, later in recorder.calls)
-                assert torch.equal(recorder.calls[0][0], frames[:, t - 1])
-                if wants_anchor:
-                    assert torch.equal(recorder.calls[1][0], frames[:, 0])
+                assert len(recorder.calls) == 1
+                earlier, later = recorder.calls[0]
+                expected = [frames[:, t - 1], frames[:, 0]] if wants_anchor else [frames[:, t - 1]]
+                assert torch.equal(earlier, torch.cat(expected))
+                assert torch.equal(later, torch.cat([frames[:, t]] * len(expected)))
         finally:
             recorder.handle.remove()
 

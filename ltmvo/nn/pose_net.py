@@ -289,14 +289,22 @@ class RecurrentPoseNet(nn.Module):
         """
         self._need_depth(depth_feature)
         t = state.t + 1
-        rel_feat = self.encoder(state.previous, frame)
+        both_pairs = self.second is not None and self.second.use_pose_features and t > 1
+        if both_pairs:
+            # (I_{t-1}, I_t) and (I_0, I_t) as one batch: half the encoder calls, and at batch 1 on a
+            # CPU small convolutions take a slow path that a batch of 2 avoids
+            batch = frame.shape[0]
+            feats = self.encoder(torch.cat([state.previous, state.anchor]), torch.cat([frame, frame]))
+            rel_feat, pair_feat = feats[:batch], feats[batch:]
+        else:
+            rel_feat = self.encoder(state.previous, frame)
         rel_vec, first = self.first.step(rel_feat, state.first)
         out = pose_outputs(rel_vec, "rel")
         second = state.second
         if self.second is not None:
             abs_feat = None
             if self.second.use_pose_features:
-                abs_feat = rel_feat if t == 1 else self.encoder(state.anchor, frame)
+                abs_feat = pair_feat if both_pairs else rel_feat
             abs_vec, weights, second = self.second.step(
                 first[0],
                 state.second,
