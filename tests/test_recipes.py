@@ -16,9 +16,14 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+import torch
 import yaml
 
+from envs.experiment.pipeline import initial_model
+from ltmvo.config import experiment_preset
 from ltmvo.evaluation.trajectory import read_trajectory
+from ltmvo.nn.vo_model import VOModel
+from ltmvo.training.checkpoints import CheckpointError, load_checkpoint, save_checkpoint
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -100,12 +105,25 @@ def test_evaluate_reproduces_the_recipe_metrics(two_stage_run, tmp_path):
 
 
 def test_a_kitti_layout_folder_runs(shared_data, tmp_path):
-    """The real KITTI clip (sequence 06, grey camera 0) through the two-stage recipe."""
+    """The real KITTI clip (sequence 06, grey camera 0) through the two-stage recipe, test-time
+    training from the weights of an earlier run (``--init``)."""
+    config = experiment_preset("two_stage", "smoke")
+    torch.manual_seed(1)
+    earlier = VOModel.from_config(config.model)
+    save_checkpoint(tmp_path / "earlier.pt", earlier, config, stage=2)
+    out = tmp_path / "run"
     proc = run_recipe(
         "two_stage", "--data", "kitti_odometry", "--root", str(shared_data / "kitti_odometry"),
-        "--train", "06", "--test", "06", "--camera", "0", "--preset", "smoke", "--quiet", "--out", str(tmp_path),
+        "--train", "06", "--test", "06", "--camera", "0", "--preset", "smoke", "--quiet", "--out", str(out),
+        "--init", str(tmp_path / "earlier.pt"),
     )
     assert_ran(proc)
+    stage1 = load_checkpoint(out / "stage1.pt")
+    assert stage1.extra["initialised_from"] == str(tmp_path / "earlier.pt")
+    # trained from the earlier weights: close to them, not to a fresh initialisation
+    moved = max((stage1.state_dict[k] - v).abs().max().item() for k, v in earlier.named_parameters())
+    assert 0 < moved < 0.1  # a few Adam steps of lr 1e-3 (a fresh initialisation differs by far more)
+    tmp_path = out
     metrics = json.loads((tmp_path / "metrics.json").read_text())
     (name,) = metrics
     assert metrics[name]["path_length_m"] == pytest.approx(60, rel=0.2)
@@ -117,6 +135,18 @@ def test_a_wrong_root_is_a_clear_error(tmp_path):
     proc = run_recipe("two_stage", "--data", "kitti_odometry", "--root", str(tmp_path / "nowhere"), "--out", str(tmp_path))
     assert proc.returncode == 2
     assert "--root" in proc.stderr and "nowhere" in proc.stderr and "does not exist" in proc.stderr
+
+
+def test_init_weights_of_other_networks_are_refused_naming_what_differs(tmp_path):
+    config = experiment_preset("baseline", "smoke")
+    save_checkpoint(tmp_path / "baseline.pt", VOModel.from_config(config.model), config, stage=1)
+    with pytest.raises(CheckpointError, match=r"baseline\.pt: --init needs the same networks.*variant"):
+        initial_model(tmp_path / "baseline.pt", experiment_preset("two_stage", "smoke"))
+    model = initial_model(tmp_path / "baseline.pt", config)
+    assert model.training and all(torch.equal(a, b) for a, b in zip(model.state_dict().values(),
+                                                                    load_checkpoint(tmp_path / "baseline.pt").state_dict.values()))
+    proc = run_recipe("baseline", "--preset", "smoke", "--init", str(tmp_path / "missing.pt"), "--out", str(tmp_path))
+    assert proc.returncode == 2 and "--init" in proc.stderr and "missing.pt" in proc.stderr
 
 
 def test_an_unknown_option_is_a_clear_error(tmp_path):

@@ -44,6 +44,7 @@ class RecipeArgs:
     quiet: bool = False
     depth: bool = False
     checkpoint: Path | None = None
+    init: Path | None = None
 
     @property
     def device(self) -> torch.device:
@@ -87,6 +88,8 @@ def recipe_parser(description: str) -> argparse.ArgumentParser:
     run.add_argument("--strategy", default="auto", help="Lightning strategy, e.g. ddp")
     run.add_argument("--seed", type=int, default=0)
     run.add_argument("--resume", action="store_true", help="continue an interrupted run from its last.ckpt")
+    run.add_argument("--init", type=Path, help="start stage 1 from this ltmvo checkpoint's weights (fine-tuning, "
+                     "test-time training); its model configuration must be the preset's")  # fmt: skip
     run.add_argument("--quiet", action="store_true", help="no progress bars")
     run.add_argument("--depth", action="store_true", help="also evaluate single-view depth where ground truth exists")
     return parser
@@ -102,6 +105,8 @@ def parse_recipe_args(
     ns = parser.parse_args(argv)
     if ns.root is not None and not ns.root.exists():
         parser.error(f"--root: {ns.root} does not exist")
+    if ns.init is not None and not ns.init.is_file():
+        parser.error(f"--init: {ns.init} is not a file")
     if ns.data != "synthetic" and ns.root is None:
         parser.error(f"--data {ns.data} needs --root (the dataset's location)")
     devices: int | str = int(ns.devices) if str(ns.devices).isdigit() else ns.devices
@@ -110,6 +115,6 @@ def parse_recipe_args(
         allow_missing=ns.allow_missing, gt_dir=ns.gt_dir, camera=ns.camera, fov_deg=ns.fov_deg,
         preset=ns.preset, out=ns.out or Path("runs") / f"{recipe}-{ns.preset}",
         accelerator=ns.accelerator, devices=devices, strategy=ns.strategy, seed=ns.seed,
-        resume=ns.resume, quiet=ns.quiet, depth=ns.depth, checkpoint=getattr(ns, "checkpoint", None),
+        resume=ns.resume, quiet=ns.quiet, depth=ns.depth, checkpoint=getattr(ns, "checkpoint", None), init=ns.init,
     )
     return args, ns

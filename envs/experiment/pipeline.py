@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Sequence
-from dataclasses import replace
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import numpy as np
@@ -28,7 +28,7 @@ from envs.sources.base import Source
 from envs.validation import StreamingValidation
 from ltmvo.config import ExperimentConfig, save_config
 from ltmvo.nn.vo_model import VOModel
-from ltmvo.training.checkpoints import load_model, save_checkpoint
+from ltmvo.training.checkpoints import CheckpointError, load_model, save_checkpoint
 from ltmvo.training.feature_cache import CacheSequence, extract
 from ltmvo.training.stage1 import Stage1System
 from ltmvo.training.stage2 import train_stage2
@@ -38,7 +38,7 @@ VALIDATION_FRAMES = 300
 # Segment lengths of the validation's relative errors over those frames (not the KITTI figures).
 VALIDATION_LENGTHS = tuple(25.0 * k for k in range(1, 9))
 
-__all__ = ["SourceFrames", "prepare_run", "run_stage1", "run_feature_cache", "run_stage2", "trainer_options", "run_method", "with_seed"]
+__all__ = ["SourceFrames", "initial_model", "prepare_run", "run_stage1", "run_feature_cache", "run_stage2", "trainer_options", "run_method", "with_seed"]
 
 
 def trainer_options(args: RecipeArgs) -> dict:
@@ -73,6 +73,21 @@ class SourceFrames:
         return self.source.image(index)
 
 
+def initial_model(path: Path, config: ExperimentConfig) -> VOModel:
+    """The model of checkpoint ``path`` to start stage 1 from (``--init``).
+
+    Raises:
+        CheckpointError: the file is not an ltmvo checkpoint, or its networks are not ``config.model``.
+    """
+    model, saved = load_model(path)
+    if saved.model != config.model:
+        theirs, ours = asdict(saved.model), asdict(config.model)
+        differ = sorted(k for k in ours if theirs.get(k) != ours[k])
+        raise CheckpointError(f"{path}: --init needs the same networks as this run; these model settings differ: "
+                              + ", ".join(f"{k} ({theirs.get(k)!r} there, {ours[k]!r} here)" for k in differ))  # fmt: skip
+    return model.train()
+
+
 def run_stage1(
     config: ExperimentConfig, train: Sequence[Source], validation: Sequence[Source], out: Path, args: RecipeArgs
 ) -> Path:
@@ -96,7 +111,8 @@ def run_stage1(
         augment=config.data.augment,
     )
     torch.manual_seed(config.optim.seed)
-    system = Stage1System(VOModel.from_config(config.model), config)
+    model = VOModel.from_config(config.model) if args.init is None else initial_model(args.init, config)
+    system = Stage1System(model, config)
     # Streaming validation on the first VALIDATION_FRAMES frames of each held-out sequence keeps its
     # cost per epoch bounded; the final evaluation runs the whole sequences.
     heads = [source[:VALIDATION_FRAMES] for source in validation]
@@ -107,7 +123,8 @@ def run_stage1(
     resume_from = last_checkpoint(out / "stage1") if args.resume else None
     trainer.fit(system, datamodule=data, ckpt_path=resume_from, weights_only=True)
     if trainer.is_global_zero:
-        save_checkpoint(target, system.model, config, stage=1)
+        extra = {} if args.init is None else {"initialised_from": str(args.init)}
+        save_checkpoint(target, system.model, config, stage=1, extra=extra)
     wait_for_all_ranks()  # the other ranks read the checkpoint next (feature cache, evaluation)
     return target
 
