@@ -4,14 +4,16 @@ from __future__ import annotations
 
 import pickle
 
+import cv2
 import numpy as np
 import pytest
 import torch
 
 from envs.sources.synthetic import SyntheticSource, kitti_like_intrinsics, synthetic_split
 from envs.sources.synthetic_path import CAMERA_HEIGHT, DrivingPath
+from envs.sources.synthetic_kernels_shade import sample_wrapped
 from envs.sources.synthetic_render import VIEW_AHEAD, VIEW_BEHIND
-from envs.sources.synthetic_scene import BOX_COLUMNS, CELL_LENGTH, StreetScene
+from envs.sources.synthetic_scene import BOX_COLUMNS, CELL_LENGTH, StreetScene, noise_tiles
 from ltmvo.geometry import camera, se3
 
 C = {name: i for i, name in enumerate(BOX_COLUMNS)}
@@ -217,3 +219,56 @@ def test_bad_arguments() -> None:
     src = SyntheticSource(seed=0, length=10, height=16, width=16)
     with pytest.raises(IndexError, match="out of range"):
         src.depth(10)
+
+
+def test_depth_is_exact_at_sizes_that_are_not_whole_tiles() -> None:
+    # The caster works on 8x8 tiles; the last tile row and column are partly outside the image.
+    src = SyntheticSource(seed=6, length=60, height=21, width=67)
+    depth = src.depth(40)
+    assert depth.shape == (21, 67)
+    np.testing.assert_allclose(depth, _ray_cast_reference(src, 40), rtol=2e-5)
+
+
+def test_a_street_without_boxes_shows_only_ground_and_backdrop(monkeypatch: pytest.MonkeyPatch) -> None:
+    src = SyntheticSource(seed=1, length=30, height=32, width=104)
+    monkeypatch.setattr(src.scene, "boxes", lambda s_from, s_to: np.zeros((0, len(BOX_COLUMNS))))
+    depth = src.depth(10)
+    np.testing.assert_allclose(depth, _ray_cast_reference(src, 10), rtol=2e-5)
+    assert depth[0].min() > 10.0 * depth[-1].max()  # backdrop above, the road just ahead below
+    assert src.image(10).std() > 5.0  # still textured
+
+
+def _lookup_points() -> tuple[np.ndarray, np.ndarray]:
+    """Texel coordinates: random, in the last texel (which blends with the first), exactly on texels."""
+    rng = np.random.default_rng(0)
+    x = rng.uniform(0.0, 512.0, 4096).astype(np.float32)
+    y = rng.uniform(0.0, 512.0, 4096).astype(np.float32)
+    x[:64], y[64:128] = np.linspace(511.0, 511.999, 64, dtype=np.float32), np.float32(511.5)
+    x[128:192], y[128:192] = np.float32(0.0), np.arange(64, dtype=np.float32)
+    return x, y
+
+
+def test_texture_lookups_are_bilinear_and_wrap_around() -> None:
+    tile = noise_tiles(0)[1]
+    x, y = _lookup_points()
+    ours = np.empty((x.size, 4), np.float32)
+    sample_wrapped(tile, x, y, ours)
+    x0, y0 = np.floor(x).astype(int), np.floor(y).astype(int)
+    wx, wy = (x - x0)[:, None].astype(np.float64), (y - y0)[:, None].astype(np.float64)
+    x1, y1 = (x0 + 1) % 512, (y0 + 1) % 512
+    t = tile.astype(np.float64)
+    reference = ((1 - wy) * ((1 - wx) * t[y0, x0] + wx * t[y0, x1]) + wy * ((1 - wx) * t[y1, x0] + wx * t[y1, x1]))
+    np.testing.assert_allclose(ours, reference, rtol=0, atol=2e-6)
+    np.testing.assert_array_equal(ours[128:192], tile[np.arange(64), 0])
+
+
+def test_texture_lookups_match_opencv_remap() -> None:
+    if int(cv2.__version__.split(".")[0]) < 5:
+        pytest.skip("OpenCV 4 rounds remap's bilinear weights to 1/32 texel; the renderer follows OpenCV 5")
+    tile = noise_tiles(0)[1]
+    x, y = _lookup_points()
+    ours = np.empty((x.size, 4), np.float32)
+    sample_wrapped(tile, x, y, ours)
+    theirs = cv2.remap(tile, x.reshape(64, 64), y.reshape(64, 64), cv2.INTER_LINEAR,
+                       borderMode=cv2.BORDER_WRAP).reshape(-1, 4)
+    np.testing.assert_allclose(ours, theirs, rtol=0, atol=1e-6)
