@@ -230,6 +230,12 @@ class LossConfig:
         smoothness_weight: lambda_1 (1e-3).
         cycle_weight: lambda_2 (1e-3).
         automask: Monodepth2's auto-masking on/off.
+        automask_from_step: stage 1 masks from this optimiser step on; before it every pixel
+            enters the minimum. Trained from scratch (no ImageNet encoders), auto-masking from the
+            first step keeps only the pixels that the initial random motion happens to explain and
+            the pose net settles on that motion (lateral drift and roll instead of driving
+            forward); the tiny preset starts masking once the motion is learned. 0: from the start,
+            as Monodepth2 and the paper (with pretrained encoders).
         min_depth: the depth range of ``disp_to_depth``, near end (metres).
         max_depth: the depth range of ``disp_to_depth``, far end (metres).
         use_abs_appearance: include L_{A,abs} (two-layer variants; dropped anyway without T^_{0->t}).
@@ -243,6 +249,7 @@ class LossConfig:
     smoothness_weight: float = 1e-3
     cycle_weight: float = 1e-3
     automask: bool = True
+    automask_from_step: int = 0
     min_depth: float = 0.1
     max_depth: float = 100.0
     use_abs_appearance: bool = True
@@ -261,6 +268,8 @@ class LossConfig:
         if not self.max_depth > self.min_depth:
             raise ConfigError(f"max_depth: expected > min_depth = {self.min_depth!r}, got {self.max_depth!r}")
         _positive_int("scales", self.scales)
+        if isinstance(self.automask_from_step, bool) or not isinstance(self.automask_from_step, int) or self.automask_from_step < 0:
+            raise ConfigError(f"automask_from_step: expected a non-negative integer, got {self.automask_from_step!r}")
 
 
 @dataclass(frozen=True)
@@ -440,6 +449,11 @@ _SIZE_OPTIM: dict[str, tuple[OptimConfig, Stage2Config, int]] = {
 }
 
 
+# measured: with masking from step 0 the tiny pose net's translations pointed away from the true
+# motion after 300 steps (cosine -0.15 to -0.2, every setting tried); without it, cosine 0.999
+_AUTOMASK_FROM_STEP = {"paper": 0, "tiny": 300, "smoke": 0}
+
+
 def experiment_preset(variant: str, size: str = "tiny") -> ExperimentConfig:
     """The configuration of one of the paper's variants or ablations at a size preset.
 
@@ -450,8 +464,9 @@ def experiment_preset(variant: str, size: str = "tiny") -> ExperimentConfig:
     snippets) and ``"l1"`` (rho with L1 instead of L2).
 
     Sizes: ``"paper"`` (640 x 192, full width, the paper's schedule), ``"tiny"`` and ``"smoke"``
-    (CPU sizes: fewer epochs, higher learning rates; ``"smoke"`` also uses batch 1 and M = 2
-    snippets unless the variant fixes M).
+    (CPU sizes: fewer epochs, higher learning rates; ``"tiny"`` starts auto-masking after 300
+    stage-1 steps, see :attr:`LossConfig.automask_from_step`; ``"smoke"`` also uses batch 1 and
+    M = 2 snippets unless the variant fixes M).
 
     Example:
         >>> cfg = experiment_preset("no_memory", "smoke")
@@ -464,7 +479,7 @@ def experiment_preset(variant: str, size: str = "tiny") -> ExperimentConfig:
     optim, stage2, batch = _SIZE_OPTIM[size]
     data = DataConfig(height=sizes.height, width=sizes.width, batch_size=batch, stage2_snippets=stage2.snippets)
     model = ModelConfig(variant="two_layer", width=sizes.width_multiplier, memory_capacity=data.snippet_length)
-    loss = LossConfig()
+    loss = LossConfig(automask_from_step=_AUTOMASK_FROM_STEP[size])
     if variant in ("baseline", "one_layer"):
         model = replace(model, variant=variant)
         loss = replace(loss, use_abs_appearance=False, use_cycle=False)

@@ -97,6 +97,24 @@ def test_validation_step_logs_the_snippet_objective(tmp_path, source):
     assert math.isfinite(metrics["val/total"].item()) and metrics["val/total"] > 0
 
 
+def test_auto_masking_starts_at_the_configured_step(monkeypatch):
+    config = experiment_preset("two_layer", "tiny")
+    assert config.loss.automask and config.loss.automask_from_step == 300
+    system = Stage1System(VOModel.from_config(config.model), config)
+    seen = []
+    monkeypatch.setattr("ltmvo.training.stage1.full_objective",
+                        lambda *args: seen.append(args[-1].automask) or {"total": torch.zeros(())})  # fmt: skip
+    batch = {"frames": torch.rand(1, 3, 3, 64, 128), "K": torch.eye(3)[None]}
+    for step in (0, 299, 300, 1000):
+        monkeypatch.setattr(Stage1System, "global_step", property(lambda self, step=step: step))
+        system._shared_step(batch, "train")
+        system._shared_step(batch, "val")
+    # training masks from step 300 on; validation scores the objective as configured throughout
+    assert seen == [False, True, False, True, True, True, True, True]
+    with pytest.raises(ConfigError, match="automask_from_step"):
+        replace(config.loss, automask_from_step=-5)
+
+
 def test_gradient_clipping_comes_from_the_config(tmp_path, source):
     config = _config("baseline", gradient_clip=1e-4)
     trainer = build_trainer(config, tmp_path, max_steps=2, quiet=True, logger=False, callbacks=[norms := _GradNorm()])

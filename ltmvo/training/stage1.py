@@ -25,12 +25,13 @@ callback the ``envs`` side provides, passed to :func:`ltmvo.training.trainer.bui
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Any
 
 import pytorch_lightning as pl
 import torch
 
-from ltmvo.config import ConfigError, ExperimentConfig
+from ltmvo.config import ConfigError, ExperimentConfig, LossConfig
 from ltmvo.errors import ShapeError, check_shape
 from ltmvo.losses.objectives import full_objective
 from ltmvo.training.optim import adam_with_step_decay
@@ -100,7 +101,7 @@ class Stage1System(pl.LightningModule):
     def _shared_step(self, batch: dict[str, Any], stage: str) -> torch.Tensor:
         frames, inputs, K = split_batch(batch)
         outputs = self.model(inputs)
-        terms = full_objective(frames, outputs.disps, outputs.poses, K, self.config.loss)
+        terms = full_objective(frames, outputs.disps, outputs.poses, K, self.loss_settings(stage))
         on_step = stage == "train"
         for name, value in terms.items():
             self.log(
@@ -108,6 +109,13 @@ class Stage1System(pl.LightningModule):
                 on_step=on_step, on_epoch=not on_step, sync_dist=not on_step,
             )  # fmt: skip
         return terms["total"]
+
+    def loss_settings(self, stage: str = "train") -> LossConfig:
+        """``config.loss``, without auto-masking while training before ``automask_from_step``."""
+        loss = self.config.loss
+        if stage == "train" and loss.automask and self.global_step < loss.automask_from_step:
+            return replace(loss, automask=False)
+        return loss
 
     def training_step(self, batch: dict[str, Any], batch_idx: int) -> torch.Tensor:
         return self._shared_step(batch, "train")
