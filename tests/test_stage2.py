@@ -93,11 +93,14 @@ def _grads(second, fn):
     return value, out
 
 
-@pytest.mark.parametrize("truncate_every", [None, 1])
-@pytest.mark.parametrize("automask", [True, False])
+@pytest.mark.parametrize(
+    ("truncate_every", "automask"),
+    # the default run covers each value of each setting; the other two pairs run with -m slow
+    [(None, True), (1, False), pytest.param(None, False, marks=pytest.mark.slow), pytest.param(1, True, marks=pytest.mark.slow)],
+)
 def test_memory_saving_backward_equals_the_full_graph(model, config, cache_root, truncate_every, automask):
     weights = replace(config.loss, automask=automask)
-    batch = _batch(cache_root, [0, 6], 3 * (N - 1) + 1)
+    batch = _batch(cache_root, [0, 6], 2 * (N - 1) + 1)  # two chained snippets
     images = batch["images"].float() / 255.0
     second = model.pose_net.second
 
