@@ -315,3 +315,20 @@ def test_raw_depth_comes_from_the_velodyne_scans(tmp_path: Path) -> None:
     (velo / "0000000001.bin").write_bytes(b"\x00" * 10)  # truncated scan: named in the error
     with pytest.raises(DataError, match="0000000001.bin"):
         src.depth(1)
+
+
+def test_resizing_before_the_rgb_conversion_gives_the_same_pixels(shared_data: Path, tmp_path: Path) -> None:
+    raw = KittiOdometry(shared_data / "kitti_odometry", "06", camera=0)
+    small = Resized(raw, 64, 128)
+    for i in (0, 25, 50):  # grey camera: resized in one channel, then replicated
+        expected = cv2.resize(raw.image(i), (128, 64), interpolation=cv2.INTER_AREA)
+        assert np.array_equal(small.image(i), expected)
+    root, _ = write_raw(tmp_path, n=2)  # a colour camera: resized in BGR, then converted
+    colour = KittiRaw(root, "2011_09_26", 1, camera=2)
+    frame = (np.arange(20 * 30 * 3) % 251).astype(np.uint8).reshape(20, 30, 3)
+    cv2.imwrite(str(colour.files[1]), frame)
+    assert np.array_equal(Resized(colour, 10, 15).image(1),
+                          cv2.resize(frame[..., ::-1], (15, 10), interpolation=cv2.INTER_AREA))
+    cv2.imwrite(str(colour.files[0]), frame[:10])  # a frame of another size is an error naming it
+    with pytest.raises(DataError, match=r"0000000000\.png: expected a 20x30 image"):
+        Resized(colour, 10, 15).image(0)

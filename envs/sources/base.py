@@ -150,6 +150,13 @@ class Source(abc.ABC):
         for i in range(len(self)):
             yield self[i]
 
+    def resized_image(self, index: int, size: tuple[int, int], interpolation: int) -> np.ndarray:
+        """Frame ``index`` resized to ``size`` = ``(height, width)`` with ``cv2.resize``'s ``interpolation``.
+
+        Sources that read files override this to resize before the conversion to RGB (cheaper).
+        """
+        return cv2.resize(self.image(index), (size[1], size[0]), interpolation=interpolation)
+
     def image(self, index: int) -> np.ndarray:
         """The ``[H, W, 3]`` uint8 RGB image of frame ``index`` (a new array)."""
         i = self._index(index)
@@ -278,9 +285,8 @@ class Resized(Source):
         self.source.close()
 
     def _read_image(self, index: int) -> np.ndarray:
-        image = self.source.image(index)
-        if image.shape[:2] == self.image_size:
-            return image
+        if self.source.image_size == self.image_size:
+            return self.source.image(index)
         shrink = self.scale[0] < 1.0 and self.scale[1] < 1.0
         interpolation = cv2.INTER_AREA if shrink else cv2.INTER_LINEAR
-        return cv2.resize(image, (self.image_size[1], self.image_size[0]), interpolation=interpolation)
+        return self.source.resized_image(index, self.image_size, interpolation)

@@ -10,7 +10,7 @@ import numpy as np
 
 from ltmvo.errors import DataError
 
-__all__ = ["read_image", "read_lines", "require_dir", "require_file", "to_rgb"]
+__all__ = ["decode_image", "read_image", "read_image_resized", "read_lines", "require_dir", "require_file", "to_rgb"]
 
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 _PNG_END = b"IEND\xaeB`\x82"
@@ -57,6 +57,32 @@ def read_image(path: str | Path) -> np.ndarray:
     Raises:
         DataError: missing, empty, truncated, undecodable or not 8-bit.
     """
+    return to_rgb(decode_image(path), str(path))
+
+
+def read_image_resized(path: str | Path, expected: tuple[int, int], size: tuple[int, int], interpolation: int) -> np.ndarray:
+    """:func:`read_image` of ``path`` resized to ``size`` = ``(height, width)``, as RGB uint8.
+
+    The image is resized in its stored channels (one for a grey camera) and converted to RGB after,
+    which gives the same pixels as converting first (both are per-channel) at a fraction of the cost
+    on full-size frames.
+
+    Raises:
+        DataError: as :func:`read_image`, or a file whose size is not ``expected`` ``(height, width)``.
+    """
+    image = decode_image(path)
+    if image.shape[:2] != tuple(expected):
+        raise DataError(f"{path}: expected a {expected[0]}x{expected[1]} image like the sequence's first, "
+                        f"got {image.shape[0]}x{image.shape[1]}")  # fmt: skip
+    return to_rgb(cv2.resize(image, (size[1], size[0]), interpolation=interpolation), str(path))
+
+
+def decode_image(path: str | Path) -> np.ndarray:
+    """The 8-bit image in ``path`` as OpenCV decodes it (grey ``[H, W]``, BGR or BGRA), checked.
+
+    Raises:
+        DataError: missing, empty, truncated, undecodable or not 8-bit.
+    """
     path = Path(path)
     if not path.is_file():
         raise DataError(f"{path}: image file not found")
@@ -73,7 +99,7 @@ def read_image(path: str | Path) -> np.ndarray:
         raise DataError(f"{path}: cannot decode the image (corrupt file or unsupported format)")
     if image.dtype != np.uint8:
         raise DataError(f"{path}: expected an 8-bit image, got {image.dtype} (e.g. a 16-bit depth map?)")
-    return to_rgb(image, str(path))
+    return image
 
 
 def to_rgb(image: np.ndarray, what: str) -> np.ndarray:

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from envs.sources.base import Source
-from envs.sources.io import read_image, read_lines, require_dir, require_file
+from envs.sources.io import read_image, read_image_resized, read_lines, require_dir, require_file
 from ltmvo.evaluation.velodyne import project_velodyne, read_velodyne_bin, velo_to_image
 from ltmvo.errors import DataError
 from ltmvo.evaluation.trajectory import read_trajectory
@@ -147,6 +147,9 @@ class KittiOdometry(Source):
 
     def _read_image(self, index: int) -> np.ndarray:
         return read_image(self.files[index])
+
+    def resized_image(self, index: int, size: tuple[int, int], interpolation: int) -> np.ndarray:
+        return read_image_resized(self.files[self._index(index)], self._image_size, size, interpolation)
 
     def _describe(self, index: int) -> str:
         return str(self.files[index])
@@ -322,6 +325,9 @@ class KittiRaw(Source):
 
     def _read_image(self, index: int) -> np.ndarray:
         return read_image(self.files[index])
+
+    def resized_image(self, index: int, size: tuple[int, int], interpolation: int) -> np.ndarray:
+        return read_image_resized(self.files[self._index(index)], self._image_size, size, interpolation)
 
     def _describe(self, index: int) -> str:
         return str(self.files[index])
