@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import json
 import os
+import subprocess
+import sys
+import textwrap
 from pathlib import Path
 
 import pytest
@@ -31,3 +35,21 @@ def shared_data() -> Path:
     if not SHARED_DATA.is_dir():
         pytest.fail(f"real test data not found at {SHARED_DATA}")
     return SHARED_DATA
+
+
+@pytest.fixture
+def two_rank_script(tmp_path):
+    """Run a two-process script (``python SCRIPT OUT``, its own program, since DDP relaunches it) and
+    return the ``OUT/rank{0,1}.json`` reports its ranks wrote, plus ``OUT``."""
+
+    def run(source: str) -> tuple[list[dict], Path]:
+        script = tmp_path / "two_ranks.py"
+        script.write_text(textwrap.dedent(source))
+        out = tmp_path / "run"
+        env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONWARNINGS": "ignore"}
+        result = subprocess.run([sys.executable, str(script), str(out)], cwd=tmp_path, env=env, capture_output=True,
+                                text=True, timeout=300)  # fmt: skip
+        assert result.returncode == 0, result.stderr[-3000:]
+        return [json.loads((out / f"rank{r}.json").read_text()) for r in (0, 1)], out
+
+    return run

@@ -6,12 +6,6 @@ processes by hand and run the pipeline's feature-cache step and the report funct
 
 from __future__ import annotations
 
-import json
-import os
-import subprocess
-import sys
-import textwrap
-
 from envs.experiment.cli import RecipeArgs
 from envs.experiment.distributed import is_global_zero, process_device, rank_and_world_size, wait_for_all_ranks
 
@@ -75,15 +69,8 @@ if __name__ == "__main__":
 '''
 
 
-def test_two_ranks_share_the_cache_extraction_and_only_rank_0_evaluates_and_writes(tmp_path):
-    script = tmp_path / "two_ranks.py"
-    script.write_text(textwrap.dedent(_SCRIPT))
-    out = tmp_path / "run"
-    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONWARNINGS": "ignore"}
-    result = subprocess.run([sys.executable, str(script), str(out)], cwd=tmp_path, env=env, capture_output=True,
-                            text=True, timeout=300)  # fmt: skip
-    assert result.returncode == 0, result.stderr[-3000:]
-    ranks = [json.loads((out / f"rank{r}.json").read_text()) for r in (0, 1)]
+def test_two_ranks_share_the_cache_extraction_and_only_rank_0_evaluates_and_writes(two_rank_script):
+    ranks, _ = two_rank_script(_SCRIPT)
     names = ["synthetic-000", "synthetic-001", "synthetic-002"]
     assert ranks[0]["written"] == ["synthetic-000", "synthetic-002"] and ranks[1]["written"] == ["synthetic-001"]
     assert ranks[0]["complete"] == ranks[1]["complete"] == names

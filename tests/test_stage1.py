@@ -3,12 +3,7 @@
 from __future__ import annotations
 
 import csv
-import json
 import math
-import os
-import subprocess
-import sys
-import textwrap
 from dataclasses import replace
 from pathlib import Path
 
@@ -226,16 +221,9 @@ if __name__ == "__main__":
 '''
 
 
-def test_ddp_on_two_cpu_processes_splits_the_data_and_keeps_weights_in_sync(tmp_path):
+def test_ddp_on_two_cpu_processes_splits_the_data_and_keeps_weights_in_sync(two_rank_script):
     # "ddp" starts the script again for rank 1, so it runs as a script of its own, not inside pytest
-    script = tmp_path / "ddp_stage1.py"
-    script.write_text(textwrap.dedent(_DDP_SCRIPT))
-    out = tmp_path / "run"
-    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONWARNINGS": "ignore"}
-    result = subprocess.run([sys.executable, str(script), str(out)], cwd=tmp_path, env=env, capture_output=True,
-                            text=True, timeout=300)  # fmt: skip
-    assert result.returncode == 0, result.stderr[-3000:]
-    reports = [json.loads((out / f"rank{r}.json").read_text()) for r in (0, 1)]
+    reports, out = two_rank_script(_DDP_SCRIPT)
     assert all(r["world_size"] == 2 and r["backend"] == "gloo" and r["global_step"] == 2 for r in reports)
     seen = [set(r["seen"]) for r in reports]
     assert not seen[0] & seen[1] and seen[0] | seen[1] == {0, 1, 2, 3}  # DistributedSampler split the snippets
