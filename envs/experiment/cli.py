@@ -34,6 +34,7 @@ class RecipeArgs:
     gt_dir: Path | None = None
     camera: int = 2
     fov_deg: float | None = None
+    stride: int | None = None
     preset: str = "tiny"
     out: Path = Path("runs")
     accelerator: str = "cpu"
@@ -52,6 +53,12 @@ class RecipeArgs:
         from envs.experiment.distributed import process_device
 
         return process_device(self.accelerator)
+
+
+def _positive(text: str) -> int:
+    if not text.isdigit() or int(text) < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    return int(text)
 
 
 def _sequences(text: str) -> tuple[str, ...]:
@@ -80,6 +87,8 @@ def recipe_parser(description: str) -> argparse.ArgumentParser:
     data.add_argument("--gt-dir", type=Path, help="folder of KITTI-format ground truth files (e.g. pseudo ground truth for 11-21)")
     data.add_argument("--camera", type=int, default=2, help="KITTI camera index (0/1 grey, 2/3 colour)")
     data.add_argument("--fov-deg", type=float, help="horizontal field of view of a video (its intrinsics)")
+    data.add_argument("--stride", type=_positive, help="use every N-th frame for training and testing "
+                      "(default: the preset's, 3 at tiny, 1 at paper)")
     run = parser.add_argument_group("run")
     run.add_argument("--preset", choices=("paper", "tiny", "smoke"), default="tiny", help="model and input size")
     run.add_argument("--out", type=Path, help="output folder (default: runs/<recipe>-<preset>)")
@@ -113,7 +122,7 @@ def parse_recipe_args(
     args = RecipeArgs(
         data=ns.data, root=ns.root, train=tuple(ns.train), test=tuple(ns.test), split=ns.split,
         allow_missing=ns.allow_missing, gt_dir=ns.gt_dir, camera=ns.camera, fov_deg=ns.fov_deg,
-        preset=ns.preset, out=ns.out or Path("runs") / f"{recipe}-{ns.preset}",
+        stride=ns.stride,        preset=ns.preset, out=ns.out or Path("runs") / f"{recipe}-{ns.preset}",
         accelerator=ns.accelerator, devices=devices, strategy=ns.strategy, seed=ns.seed,
         resume=ns.resume, quiet=ns.quiet, depth=ns.depth, checkpoint=getattr(ns, "checkpoint", None), init=ns.init,
     )

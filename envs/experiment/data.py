@@ -13,7 +13,9 @@ from pathlib import Path
 import numpy as np
 
 from envs.experiment.cli import RecipeArgs
-from envs.sources import KittiOdometry, KittiRaw, Resized, Source, SyntheticSource, TumRgbd, VideoFile, synthetic_split
+from envs.sources import (
+    KittiOdometry, KittiRaw, Resized, Source, Strided, SyntheticSource, TumRgbd, VideoFile, synthetic_split,
+)
 from ltmvo.errors import DataError, LtmvoError
 from ltmvo.evaluation.splits import load_split, resolve_split
 from ltmvo.evaluation.trajectory import read_trajectory
@@ -119,19 +121,23 @@ def _with_gt_dir(source: Source, name: str, gt_dir: Path | None) -> Source:
     return WithGroundTruth(source, poses, str(path))
 
 
-def build_data(args: RecipeArgs, height: int, width: int) -> ExperimentData:
-    """The recipe's train and test sources at ``height`` x ``width``.
+def build_data(args: RecipeArgs, height: int, width: int, stride: int = 1) -> ExperimentData:
+    """The recipe's train and test sources at ``height`` x ``width``, every ``stride``-th frame.
+
+    With ``stride`` > 1 (:attr:`ltmvo.config.DataConfig.stride`) training snippets and test
+    sequences alike take every ``stride``-th frame, so the motion between the frames a network sees
+    is the same in training and at test time; such a sequence is named ``<name>-every<stride>``.
 
     A missing root, sequence, calibration or split member (unless ``--allow-missing``) ends the
     recipe with one clear line on stderr naming it (exit status 1), before any training starts.
     """
     try:
-        return _build_data(args, height, width)
+        return _build_data(args, height, width, stride)
     except (LtmvoError, OSError) as error:
         raise SystemExit(f"error: {error}") from None
 
 
-def _build_data(args: RecipeArgs, height: int, width: int) -> ExperimentData:
+def _build_data(args: RecipeArgs, height: int, width: int, stride: int) -> ExperimentData:
     skipped: tuple[str, ...] = ()
     if args.data == "synthetic":
         train, test = _synthetic(args, height, width)
@@ -156,5 +162,8 @@ def _build_data(args: RecipeArgs, height: int, width: int) -> ExperimentData:
             raise LtmvoError(f"--data {args.data}: no test sequences (give --test or --split)")
         train = [_one(args, n) for n in train_names]
         test = [_with_gt_dir(_one(args, n), n, args.gt_dir) for n in test_names]
+    if stride > 1:
+        # strided before resizing, so the geometric baseline (native frames) sees the same frames
+        train, test = ([Strided(s, stride, name=f"{s.name}-every{stride}") for s in group] for group in (train, test))
     resize = [Resized(s, height, width) if s.image_size != (height, width) else s for s in (*train, *test)]
     return ExperimentData(resize[: len(train)], resize[len(train) :], skipped)

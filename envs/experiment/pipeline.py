@@ -52,9 +52,11 @@ def with_seed(config: ExperimentConfig, seed: int) -> ExperimentConfig:
 
 
 def prepare_run(config: ExperimentConfig, args: RecipeArgs) -> tuple[ExperimentConfig, Path]:
-    """The configuration with the command line's seed, and the run folder, where it is recorded
-    (``DIR/config.yaml``)."""
+    """The configuration with the command line's seed (and ``--stride``), and the run folder, where
+    it is recorded (``DIR/config.yaml``)."""
     config = with_seed(config, args.seed)
+    if args.stride is not None:
+        config = replace(config, data=replace(config.data, stride=args.stride))
     args.out.mkdir(parents=True, exist_ok=True)
     save_config(args.out / "config.yaml", config)
     return config, args.out

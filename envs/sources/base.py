@@ -210,9 +210,13 @@ class Strided(Source):
         stride: frame step (>= 1).
         start: first frame.
         stop: end (exclusive); ``None`` for the end of ``source``.
+        name: the new source's name; default ``"<name>[start:stop:stride]"`` (the source's own name
+            when nothing is dropped).
     """
 
-    def __init__(self, source: Source, stride: int, *, start: int = 0, stop: int | None = None) -> None:
+    def __init__(
+        self, source: Source, stride: int, *, start: int = 0, stop: int | None = None, name: str | None = None
+    ) -> None:
         if isinstance(stride, bool) or not isinstance(stride, (int, np.integer)) or stride < 1:
             raise ValueError(f"stride: expected a positive integer, got {stride!r}")
         stop = len(source) if stop is None else min(int(stop), len(source))
@@ -222,7 +226,8 @@ class Strided(Source):
         self.frames = np.arange(int(start), stop, int(stride))
         poses = source.poses
         whole = (stride, start, stop) == (1, 0, len(source))
-        name = source.name if whole else f"{source.name}[{start}:{stop}:{stride}]"
+        if name is None:
+            name = source.name if whole else f"{source.name}[{start}:{stop}:{stride}]"
         super().__init__(
             name=name,
             K=source.K,

@@ -1,0 +1,43 @@
+"""The recipes' data: ``--stride`` (``DataConfig.stride``) subsamples training and test frames alike."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import yaml
+
+from envs.experiment.cli import parse_recipe_args, recipe_parser
+from envs.experiment.data import SMOKE_SYNTHETIC, build_data
+from envs.experiment.pipeline import prepare_run
+from envs.sources import Resized, Strided
+from ltmvo.config import experiment_preset
+
+
+def test_stride_takes_every_nth_frame_of_train_and_test(tmp_path):
+    args, _ = parse_recipe_args(recipe_parser("t"), "two_stage", ["--preset", "smoke", "--out", str(tmp_path)])
+    whole = build_data(args, 64, 128)
+    strided = build_data(args, 64, 128, stride=3)
+    (test_length,) = (n for _, n in SMOKE_SYNTHETIC["test"])
+    assert [len(s) for s in strided.train] == [-(-n // 3) for _, n in SMOKE_SYNTHETIC["train"]]
+    (test,) = strided.test
+    assert len(test) == -(-test_length // 3) and test.name == f"{whole.test[0].name}-every3"
+    np.testing.assert_array_equal(test.poses, whole.test[0].poses[::3])
+    np.testing.assert_array_equal(test.image(2), whole.test[0].image(6))
+    # the geometric baseline reads the native frames under the resize: the same strided frames
+    assert isinstance(test, Resized) and isinstance(test.source, Strided) and len(test.source) == len(test)
+
+
+def test_the_stride_option_overrides_the_preset_and_is_recorded(tmp_path):
+    args, _ = parse_recipe_args(recipe_parser("t"), "two_stage", ["--stride", "2", "--out", str(tmp_path)])
+    config, out = prepare_run(experiment_preset("two_stage", "tiny"), args)
+    assert config.data.stride == 2
+    assert yaml.safe_load((out / "config.yaml").read_text())["data"]["stride"] == 2
+    args, _ = parse_recipe_args(recipe_parser("t"), "two_stage", ["--out", str(tmp_path)])
+    assert prepare_run(experiment_preset("two_stage", "tiny"), args)[0].data.stride == experiment_preset("two_stage", "tiny").data.stride
+
+
+@pytest.mark.parametrize("value", ["0", "-1", "two"])
+def test_a_bad_stride_is_a_parser_error(value, capsys):
+    with pytest.raises(SystemExit):
+        parse_recipe_args(recipe_parser("t"), "two_stage", ["--stride", value])
+    assert "--stride" in capsys.readouterr().err
