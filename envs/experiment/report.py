@@ -22,7 +22,7 @@ import csv
 import json
 import math
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -47,6 +47,7 @@ from ltmvo.evaluation.metrics import (
     snippet_ate,
     trajectory_distances,
 )
+from ltmvo.evaluation.motion_correlation import motion_correlation
 from ltmvo.evaluation.plots import plot_trajectories
 from ltmvo.evaluation.results import ResultRow, write_results_markdown
 from ltmvo.evaluation.trajectory import chain, write_trajectory
@@ -110,6 +111,8 @@ def _score(method: str, source: Source, trajectory: np.ndarray, gt: np.ndarray |
         "lengths_m": list(lengths),
         "path_length_m": float(trajectory_distances(gt)[-1]),
         "still_camera_ate_m": float(np.sqrt(((gt[:, :3, 3] - gt[:, :3, 3].mean(0)) ** 2).sum(1).mean())),
+        # about 0 for an estimate that ignores the images, however fair its ATE looks
+        "motion_correlation": asdict(motion_correlation(gt, trajectory)),
     }
     return result
 

@@ -26,6 +26,7 @@ from ltmvo.evaluation.metrics import (
     trajectory_distances,
     tum_ate,
 )
+from ltmvo.evaluation.motion_correlation import MotionCorrelation, motion_correlation
 from ltmvo.evaluation.results import (
     ResultRow,
     evaluate_trajectory,
@@ -68,6 +69,7 @@ __all__ = [
     "GeometricVOConfig",
     "KittiErrors",
     "LengthErrors",
+    "MotionCorrelation",
     "ResultRow",
     "align_trajectory",
     "associate",
@@ -78,6 +80,7 @@ __all__ = [
     "from_evo",
     "geometric_vo",
     "kitti_relative_errors",
+    "motion_correlation",
     "plot_errors_per_length",
     "plot_trajectories",
     "pool_kitti_errors",
