@@ -18,7 +18,7 @@ from ltmvo.errors import ShapeError, check_shape
 from ltmvo.nn.resnet import scaled_channels
 from ltmvo.nn.weights import load_into, read_weights, state_dict_from
 
-__all__ = ["FlowNetSEncoder", "load_flownet_weights", "FLOWNET_MEAN"]
+__all__ = ["FlowNetSEncoder", "load_flownet_weights", "flownet_init_", "FLOWNET_MEAN"]
 
 FLOWNET_MEAN = (0.45, 0.432, 0.411)
 """RGB mean FlowNetPytorch subtracts from [0, 1] images (std 1)."""
@@ -37,6 +37,23 @@ _LAYERS = (
     ("conv6_1", 3, 1, 1024),
 )
 _DECODER_PREFIXES = ("deconv", "predict_flow", "upsampled_flow")
+
+
+def flownet_init_(module: nn.Module) -> nn.Module:
+    """FlowNetPytorch's initialisation, in place, for every Conv2d in ``module``: He-normal for
+    LeakyReLU(0.1), zero bias. Returns ``module``.
+
+    The pose nets give it to every convolution after the encoder too (1x1 reductions, ConvLSTM
+    gates, fusion, heads): under PyTorch's default init each of those layers shrinks the part of
+    the activations that depends on the input, and at the tiny preset the output varied by 1e-6 of
+    its constant part at initialisation, so training moved the biases and the pose stayed constant.
+    """
+    for m in module.modules():
+        if isinstance(m, nn.Conv2d):
+            nn.init.kaiming_normal_(m.weight, a=0.1)
+            if m.bias is not None:
+                nn.init.zeros_(m.bias)
+    return module
 
 
 class FlowNetSEncoder(nn.Module):
@@ -62,10 +79,7 @@ class FlowNetSEncoder(nn.Module):
         for name, kernel, stride, channels in _LAYERS:
             out = scaled_channels(channels, width)
             conv = nn.Conv2d(in_channels, out, kernel, stride, (kernel - 1) // 2, bias=True)
-            # FlowNetPytorch's init: He for LeakyReLU(0.1), zero bias
-            nn.init.kaiming_normal_(conv.weight, a=0.1)
-            nn.init.zeros_(conv.bias)
-            self.add_module(name, nn.Sequential(conv, nn.LeakyReLU(0.1, inplace=True)))
+            self.add_module(name, flownet_init_(nn.Sequential(conv, nn.LeakyReLU(0.1, inplace=True))))
             in_channels = out
         self.out_channels = in_channels
         self.register_buffer("mean", torch.tensor(FLOWNET_MEAN).view(1, 3, 1, 1), persistent=False)

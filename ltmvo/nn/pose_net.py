@@ -13,6 +13,9 @@ Recurrent net, for t = 1 .. N-1 of a snippet I_0 .. I_{N-1} (PEnc: FlowNet-S, DE
 
 Ablations drop PEnc(I_0, I_t) or the DEnc maps from ``fuse``; without memory M_t = H_t.
 
+Every convolution, the encoder's and the layers' after it, starts from FlowNetPytorch's
+initialisation (:func:`ltmvo.nn.flownet.flownet_init_`).
+
 Layer 1, layer 2 and the pose head live in :mod:`ltmvo.nn.recurrent_layers` (re-exported here);
 this module assembles them with PEnc into :class:`RecurrentPoseNet`, holds the :class:`PairPoseNet`
 baseline, the streaming states and :func:`build_pose_net`.
@@ -28,7 +31,7 @@ from torch import nn
 
 from ltmvo.errors import ShapeError, check_shape
 from ltmvo.nn.convlstm import LSTMState
-from ltmvo.nn.flownet import FlowNetSEncoder
+from ltmvo.nn.flownet import FlowNetSEncoder, flownet_init_
 from ltmvo.nn.recurrent_layers import (
     POSE_SCALE,
     FirstLayer,
@@ -88,6 +91,7 @@ class PairPoseNet(nn.Module):
             nn.Conv2d(c, c, 3, padding=1), nn.ReLU(inplace=True),
             nn.Conv2d(c, 6, 1),
         )  # fmt: skip
+        flownet_init_(self.head)  # see flownet_init_: PyTorch's default init left the output constant
 
     def pair(self, earlier: torch.Tensor, later: torch.Tensor) -> torch.Tensor:
         """6-vector of T^_{earlier->later}: ``[B, 3, H, W] x 2 -> [B, 6]``."""
@@ -202,6 +206,10 @@ class RecurrentPoseNet(nn.Module):
                 memory_capacity=memory_capacity,
                 memory_temperature=memory_temperature,
             )
+        # every convolution as the encoder's (see flownet_init_); the linear pose heads keep PyTorch's
+        flownet_init_(self.first)
+        if self.second is not None:
+            flownet_init_(self.second)
 
     @property
     def uses_depth(self) -> bool:
