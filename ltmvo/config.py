@@ -184,7 +184,9 @@ class DataConfig:
         height: image height in pixels (a multiple of 32).
         width: image width in pixels (a multiple of 32).
         augment: colour augmentation of the network inputs (the losses see the raw frames).
-        stride: frame step within a snippet (1: consecutive frames).
+        stride: frame step (1: consecutive frames); recipes take every ``stride``-th frame of the
+            training and the test sequences alike, so that the motion between the frames a network
+            sees is the same in both.
         batch_size: snippets per batch (the paper: 2).
         num_workers: DataLoader worker processes.
     """
@@ -436,7 +438,7 @@ _SIZE_OPTIM: dict[str, tuple[OptimConfig, Stage2Config, int]] = {
     "paper": (OptimConfig(), Stage2Config(), 2),
     # about 30 minutes for the whole two-stage recipe on a 2-core CPU (README, RESULTS.md)
     "tiny": (
-        OptimConfig(lr=2e-4, lr_drop_epoch=8, epochs=10, steps_per_epoch=150),
+        OptimConfig(lr=5e-4, lr_drop_epoch=8, epochs=10, steps_per_epoch=150),
         Stage2Config(lr=2e-4, lr_drop_epoch=8, epochs=10, steps_per_epoch=40),
         2,
     ),
@@ -453,6 +455,13 @@ _SIZE_OPTIM: dict[str, tuple[OptimConfig, Stage2Config, int]] = {
 # motion after 300 steps (cosine -0.15 to -0.2, every setting tried); without it, cosine 0.999
 _AUTOMASK_FROM_STEP = {"paper": 0, "tiny": 300, "smoke": 0}
 
+# Frame step per size. At 64 x 128 a 10 Hz driving sequence turns by about 0.4 deg (0.5 px) per
+# frame; measured: the tiny pose net, even supervised with the true poses, did not learn the turns
+# or the speed from consecutive frames in 1500 steps (correlation about 0.1), and did from every
+# third frame within 800 (0.9). Every third frame moves about as many pixels at 64 x 128 as
+# consecutive frames do at the paper's 640 x 192.
+_STRIDE = {"paper": 1, "tiny": 3, "smoke": 1}
+
 
 def experiment_preset(variant: str, size: str = "tiny") -> ExperimentConfig:
     """The configuration of one of the paper's variants or ablations at a size preset.
@@ -464,8 +473,9 @@ def experiment_preset(variant: str, size: str = "tiny") -> ExperimentConfig:
     snippets) and ``"l1"`` (rho with L1 instead of L2).
 
     Sizes: ``"paper"`` (640 x 192, full width, the paper's schedule), ``"tiny"`` and ``"smoke"``
-    (CPU sizes: fewer epochs, higher learning rates; ``"tiny"`` starts auto-masking after 300
-    stage-1 steps, see :attr:`LossConfig.automask_from_step`; ``"smoke"`` also uses batch 1 and
+    (CPU sizes: fewer epochs, higher learning rates; ``"tiny"`` takes every third frame, see
+    :attr:`DataConfig.stride`, and starts auto-masking after 300 stage-1 steps, see
+    :attr:`LossConfig.automask_from_step`; ``"smoke"`` also uses batch 1 and
     M = 2 snippets unless the variant fixes M).
 
     Example:
@@ -477,7 +487,9 @@ def experiment_preset(variant: str, size: str = "tiny") -> ExperimentConfig:
         raise ConfigError(f"variant: expected one of {list(VARIANTS)}, got {variant!r}")
     sizes = size_preset(size)
     optim, stage2, batch = _SIZE_OPTIM[size]
-    data = DataConfig(height=sizes.height, width=sizes.width, batch_size=batch, stage2_snippets=stage2.snippets)
+    data = DataConfig(
+        height=sizes.height, width=sizes.width, batch_size=batch, stage2_snippets=stage2.snippets, stride=_STRIDE[size]
+    )
     model = ModelConfig(variant="two_layer", width=sizes.width_multiplier, memory_capacity=data.snippet_length)
     loss = LossConfig(automask_from_step=_AUTOMASK_FROM_STEP[size])
     if variant in ("baseline", "one_layer"):
