@@ -27,6 +27,7 @@ from bench.common import Figure, Options, Ratio, Section, median, synthetic_fram
 from ltmvo.agent import StreamingVO
 from ltmvo.config import ExperimentConfig, experiment_preset
 from ltmvo.geometry import se3
+from ltmvo.nn.resnet import fold_batchnorm
 from ltmvo.nn.vo_model import VOModel
 
 
@@ -54,6 +55,8 @@ class SnippetRerun:
 
     def __init__(self, model: VOModel, snippet_length: int, device: torch.device) -> None:
         self.model, self.n, self.device = model.eval(), snippet_length, device
+        # the same inference-time folding as the streaming agent's, so both run the same networks
+        self.depth_encoder = fold_batchnorm(model.depth_net.encoder)
         self.window: collections.deque[torch.Tensor] = collections.deque(maxlen=snippet_length)
 
     def push(self, image: np.ndarray) -> None:
@@ -71,7 +74,7 @@ class SnippetRerun:
         """``[4, 4]`` T^_{t-1->t} for the newest frame, from the whole window."""
         with torch.inference_mode():
             frames = torch.stack(list(self.window))[None]  # [1, N, 3, H, W]
-            depth = self.model.depth_net.encoder(frames.flatten(0, 1))[-1].unflatten(0, (1, self.n))
+            depth = self.depth_encoder(frames.flatten(0, 1))[-1].unflatten(0, (1, self.n))
             poses = self.model.pose_net(frames, depth)["abs"][0].double()  # T^_{0->t}, t = 1..N-1
             rel = poses[-1] @ se3.inverse(poses[-2])
         return rel.cpu().numpy()

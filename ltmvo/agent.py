@@ -3,9 +3,10 @@
 The agent sees one frame at a time (an environment observation or an image tensor) and answers
 T^_{t-1->t}, the motion from the previous frame to the new one, as a 6-vector (axis-angle rx ry rz,
 translation tx ty tz; T_{a->b} maps camera-a points into camera b). Each frame costs the same: the
-depth encoder runs once on the new frame (only where the pose net reads DEnc), the pose encoder on
-its one or two new pairs, and the recurrent cells advance by one step. Nothing of an earlier frame
-is run again.
+depth encoder runs once on the new frame (only where the pose net reads DEnc; with its batch norms
+folded into the convolutions, :func:`ltmvo.nn.resnet.fold_batchnorm`), the pose encoder on its one
+or two new pairs, and the recurrent cells advance by one step. Nothing of an earlier frame is run
+again.
 
 This module knows no gymnasium: an observation is a plain dict with an ``"image"`` entry, as
 ``envs.VOSequenceEnv`` returns it.
@@ -24,6 +25,7 @@ import torch
 from ltmvo.errors import LtmvoError, ShapeError
 from ltmvo.geometry import se3
 from ltmvo.nn.pose_net import PairState, RecurrentPoseNet, RecurrentState
+from ltmvo.nn.resnet import ResNetEncoder, fold_batchnorm
 from ltmvo.nn.vo_model import VOModel
 
 if TYPE_CHECKING:
@@ -105,6 +107,7 @@ class StreamingVO:
         self._state: PairState | RecurrentState | None = None
         self._previous_abs: torch.Tensor | None = None  # T^_{a->t-1}, float64 [4, 4]
         self._t = -1  # index of the last frame seen, from the first frame of the stream
+        self._depth_encoder: ResNetEncoder | None = None  # DEnc with batch norm folded, from reset
 
     @classmethod
     def from_checkpoint(cls, path: str | os.PathLike[str], device: str | torch.device | None = "cpu") -> StreamingVO:
@@ -153,6 +156,10 @@ class StreamingVO:
         """
         self.model.eval()
         self._state, self._t = None, -1  # a failed reset leaves no stale stream behind
+        # folded anew at every reset: the model's weights may have been trained since the last one
+        pose_net = self.model.pose_net
+        uses_depth = isinstance(pose_net, RecurrentPoseNet) and pose_net.uses_depth
+        self._depth_encoder = fold_batchnorm(self.model.depth_net.encoder) if uses_depth else None
         self.image_size = self._fixed_size
         with torch.inference_mode():
             frame = self._frame(observation, "observation")
@@ -221,10 +228,9 @@ class StreamingVO:
 
     def _depth_feature(self, frame: torch.Tensor) -> torch.Tensor | None:
         """DEnc(frame) ``[1, Cd, H/32, W/32]`` where the pose net reads it, else None (not computed)."""
-        pose_net = self.model.pose_net
-        if isinstance(pose_net, RecurrentPoseNet) and pose_net.uses_depth:
-            return self.model.depth_net.encoder(frame)[-1]
-        return None
+        if self._depth_encoder is None:
+            return None
+        return self._depth_encoder(frame)[-1]
 
     def _frame(self, observation: Observation, name: str) -> torch.Tensor:
         """The observation as a network input ``[1, 3, h, w]`` in [0, 1] at ``image_size``, on the device."""

@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from ltmvo.errors import ShapeError
-from ltmvo.nn.resnet import ResNetEncoder, load_torchvision_weights
+from ltmvo.nn.resnet import ResNetEncoder, fold_batchnorm, load_torchvision_weights
 from ltmvo.nn.weights import WeightsError
 
 # torchvision.models.resnet18(): every conv (bias=False) and the channels of every BatchNorm,
@@ -163,3 +163,24 @@ def test_input_is_normalised_and_checked():
         encoder(torch.rand(1, 6, 32, 32))
     with pytest.raises(ValueError, match="num_layers"):
         ResNetEncoder(50)
+
+
+def test_folding_batch_norm_keeps_the_maps_and_leaves_the_encoder_alone():
+    torch.manual_seed(0)
+    enc = ResNetEncoder(18, width=0.25)
+    # non-trivial statistics and affine parameters, as after training
+    for m in enc.modules():
+        if isinstance(m, torch.nn.BatchNorm2d):
+            m.running_mean.uniform_(-0.5, 0.5)
+            m.running_var.uniform_(0.5, 2.0)
+            m.weight.data.uniform_(0.5, 1.5)
+            m.bias.data.uniform_(-0.2, 0.2)
+    before = {k: v.clone() for k, v in enc.state_dict().items()}
+    folded = fold_batchnorm(enc)
+    assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in folded.modules())
+    assert enc.training and any(isinstance(m, torch.nn.BatchNorm2d) for m in enc.modules())
+    assert all(torch.equal(before[k], v) for k, v in enc.state_dict().items())
+    x = torch.rand(2, 3, 64, 96)
+    with torch.no_grad():
+        for a, b in zip(enc.eval()(x), folded(x), strict=True):
+            torch.testing.assert_close(b, a, rtol=1e-4, atol=1e-4)

@@ -11,13 +11,16 @@ from __future__ import annotations
 
 from os import PathLike
 
+import copy
+
 import torch
 from torch import nn
+from torch.nn.utils.fusion import fuse_conv_bn_eval
 
 from ltmvo.errors import ShapeError, check_shape
 from ltmvo.nn.weights import load_into, read_weights, state_dict_from
 
-__all__ = ["ResNetEncoder", "load_torchvision_weights", "scaled_channels"]
+__all__ = ["ResNetEncoder", "fold_batchnorm", "load_torchvision_weights", "scaled_channels"]
 
 _BLOCKS = {18: (2, 2, 2, 2), 34: (3, 4, 6, 3)}
 _STAGE_CHANNELS = (64, 128, 256, 512)
@@ -112,6 +115,29 @@ class ResNetEncoder(nn.Module):
         f3 = self.layer3(f2)
         f4 = self.layer4(f3)
         return [f0, f1, f2, f3, f4]
+
+
+def fold_batchnorm(encoder: ResNetEncoder) -> ResNetEncoder:
+    """An inference copy of ``encoder`` with every batch norm folded into the convolution before it.
+
+    In eval mode a BatchNorm2d is an affine map per channel, so conv + BN is one convolution with a
+    bias (``torch.nn.utils.fusion.fuse_conv_bn_eval``); the BN modules become ``nn.Identity``. The
+    copy computes the same maps as ``encoder.eval()`` (to float rounding) in 20 fewer layers, which
+    is what a batch-1 streaming step pays for (on a CPU mostly per-layer overhead). ``encoder`` is
+    not changed; the copy does not follow later changes of its weights and cannot be trained.
+    """
+    folded = copy.deepcopy(encoder).eval()
+    blocks = [m for m in folded.modules() if isinstance(m, BasicBlock)]
+    pairs = [(folded, "conv1", "bn1")] + [(b, c, n) for b in blocks for c, n in (("conv1", "bn1"), ("conv2", "bn2"))]
+    for owner, conv, norm in pairs:
+        setattr(owner, conv, fuse_conv_bn_eval(getattr(owner, conv), getattr(owner, norm)))
+        setattr(owner, norm, nn.Identity())
+    for block in blocks:
+        if block.downsample is not None:
+            block.downsample = nn.Sequential(fuse_conv_bn_eval(block.downsample[0], block.downsample[1]), nn.Identity())
+    for p in folded.parameters():
+        p.requires_grad_(False)
+    return folded
 
 
 def load_torchvision_weights(encoder: ResNetEncoder, path: str | PathLike[str]) -> None:
