@@ -30,6 +30,7 @@ import torch
 from torch import nn
 
 from ltmvo.errors import ShapeError, check_shape
+from ltmvo.geometry import se3
 from ltmvo.nn.convlstm import LSTMState
 from ltmvo.nn.flownet import FlowNetSEncoder, flownet_init_
 from ltmvo.nn.recurrent_layers import (
@@ -307,9 +308,10 @@ class RecurrentPoseNet(nn.Module):
         else:
             rel_feat = self.encoder(state.previous, frame)
         rel_vec, first = self.first.step(rel_feat, state.first)
-        out = pose_outputs(rel_vec, "rel")
         second = state.second
-        if self.second is not None:
+        if self.second is None:
+            out = pose_outputs(rel_vec, "rel")
+        else:
             abs_feat = None
             if self.second.use_pose_features:
                 abs_feat = pair_feat if both_pairs else rel_feat
@@ -320,7 +322,10 @@ class RecurrentPoseNet(nn.Module):
                 depth_anchor=state.anchor_depth,
                 depth_current=depth_feature,
             )
-            out.update(pose_outputs(abs_vec, "abs"))
+            # both 6-vectors to matrices in one call: per frame, the rotation conversion costs as
+            # much as a small convolution
+            matrices = se3.from_vec(torch.stack([rel_vec, abs_vec]))
+            out = {"rel": matrices[0], "rel_vec": rel_vec, "abs": matrices[1], "abs_vec": abs_vec}
             if weights is not None:
                 out["memory_weights"] = weights
         return out, RecurrentState(t, state.anchor, frame, state.anchor_depth, depth_feature, first, second)
