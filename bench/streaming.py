@@ -55,10 +55,8 @@ class SnippetRerun:
 
     def __init__(self, model: VOModel, snippet_length: int, device: torch.device) -> None:
         self.model, self.n, self.device = model.eval(), snippet_length, device
-        # the streaming agent's inference-time folding and memory format, so both run the same networks
+        # the same inference-time folding as the streaming agent's, so both run the same networks
         self.depth_encoder = fold_batchnorm(model.depth_net.encoder)
-        if device.type == "cpu":
-            self.depth_encoder = self.depth_encoder.to(memory_format=torch.channels_last)
         self.window: collections.deque[torch.Tensor] = collections.deque(maxlen=snippet_length)
 
     def push(self, image: np.ndarray) -> None:

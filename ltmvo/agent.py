@@ -4,9 +4,9 @@ The agent sees one frame at a time (an environment observation or an image tenso
 T^_{t-1->t}, the motion from the previous frame to the new one, as a 6-vector (axis-angle rx ry rz,
 translation tx ty tz; T_{a->b} maps camera-a points into camera b). Each frame costs the same: the
 depth encoder runs once on the new frame (only where the pose net reads DEnc; with its batch norms
-folded into the convolutions, :func:`ltmvo.nn.resnet.fold_batchnorm`, channels-last on a CPU), the
-pose encoder on its one or two new pairs, and the recurrent cells advance by one step. Nothing of
-an earlier frame is run again.
+folded into the convolutions, :func:`ltmvo.nn.resnet.fold_batchnorm`), the pose encoder on its one
+or two new pairs, and the recurrent cells advance by one step. Nothing of an earlier frame is run
+again.
 
 This module knows no gymnasium: an observation is a plain dict with an ``"image"`` entry, as
 ``envs.VOSequenceEnv`` returns it.
@@ -159,11 +159,7 @@ class StreamingVO:
         # folded anew at every reset: the model's weights may have been trained since the last one
         pose_net = self.model.pose_net
         uses_depth = isinstance(pose_net, RecurrentPoseNet) and pose_net.uses_depth
-        self._depth_encoder = None
-        if uses_depth:
-            self._depth_encoder = fold_batchnorm(self.model.depth_net.encoder)
-            if self.device.type == "cpu":  # measured: 8 % off a tiny-preset step (a private copy, so safe)
-                self._depth_encoder = self._depth_encoder.to(memory_format=torch.channels_last)
+        self._depth_encoder = fold_batchnorm(self.model.depth_net.encoder) if uses_depth else None
         self.image_size = self._fixed_size
         with torch.inference_mode():
             frame = self._frame(observation, "observation")
