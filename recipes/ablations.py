@@ -39,7 +39,7 @@ parser.add_argument("--seeds", type=int, nargs="+", default=[0], help="seeds of 
 args, ns = parse_recipe_args(parser, "ablations")
 variants = dict.fromkeys([*TABLE_1, *TABLE_7, *TABLE_8, *NORMS])
 config0, out = prepare_run(experiment_preset("two_stage", args.preset), args)
-data = build_data(args, config0.data.height, config0.data.width, config0.data.stride)
+data = build_data(args, config0.data)
 
 # Train every variant (shared stages once) and stream it through the test sequences.
 runs: dict = {}

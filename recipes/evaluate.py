@@ -19,7 +19,7 @@ parser = recipe_parser(__doc__)
 parser.add_argument("--checkpoint", type=Path, required=True, help="an ltmvo checkpoint (.pt) or a Lightning .ckpt")
 args, _ = parse_recipe_args(parser, "evaluate")
 config = load_checkpoint(args.checkpoint).config
-data = build_data(args, config.data.height, config.data.width, args.stride or config.data.stride)
+data = build_data(args, config.data)
 args.out.mkdir(parents=True, exist_ok=True)
 
 results = evaluate_model(args.checkpoint, data.test, config.name, quiet=args.quiet, device=args.device, depth=args.depth)

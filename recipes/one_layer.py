@@ -15,7 +15,7 @@ from ltmvo.config import experiment_preset
 
 args, _ = parse_recipe_args(recipe_parser(__doc__), "one_layer")
 config, out = prepare_run(experiment_preset("one_layer", args.preset), args)
-data = build_data(args, config.data.height, config.data.width, config.data.stride)
+data = build_data(args, config.data)
 
 stage1 = run_stage1(config, data.train, data.test, out, args)
 

@@ -19,7 +19,7 @@ from ltmvo.config import experiment_preset
 
 args, _ = parse_recipe_args(recipe_parser(__doc__), "two_stage")
 config, out = prepare_run(experiment_preset("two_stage", args.preset), args)
-data = build_data(args, config.data.height, config.data.width, config.data.stride)
+data = build_data(args, config.data)
 
 # Stage 1: short snippets, all networks, L_full.
 stage1 = run_stage1(config, data.train, data.test, out, args)

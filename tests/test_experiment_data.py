@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import yaml
@@ -15,8 +17,9 @@ from ltmvo.config import experiment_preset
 
 def test_stride_takes_every_nth_frame_of_train_and_test(tmp_path):
     args, _ = parse_recipe_args(recipe_parser("t"), "two_stage", ["--preset", "smoke", "--out", str(tmp_path)])
-    whole = build_data(args, 64, 128)
-    strided = build_data(args, 64, 128, stride=3)
+    data = experiment_preset("two_stage", "smoke").data
+    whole = build_data(args, replace(data, stride=1))
+    strided = build_data(args, replace(data, stride=3))
     (test_length,) = (n for _, n in SMOKE_SYNTHETIC["test"])
     assert [len(s) for s in strided.train] == [-(-n // 3) for _, n in SMOKE_SYNTHETIC["train"]]
     (test,) = strided.test

@@ -122,7 +122,7 @@ def parse_recipe_args(
     args = RecipeArgs(
         data=ns.data, root=ns.root, train=tuple(ns.train), test=tuple(ns.test), split=ns.split,
         allow_missing=ns.allow_missing, gt_dir=ns.gt_dir, camera=ns.camera, fov_deg=ns.fov_deg,
-        stride=ns.stride,        preset=ns.preset, out=ns.out or Path("runs") / f"{recipe}-{ns.preset}",
+        stride=ns.stride, preset=ns.preset, out=ns.out or Path("runs") / f"{recipe}-{ns.preset}",
         accelerator=ns.accelerator, devices=devices, strategy=ns.strategy, seed=ns.seed,
         resume=ns.resume, quiet=ns.quiet, depth=ns.depth, checkpoint=getattr(ns, "checkpoint", None), init=ns.init,
     )

@@ -16,6 +16,7 @@ from envs.experiment.cli import RecipeArgs
 from envs.sources import (
     KittiOdometry, KittiRaw, Resized, Source, Strided, SyntheticSource, TumRgbd, VideoFile, synthetic_split,
 )
+from ltmvo.config import DataConfig
 from ltmvo.errors import DataError, LtmvoError
 from ltmvo.evaluation.splits import load_split, resolve_split
 from ltmvo.evaluation.trajectory import read_trajectory
@@ -121,18 +122,20 @@ def _with_gt_dir(source: Source, name: str, gt_dir: Path | None) -> Source:
     return WithGroundTruth(source, poses, str(path))
 
 
-def build_data(args: RecipeArgs, height: int, width: int, stride: int = 1) -> ExperimentData:
-    """The recipe's train and test sources at ``height`` x ``width``, every ``stride``-th frame.
+def build_data(args: RecipeArgs, data: DataConfig) -> ExperimentData:
+    """The recipe's train and test sources at ``data``'s working size, every stride-th frame.
 
-    With ``stride`` > 1 (:attr:`ltmvo.config.DataConfig.stride`) training snippets and test
-    sequences alike take every ``stride``-th frame, so the motion between the frames a network sees
-    is the same in training and at test time; such a sequence is named ``<name>-every<stride>``.
+    The stride is ``--stride`` when given, else ``data.stride``. With a stride N > 1 training
+    snippets and test sequences alike take every N-th frame, so the motion between the frames a
+    network sees is the same in training and at test time; such a sequence is named
+    ``<name>-every<N>``.
 
     A missing root, sequence, calibration or split member (unless ``--allow-missing``) ends the
     recipe with one clear line on stderr naming it (exit status 1), before any training starts.
     """
     try:
-        return _build_data(args, height, width, stride)
+        stride = data.stride if args.stride is None else args.stride
+        return _build_data(args, data.height, data.width, stride)
     except (LtmvoError, OSError) as error:
         raise SystemExit(f"error: {error}") from None
 

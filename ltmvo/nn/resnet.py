@@ -9,9 +9,8 @@ of the input are returned.
 
 from __future__ import annotations
 
-from os import PathLike
-
 import copy
+from os import PathLike
 
 import torch
 from torch import nn
