@@ -23,7 +23,7 @@ import numpy as np
 import torch
 
 from ltmvo.errors import LtmvoError, ShapeError
-from ltmvo.geometry import se3
+from ltmvo.geometry import se3_numpy
 from ltmvo.nn.pose_net import PairState, RecurrentPoseNet, RecurrentState
 from ltmvo.nn.resnet import ResNetEncoder, fold_batchnorm
 from ltmvo.nn.vo_model import VOModel
@@ -105,7 +105,7 @@ class StreamingVO:
         self._fixed_size = image_size
         self.image_size: tuple[int, int] | None = image_size
         self._state: PairState | RecurrentState | None = None
-        self._previous_abs: torch.Tensor | None = None  # T^_{a->t-1}, float64 [4, 4]
+        self._previous_abs: np.ndarray | None = None  # T^_{a->t-1}, float64 [4, 4]
         self._t = -1  # index of the last frame seen, from the first frame of the stream
         self._depth_encoder: ResNetEncoder | None = None  # DEnc with batch norm folded, from reset
 
@@ -164,7 +164,7 @@ class StreamingVO:
         with torch.inference_mode():
             frame = self._frame(observation, "observation")
             self._state = self.model.pose_net.init_state(frame, self._depth_feature(frame))
-        self._previous_abs = torch.eye(4, dtype=torch.float64, device=self.device)
+        self._previous_abs = np.eye(4)
         self._t = 0
 
     def act(self, observation: Observation) -> np.ndarray:
@@ -211,20 +211,22 @@ class StreamingVO:
         pose_net = self.model.pose_net
         with torch.inference_mode():
             frame = self._frame(observation, "observation")
-            out, state = pose_net.step(frame, self._state, self._depth_feature(frame))
-            if self.model.has_second_layer:
-                current_abs = out["abs"][0].double()  # T^_{a->t}
-                rel = current_abs @ se3.inverse(self._previous_abs)
-                vec = se3.to_vec(rel)
-                if state.t == self.snippet_length - 1:
-                    state = pose_net.reanchor(state)  # type: ignore[union-attr,arg-type]
-                    current_abs = torch.eye(4, dtype=torch.float64, device=self.device)
-                self._previous_abs = current_abs
-            else:
-                vec = out["rel_vec"][0]
-                rel = se3.from_vec(vec.double())
+            # only the 6-vectors leave the device; the one pose per frame is composed on the host
+            out, state = pose_net.step(frame, self._state, self._depth_feature(frame), matrices=False)
+            key = "abs_vec" if self.model.has_second_layer else "rel_vec"
+            net_vec = out[key][0].double().cpu().numpy()
+        if self.model.has_second_layer:
+            current_abs = se3_numpy.from_vec(net_vec)  # T^_{a->t}
+            rel = current_abs @ se3_numpy.inverse(self._previous_abs)
+            vec = se3_numpy.to_vec(rel)
+            if state.t == self.snippet_length - 1:
+                state = pose_net.reanchor(state)  # type: ignore[union-attr,arg-type]
+                current_abs = np.eye(4)
+            self._previous_abs = current_abs
+        else:
+            vec, rel = net_vec, se3_numpy.from_vec(net_vec)
         self._state, self._t = state, self._t + 1
-        return vec.float().cpu().numpy(), rel.cpu().numpy()
+        return vec.astype(np.float32), rel
 
     def _depth_feature(self, frame: torch.Tensor) -> torch.Tensor | None:
         """DEnc(frame) ``[1, Cd, H/32, W/32]`` where the pose net reads it, else None (not computed)."""

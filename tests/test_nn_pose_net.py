@@ -95,6 +95,7 @@ def test_streaming_equals_snippet_and_encodes_only_new_pairs(nets, name):
         try:
             for t in range(1, frames.shape[1]):
                 recorder.calls.clear()
+                previous = state
                 out, state = net.step(frames[:, t], state, depth[:, t])
                 for key, value in out.items():
                     torch.testing.assert_close(value, snippet[key][:, t - 1, ..., : value.shape[-1]], atol=1e-5, rtol=0)
@@ -106,6 +107,11 @@ def test_streaming_equals_snippet_and_encodes_only_new_pairs(nets, name):
                 expected = [frames[:, t - 1], frames[:, 0]] if wants_anchor else [frames[:, t - 1]]
                 assert torch.equal(earlier, torch.cat(expected))
                 assert torch.equal(later, torch.cat([frames[:, t]] * len(expected)))
+                # the host-side route: the same outputs less the 4x4 matrices
+                vectors_only, _ = net.step(frames[:, t], previous, depth[:, t], matrices=False)
+                assert set(vectors_only) == set(out) - {"rel", "abs"}
+                for key, value in vectors_only.items():
+                    torch.testing.assert_close(value, out[key], atol=0, rtol=0)
         finally:
             recorder.handle.remove()
 

@@ -119,10 +119,19 @@ class PairPoseNet(nn.Module):
         return PairState(frame)
 
     def step(
-        self, frame: torch.Tensor, state: PairState, depth_feature: torch.Tensor | None = None
+        self,
+        frame: torch.Tensor,
+        state: PairState,
+        depth_feature: torch.Tensor | None = None,
+        *,
+        matrices: bool = True,
     ) -> tuple[dict[str, torch.Tensor], PairState]:
-        """T^_{t-1->t} for the next frame: ``({"rel": [B, 4, 4], "rel_vec": [B, 6]}, state)``."""
-        return pose_outputs(self.pair(state.previous, frame), "rel"), PairState(frame)
+        """T^_{t-1->t} for the next frame: ``({"rel": [B, 4, 4], "rel_vec": [B, 6]}, state)``.
+
+        ``matrices=False`` leaves out ``"rel"``, for a caller that converts on the host.
+        """
+        vec = self.pair(state.previous, frame)
+        return (pose_outputs(vec, "rel") if matrices else {"rel_vec": vec}), PairState(frame)
 
 
 @dataclass(frozen=True)
@@ -283,7 +292,12 @@ class RecurrentPoseNet(nn.Module):
         return RecurrentState(0, frame, frame, depth_feature, depth_feature, None, second)
 
     def step(
-        self, frame: torch.Tensor, state: RecurrentState, depth_feature: torch.Tensor | None = None
+        self,
+        frame: torch.Tensor,
+        state: RecurrentState,
+        depth_feature: torch.Tensor | None = None,
+        *,
+        matrices: bool = True,
     ) -> tuple[dict[str, torch.Tensor], RecurrentState]:
         """Advance by one frame, encoding only its pairs (with I_{t-1} and with I_0).
 
@@ -291,6 +305,8 @@ class RecurrentPoseNet(nn.Module):
             frame: I_t, ``[B, 3, H, W]``.
             state: from :meth:`init_state`, :meth:`step` or :meth:`reanchor`.
             depth_feature: DEnc(I_t), ``[B, Cd, hd, wd]`` (required iff :attr:`uses_depth`).
+            matrices: False leaves out ``"rel"`` and ``"abs"`` (only the 6-vectors), for a caller
+                that converts on the host (:mod:`ltmvo.geometry.se3_numpy`).
 
         Returns:
             ``(outputs, state)``: ``"rel"`` ``[B, 4, 4]``, ``"rel_vec"`` ``[B, 6]`` (T^_{t-1->t}); with two
@@ -310,7 +326,7 @@ class RecurrentPoseNet(nn.Module):
         rel_vec, first = self.first.step(rel_feat, state.first)
         second = state.second
         if self.second is None:
-            out = pose_outputs(rel_vec, "rel")
+            out = pose_outputs(rel_vec, "rel") if matrices else {"rel_vec": rel_vec}
         else:
             abs_feat = None
             if self.second.use_pose_features:
@@ -322,10 +338,12 @@ class RecurrentPoseNet(nn.Module):
                 depth_anchor=state.anchor_depth,
                 depth_current=depth_feature,
             )
-            # both 6-vectors to matrices in one call: per frame, the rotation conversion costs as
-            # much as a small convolution
-            matrices = se3.from_vec(torch.stack([rel_vec, abs_vec]))
-            out = {"rel": matrices[0], "rel_vec": rel_vec, "abs": matrices[1], "abs_vec": abs_vec}
+            out = {"rel_vec": rel_vec, "abs_vec": abs_vec}
+            if matrices:
+                # both 6-vectors in one call: per frame, the rotation conversion costs as much as a
+                # small convolution
+                rel, abs_ = se3.from_vec(torch.stack([rel_vec, abs_vec])).unbind(0)
+                out.update(rel=rel, abs=abs_)
             if weights is not None:
                 out["memory_weights"] = weights
         return out, RecurrentState(t, state.anchor, frame, state.anchor_depth, depth_feature, first, second)
