@@ -80,7 +80,24 @@ def _numbered_images(folder: Path) -> tuple[list[Path], np.ndarray]:
     return files, np.array(numbers, dtype=np.int64)
 
 
-class KittiOdometry(Source):
+class _ImageFiles(Source):
+    """A source whose frame i is the image file ``self.files[i]`` (set by the subclass before
+    ``Source.__init__``): decoded on demand, resized before the conversion to RGB, and named by its
+    path in error messages."""
+
+    files: list[Path]
+
+    def _read_image(self, index: int) -> np.ndarray:
+        return read_image(self.files[index])
+
+    def resized_image(self, index: int, size: tuple[int, int], interpolation: int) -> np.ndarray:
+        return read_image_resized(self.files[self._index(index)], self._image_size, size, interpolation)
+
+    def _describe(self, index: int) -> str:
+        return str(self.files[index])
+
+
+class KittiOdometry(_ImageFiles):
     """A sequence of the KITTI odometry benchmark.
 
     Layout::
@@ -145,14 +162,6 @@ class KittiOdometry(Source):
             name=f"kitti-odometry-{seq}-cam{camera}", K=K, timestamps=stamps, poses=poses, image_size=first.shape[:2]
         )
 
-    def _read_image(self, index: int) -> np.ndarray:
-        return read_image(self.files[index])
-
-    def resized_image(self, index: int, size: tuple[int, int], interpolation: int) -> np.ndarray:
-        return read_image_resized(self.files[self._index(index)], self._image_size, size, interpolation)
-
-    def _describe(self, index: int) -> str:
-        return str(self.files[index])
 
 
 def _parse_stamp(text: str, path: Path, line: int) -> tuple[int, float]:
@@ -217,7 +226,7 @@ def oxts_to_poses(oxts: np.ndarray) -> np.ndarray:
     return np.linalg.inv(poses[0]) @ poses
 
 
-class KittiRaw(Source):
+class KittiRaw(_ImageFiles):
     """A synchronised drive of the KITTI raw dataset, with ground truth from OXTS when present.
 
     Layout::
@@ -323,11 +332,3 @@ class KittiRaw(Source):
             self._velo_to_image = velo_to_image(self._date_dir, self._camera)[0]
         return project_velodyne(read_velodyne_bin(path), self._velo_to_image, self.image_size)
 
-    def _read_image(self, index: int) -> np.ndarray:
-        return read_image(self.files[index])
-
-    def resized_image(self, index: int, size: tuple[int, int], interpolation: int) -> np.ndarray:
-        return read_image_resized(self.files[self._index(index)], self._image_size, size, interpolation)
-
-    def _describe(self, index: int) -> str:
-        return str(self.files[index])
