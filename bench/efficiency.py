@@ -93,14 +93,16 @@ def fresh_inductor_cache() -> Iterator[None]:
             del os.environ["TORCHINDUCTOR_CACHE_DIR"]
 
 
-def _compile_encoders(model: VOModel) -> None:
+def _compile_encoders(agent: StreamingVO) -> None:
+    """Compile the two encoders a reset agent runs: PEnc and its folded DEnc copy (made at reset)."""
     # the encoders are plain feed-forward stacks with fixed shapes; the recurrent cells carry Python state
-    model.depth_net.encoder.compile()
-    model.pose_net.encoder.compile()
+    agent.model.pose_net.encoder.compile()
+    if agent.depth_encoder is not None:
+        agent.depth_encoder.compile()
 
 
 def _variants(base: StreamingVO, config: Any, options: Options, threads: int) -> dict[str, dict[str, Any]]:
-    """Agents to compare: name -> {"agent", "threads", "context"}."""
+    """Agents to compare: name -> {"agent", "threads", "context", "after_reset"}."""
     device = options.device
     variants: dict[str, dict[str, Any]] = {"as is": {"agent": base, "threads": threads}}
     cl_model = copy.deepcopy(base.model).to(memory_format=torch.channels_last)
@@ -120,11 +122,8 @@ def _variants(base: StreamingVO, config: Any, options: Options, threads: int) ->
         variants["channels_last, bf16 autocast"] = {"agent": copy.deepcopy(channels_last), "threads": threads,
                                                     "context": bf16}  # fmt: skip
     if not options.quick:
-        compiled = copy.deepcopy(base.model)
-        _compile_encoders(compiled)
-        variants["torch.compile (encoders)"] = {
-            "agent": StreamingVO.from_model_and_config(compiled, config, device=device), "threads": threads,
-        }  # fmt: skip
+        compiled = StreamingVO.from_model_and_config(copy.deepcopy(base.model), config, device=device)
+        variants["torch.compile (encoders)"] = {"agent": compiled, "threads": threads, "after_reset": _compile_encoders}
     return variants
 
 
@@ -164,7 +163,9 @@ def streaming(options: Options, section: Section) -> None:
         torch.set_num_threads(v["threads"])
         start = time.perf_counter()
         try:
-            v["agent"].reset({"image": frames[0]})  # reset and the first frames compile the compiled variant
+            v["agent"].reset({"image": frames[0]})
+            if "after_reset" in v:
+                v["after_reset"](v["agent"])  # compiling happens in the first frames
             for t in range(1, warmup + 1):
                 _act(v, {"image": frames[t]})
         except Exception as error:  # torch.compile may not work here: report it, keep going

@@ -31,6 +31,9 @@ from ltmvo.nn.resnet import fold_batchnorm
 from ltmvo.nn.vo_model import VOModel
 
 
+GPU_TARGET_FPS = 200.0  # streaming at 640x192 on an H100-class card
+
+
 def build_agent(size: str, device: torch.device, *, seed: int = 0) -> tuple[StreamingVO, ExperimentConfig]:
     """A streaming agent on a randomly initialised two-stage model at a size preset."""
     config = experiment_preset("two_stage", size)
@@ -185,6 +188,12 @@ def run(options: Options) -> Section:
                                       f"fresh stream's frames {e0}..{e1} beside them {1e3 * fresh:.1f} ms; "
                                       f"the long stream's frames {e0}..{e1} {1e3 * early:.1f} ms"))  # fmt: skip
         section.figures.append(Figure(f"snippet re-run per frame, {size}", 1e3 * rerun, "ms"))
+        if size == "paper" and options.device.type == "cuda":
+            fps = 1.0 / median(r["stream"])
+            section.ratios.append(Ratio(
+                f"streaming frames/s at {cfg.data.width}x{cfg.data.height} / {GPU_TARGET_FPS:.0f}", fps / GPU_TARGET_FPS,
+                ">= 1", f"{fps:.0f} frames/s; the target is for an H100-class card (the paper: 14.3 frames/s, TitanXP)",
+            ))  # fmt: skip
     section.notes.append("two-stage variant with random initial weights (timing does not depend on them); "
                          "synthetic frames rendered before timing")  # fmt: skip
     return section

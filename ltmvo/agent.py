@@ -146,6 +146,13 @@ class StreamingVO:
             return None
         return self._t - self._state.t
 
+    @property
+    def depth_encoder(self) -> ResNetEncoder | None:
+        """The DEnc the stream runs: an inference copy with batch norm folded, made by :meth:`reset`
+        (so it does not follow training in between); None before it or when the pose net reads no
+        depth. Changes to it (``.compile()``, say) last until the next :meth:`reset`."""
+        return self._depth_encoder
+
     def reset(self, observation: Observation) -> None:
         """Start a new stream at ``observation`` (frame 0): zero recurrent states, empty memory.
 
