@@ -201,6 +201,26 @@ def test_observations_are_resized_and_all_input_forms_agree(models):
     assert free.image_size == (H, W)
 
 
+@pytest.mark.parametrize("name", list(VARIANTS))
+def test_depth_encoder_is_a_folded_copy_made_at_reset_where_depth_is_read(models, name):
+    model = models[name]
+    agent = StreamingVO(model, snippet_length=N)
+    assert agent.depth_encoder is None  # before reset
+    frames = _frames(2, seed=3)
+    agent.reset(frames[0])
+    reads_depth = VARIANTS[name].variant == "two_layer" and VARIANTS[name].use_depth_features
+    if not reads_depth:
+        assert agent.depth_encoder is None
+        return
+    folded = agent.depth_encoder
+    assert folded is not model.depth_net.encoder
+    assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in folded.modules())
+    with torch.no_grad():
+        torch.testing.assert_close(folded(frames[:1])[-1], model.depth_net.encoder(frames[:1])[-1], atol=1e-4, rtol=0)
+    agent.reset(frames[1])
+    assert agent.depth_encoder is not folded  # made anew: the model may have trained in between
+
+
 def test_reset_restarts_the_stream_and_sets_eval_mode(models):
     model = models["two_layer"]
     frames = _frames(9, seed=5)
