@@ -11,6 +11,8 @@ snippets of test sequence 09 (or training sequence 0 with ``--eval-train 1``).
     --head-init 3        unit-variance (LSUV-style) init of every pose-net layer on one batch
     --bn 1               batch norm after each FlowNet-S conv
     --sanity 1           a plain 5-layer CNN with batch norm as the pair pose net
+    --first nolstm       recurrent nets: the first layer without its ConvLSTM cell (reduce -> head)
+    --first stateless    recurrent nets: the cell from a zero state at every frame (no recurrence)
 
 The "default init" rows of RESULTS.md ran before ``flownet_init_`` became part of the pose nets;
 with the current code every pose-net conv already starts from FlowNet's init. Run from the
@@ -42,6 +44,7 @@ p.add_argument("--norm", default=None); p.add_argument("--bn", type=int, default
 p.add_argument("--eval-train", type=int, default=0); p.add_argument("--head-init", type=int, default=0)
 p.add_argument("--stride", type=int, default=1); p.add_argument("--sanity", type=int, default=0)
 p.add_argument("--automask-from", type=int, default=0)
+p.add_argument("--first", default="lstm")  # recurrent nets' first layer: lstm | nolstm | stateless
 a = p.parse_args()
 torch.set_num_threads(a.threads); torch.manual_seed(a.seed)
 rl.POSE_SCALE = a.pose_scale; pn.POSE_SCALE = a.pose_scale
@@ -92,6 +95,13 @@ if a.sanity:
             s.f = torch.nn.Sequential(*L); s.fc = torch.nn.Linear(c, 6)
         def pair(s, e, l): return s.fc(s.f(torch.cat([e - 0.45, l - 0.45], 1)).mean((2, 3))) * 0.01
     san = San(); model.pose_net.pair = san.pair; model.pose_net.add_module("san", san)
+if a.first != "lstm":  # what the ConvLSTM cell costs the first layer
+    cell = model.pose_net.first.lstm
+    cell_forward = cell.forward
+    if a.first == "nolstm":  # reduce -> pose head, no cell at all
+        cell.forward = lambda x, state=None: (x, (x, x))
+    elif a.first == "stateless":  # the cell's gates, but from a zero state at every frame
+        cell.forward = lambda x, state=None: cell_forward(x, None)
 opt = torch.optim.Adam(model.parameters(), a.lr)
 test = (split.train[0] if a.eval_train else split.test[0]).source(a.height, a.width)
 P = test.poses
