@@ -163,7 +163,6 @@ class KittiOdometry(_ImageFiles):
         )
 
 
-
 def _parse_stamp(text: str, path: Path, line: int) -> tuple[int, float]:
     """``YYYY-MM-DD HH:MM:SS.fffffffff`` -> (day number, seconds of the day), nanoseconds kept."""
     try:
@@ -331,4 +330,3 @@ class KittiRaw(_ImageFiles):
         if self._velo_to_image is None:
             self._velo_to_image = velo_to_image(self._date_dir, self._camera)[0]
         return project_velodyne(read_velodyne_bin(path), self._velo_to_image, self.image_size)
-

@@ -24,6 +24,7 @@ from scipy.spatial.transform import Rotation
 
 from ltmvo.files import atomic_write
 from ltmvo.errors import DataError, ShapeError, check_shape
+from ltmvo.geometry.se3_numpy import rigid_inverse  # also exported from here, where evaluation code imports it
 
 TrajectoryFormat = Literal["kitti", "tum"]
 
@@ -95,16 +96,6 @@ def check_poses(poses: Any, name: str, *, tol: float = ROTATION_TOLERANCE) -> np
             f"({bad.size} poses in all; a Sim(3) block or a transposed/misordered matrix?)"
         )
     return arr
-
-
-def rigid_inverse(poses: np.ndarray) -> np.ndarray:
-    """Inverse of rigid transforms ``[..., 4, 4]``: [R^T | -R^T t]."""
-    rot_t = np.swapaxes(poses[..., :3, :3], -1, -2)
-    out = np.zeros_like(poses)
-    out[..., :3, :3] = rot_t
-    out[..., :3, 3] = -(rot_t @ poses[..., :3, 3:4])[..., 0]
-    out[..., 3, 3] = 1.0
-    return out
 
 
 def chain(T_rel: Any) -> Any:

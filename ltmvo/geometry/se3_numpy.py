@@ -15,7 +15,7 @@ import numpy as np
 
 from ltmvo.errors import ShapeError
 
-__all__ = ["from_vec", "inverse", "to_vec"]
+__all__ = ["from_vec", "inverse", "rigid_inverse", "to_vec"]
 
 # below this angle (rad) the Taylor series of sin(x)/x and (1 - cos x)/x^2 are exact in float64
 _SMALL_ANGLE = 1e-4
@@ -85,8 +85,14 @@ def to_vec(T: np.ndarray) -> np.ndarray:
 
 def inverse(T: np.ndarray) -> np.ndarray:
     """float64 ``[4, 4]`` T^{-1} = ``[R^T | -R^T t]`` of a rigid transform."""
-    T = _as_float64(T, (4, 4), "T")
-    out = np.eye(4)
-    out[:3, :3] = T[:3, :3].T
-    out[:3, 3] = -T[:3, :3].T @ T[:3, 3]
+    return rigid_inverse(_as_float64(T, (4, 4), "T"))
+
+
+def rigid_inverse(poses: np.ndarray) -> np.ndarray:
+    """Inverse of rigid transforms ``[..., 4, 4]``: [R^T | -R^T t] (in the input's dtype)."""
+    rot_t = np.swapaxes(poses[..., :3, :3], -1, -2)
+    out = np.zeros_like(poses)
+    out[..., :3, :3] = rot_t
+    out[..., :3, 3] = -(rot_t @ poses[..., :3, 3:4])[..., 0]
+    out[..., 3, 3] = 1.0
     return out
