@@ -17,7 +17,7 @@ from envs.sources.synthetic import SyntheticSource
 from ltmvo.errors import DataError
 from ltmvo.evaluation.metrics import ate, kitti_relative_errors, trajectory_distances
 from ltmvo.evaluation.trajectory import chain, rigid_inverse
-from ltmvo.geometry import se3
+from ltmvo.geometry import se3, se3_numpy
 
 __all__ = ["VOSequenceEnv"]
 
@@ -40,7 +40,7 @@ def relative_pose_error(T_est: np.ndarray, T_true: np.ndarray) -> tuple[float, f
     is (a direction against no direction).
     """
     error = rigid_inverse(T_true) @ T_est
-    rot = float(se3.rotation_angle(torch.from_numpy(error)))
+    rot = float(np.linalg.norm(se3_numpy.to_vec(error)[:3]))  # the angle, in [0, pi]
     t_est, t_true = T_est[:3, 3], T_true[:3, 3]
     n_est, n_true = float(np.linalg.norm(t_est)), float(np.linalg.norm(t_true))
     if n_est < _MIN_TRANSLATION or n_true < _MIN_TRANSLATION:
@@ -247,7 +247,7 @@ class VOSequenceEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         t = self._step  # the agent's answer is for I_t, the frame it saw last
         reward = 0.0
         if t >= 1:
-            T_est = se3.from_vec(torch.from_numpy(vec.astype(np.float64))).numpy()
+            T_est = se3_numpy.from_vec(vec)
             self._actions.append(vec)
             self._estimate.append(self._estimate[-1] @ rigid_inverse(T_est))
             if self._gt is not None:
