@@ -95,10 +95,13 @@ class Options:
     Attributes:
         quick: fewer repeats and frames, smaller images where the full size is slow (a smoke check).
         device: where the networks run (CUDA when available, else the CPU).
+        against: a git revision whose training step the ``training`` benchmark times beside this
+            tree's (None: this tree's alone).
     """
 
     quick: bool
     device: torch.device
+    against: str | None = None
 
 
 # --------------------------------------------------------------------------------------- machine

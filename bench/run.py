@@ -1,6 +1,6 @@
 """Run the ltmvo benchmarks and print one table: ratios measured side by side, then absolute figures.
 
-    python bench/run.py [--quick] [--only NAME[,NAME]] [--json out.json] [--threads N]
+    python bench/run.py [--quick] [--only NAME[,NAME]] [--json out.json] [--threads N] [--against REV]
 
 Benchmarks (in this order, since later ones divide by figures of earlier ones):
 
@@ -11,6 +11,9 @@ Benchmarks (in this order, since later ones divide by figures of earlier ones):
   and the settings tried (channels_last, inference mode, threads, torch.compile).
 - ``data``: frames/s of KITTI decoding + resizing and of synthetic rendering against what a training
   step consumes.
+- ``training``: the stage-1 step at the tiny preset and at the paper's size (batch 1), and with
+  ``--against REV`` its speed-up over commit REV's step, timed interleaved on the same batch and
+  weights (``bench/training.py``).
 
 A ratio is a quotient of two figures measured in the same process, close together in time, so load
 from other processes on a shared machine touches both; absolute figures are only meaningful with
@@ -33,6 +36,7 @@ from __future__ import annotations
 import argparse
 import datetime
 import json
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -42,9 +46,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # `python bench/ru
 import torch  # noqa: E402
 
 from bench import common  # noqa: E402
-from bench.common import Options, Section  # noqa: E402
+from bench.common import ROOT, Options, Section  # noqa: E402
 
-BENCHMARKS = ("streaming", "memory", "efficiency", "data")
+BENCHMARKS = ("streaming", "memory", "efficiency", "data", "training")
 
 
 def _module(name: str):  # noqa: ANN202
@@ -54,6 +58,8 @@ def _module(name: str):  # noqa: ANN202
         from bench import stage2_memory as module
     elif name == "efficiency":
         from bench import efficiency as module
+    elif name == "training":
+        from bench import training as module
     else:
         from bench import data as module
     return module
@@ -107,6 +113,8 @@ def main() -> None:
     parser.add_argument("--threads", default=None,
                         help="torch threads: a number, or 'auto' to pick the fastest by a short probe now "
                              "(default on a CPU: 1, see the module docstring; on CUDA: torch's default)")  # fmt: skip
+    parser.add_argument("--against", metavar="REV",
+                        help="git revision whose training step the training benchmark times beside this tree's")  # fmt: skip
     args = parser.parse_args()
     only = [n.strip() for n in args.only.split(",") if n.strip()] or list(BENCHMARKS)
     unknown = [n for n in only if n not in BENCHMARKS]
@@ -130,7 +138,14 @@ def main() -> None:
         if threads < 1:
             parser.error(f"--threads: expected >= 1, got {threads}")
         torch.set_num_threads(threads)
-    options = Options(quick=args.quick, device=device)
+    if args.against is not None:
+        if "training" not in only:
+            parser.error("--against: only the training benchmark compares with a revision (--only training)")
+        done = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--verify", "--quiet", f"{args.against}^{{commit}}"],
+                              capture_output=True, text=True)  # fmt: skip
+        if done.returncode != 0:
+            parser.error(f"--against: {args.against!r} is not a commit of this repository")
+    options = Options(quick=args.quick, device=device, against=args.against)
     machine = common.machine_info(device)
 
     sections: list[Section] = []

@@ -170,3 +170,57 @@ def test_each_term_decreases_when_overfitting_it(snippet, term):
     assert all(math.isfinite(v) for v in values)
     assert values[-1] < 0.95 * values[0]
     assert sum(b < a for a, b in zip(values, values[1:])) >= 5  # mostly monotone, not one lucky step
+
+
+def per_scale_full_objective(frames, disps, poses, K, cfg):
+    """L_A and L_{A,abs} as Monodepth2 writes them: a loop over the scales, one warp call per source
+    and scale, one per-pixel minimum per scale. The reference for the batched warps."""
+    from ltmvo.losses.objectives import synthesise
+    from ltmvo.losses.photometric import identity_errors, min_reprojection
+
+    b, n = frames.shape[:2]
+
+    def flat(x):
+        return x.reshape(-1, *x.shape[2:])
+
+    targets, previous, following = flat(frames[:, 1 : n - 1]), flat(frames[:, : n - 2]), flat(frames[:, 2:])
+    to_previous, to_following = se3.inverse(flat(poses["rel"][:, : n - 2])), flat(poses["rel"][:, 1:])
+    anchor = flat(frames[:, :1].expand(b, n - 1, *frames.shape[2:]))
+    later, to_later = flat(frames[:, 1:]), flat(poses["abs"])
+    K_inner, K_abs = flat(K[:, None].expand(b, n - 2, 3, 3)), flat(K[:, None].expand(b, n - 1, 3, 3))
+    identity_inner = identity_errors(targets, [previous, following], cfg.alpha, cfg.norm) if cfg.automask else None
+    identity_abs = identity_errors(anchor, [later], cfg.alpha, cfg.norm) if cfg.automask else None
+    inner, absolute = [], []
+    for disp in disps[: cfg.scales]:
+        warped = [synthesise(s, flat(disp[:, 1 : n - 1]), T, K_inner, cfg) for s, T in ((previous, to_previous), (following, to_following))]
+        inner.append(min_reprojection(targets, warped, identity_inner, cfg.alpha, cfg.norm)[0].mean())
+        anchor_disp = flat(disp[:, :1].expand(b, n - 1, *disp.shape[2:]))
+        warped = [synthesise(later, anchor_disp, to_later, K_abs, cfg)]
+        absolute.append(min_reprojection(anchor, warped, identity_abs, cfg.alpha, cfg.norm)[0].mean())
+    return {"appearance": torch.stack(inner).mean(), "appearance_abs": torch.stack(absolute).mean()}
+
+
+@pytest.mark.parametrize("automask", [True, False])
+@pytest.mark.parametrize("norm", ["l1", "l2"])
+def test_batched_warps_equal_the_per_scale_loop(snippet, automask, norm):
+    """full_objective warps every source at every scale in a few batched calls; the terms and their
+    gradients equal the per-scale loop's within 1e-6 (float64)."""
+    cfg = LossConfig(automask=automask, norm=norm)
+    frames, K = snippet["frames"].double(), snippet["K"].double()
+    gen = torch.Generator().manual_seed(0)
+    disps = [(d.double() * (1 + 0.2 * torch.rand(d.shape, generator=gen, dtype=torch.float64))).requires_grad_()
+             for d in _true_disps(snippet["depth"], cfg)]  # fmt: skip
+    vec = lambda T: se3.to_vec(T.double()) + 0.003 * torch.randn(T.shape[:-2] + (6,), generator=gen, dtype=torch.float64)  # noqa: E731
+    rel, absolute = vec(snippet["rel"]).requires_grad_(), vec(snippet["abs"]).requires_grad_()
+    results = []
+    for objective in (full_objective, per_scale_full_objective):
+        torch.manual_seed(1)  # the auto-mask's tie-breaking noise, drawn in the same order by both
+        terms = objective(frames, disps, {"rel": se3.from_vec(rel), "abs": se3.from_vec(absolute)}, K, cfg)
+        loss = terms["appearance"] + terms["appearance_abs"]
+        results.append((terms, torch.autograd.grad(loss, [*disps, rel, absolute])))
+    (ours, our_grads), (loop, loop_grads) = results
+    for name in ("appearance", "appearance_abs"):
+        torch.testing.assert_close(ours[name], loop[name], atol=1e-6, rtol=1e-6)
+    assert ours["appearance"] > 1e-3  # the perturbed depth and poses leave something to compare
+    for a, b in zip(our_grads, loop_grads):
+        torch.testing.assert_close(a, b, atol=1e-6, rtol=1e-6)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 import torch.nn.functional as F
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from ltmvo.errors import ShapeError
@@ -237,3 +237,49 @@ def test_min_reprojection_rejects_bad_arguments():
         min_reprojection(t, [t], [torch.rand(2, 3, 4, 4)])
     with pytest.raises(ValueError, match="identity"):
         min_reprojection(t, [t], [])
+
+
+def autograd_photometric_error(pred, target, alpha, norm):
+    """rho through autograd alone, on Monodepth2's SSIM: the reference for the hand-written gradients."""
+    diff = (pred - target).abs()
+    pixel = diff if norm == "l1" else diff * diff
+    ssim_term = ((1.0 - monodepth2_ssim(pred, target.expand_as(pred))) * 0.5).clamp(0.0, 1.0)
+    return alpha * ssim_term.mean(1, keepdim=True) + (1.0 - alpha) * pixel.mean(1, keepdim=True)
+
+
+@settings(max_examples=30, deadline=None)
+@given(shape=sizes, seed=seeds, broadcast=st.booleans())
+def test_ssim_gradients_pass_gradcheck_and_equal_autograds(shape, seed, broadcast):
+    x, y, weights = images(shape, seed, count=3)
+    if broadcast:  # one x compared with every y
+        x = x[:1]
+    x.requires_grad_(), y.requires_grad_()
+    assert torch.autograd.gradcheck(ssim, (x, y))
+    ours = torch.autograd.grad((ssim(x, y) * weights).sum(), (x, y))
+    reference = torch.autograd.grad((monodepth2_ssim(x.expand_as(y), y) * weights).sum(), (x, y))
+    for a, b in zip(ours, reference):
+        torch.testing.assert_close(a, b, atol=1e-11, rtol=0)
+
+
+@settings(max_examples=30, deadline=None)
+@given(shape=sizes, seed=seeds, alpha=st.sampled_from([0.0, 0.85, 1.0]), norm=st.sampled_from(["l1", "l2"]),
+       broadcast=st.booleans())  # fmt: skip
+def test_photometric_error_gradients_equal_autograds(shape, seed, alpha, norm, broadcast):
+    pred, target = images(shape, seed, count=2)
+    if broadcast:
+        target = target[:1]
+    pred.requires_grad_(), target.requires_grad_()
+    weights = images((shape[0], 1, *shape[2:]), seed + 1)[0]
+    assert torch.autograd.gradcheck(lambda p, t: photometric_error(p, t, alpha, norm), (pred, target))
+    ours = torch.autograd.grad((photometric_error(pred, target, alpha, norm) * weights).sum(), (pred, target))
+    reference = torch.autograd.grad((autograd_photometric_error(pred, target, alpha, norm) * weights).sum(), (pred, target))
+    for a, b in zip(ours, reference):
+        torch.testing.assert_close(a, b, atol=1e-11, rtol=0)
+
+
+def test_photometric_error_with_one_target_equals_the_expanded_target():
+    pred, target = images((4, 3, 6, 7), 3, count=2)
+    shared = photometric_error(pred, target[:1], 0.85, "l2")
+    torch.testing.assert_close(shared, photometric_error(pred, target[:1].expand_as(pred).contiguous(), 0.85, "l2"), atol=0, rtol=0)
+    with pytest.raises(ShapeError, match="target"):
+        photometric_error(pred, target[:2])

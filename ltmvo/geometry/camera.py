@@ -16,11 +16,10 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 from kornia.geometry.depth import depth_to_3d
-from kornia.geometry.linalg import transform_points
 
 from ltmvo.errors import ShapeError, check_shape
 
-__all__ = ["backproject", "inverse_warp", "pixel_grid", "project", "scale_intrinsics"]
+__all__ = ["backproject", "inverse_warp", "pixel_grid", "project", "reproject", "sample", "scale_intrinsics"]
 
 # Points with camera z at or below this (in depth units) count as behind the camera; small enough
 # for scale-free monocular depth, large enough that f x / z stays far from float32 overflow.
@@ -201,27 +200,69 @@ def inverse_warp(
     _check_batch(T_target_to_source, source, "T_target_to_source", "source")
     _check_batch(K, source, "K", "source")
     b, _, h, w = source.shape
-    # Geometry runs in the depth's dtype (so float64 intrinsics may serve float32 images).
-    K = K.to(depth_target.dtype).expand(b, 3, 3)
-    T_target_to_source = T_target_to_source.to(depth_target.dtype)
-
-    points_t = backproject(depth_target.expand(b, 1, h, w), K)  # [B, 3, H, W]
-    points_s = transform_points(
-        T_target_to_source.expand(b, 4, 4), points_t.flatten(2).transpose(1, 2)
-    )  # [B, HW, 3]
-    pixels, z = project(points_s.transpose(1, 2).reshape(b, 3, h, w), K, min_z=min_z)
-
+    pixels, z = reproject(depth_target.expand(b, 1, h, w), T_target_to_source, K, min_z=min_z)
     u, v = pixels[..., 0], pixels[..., 1]
     # The slack absorbs round-off of K K^-1, so that border pixels of an identity warp stay valid.
     tol = _INSIDE_TOLERANCE_PX
     inside = (u >= -tol) & (u <= w - 1 + tol) & (v >= -tol) & (v <= h - 1 + tol)
     valid = inside.unsqueeze(1) & (z > min_z)
+    return sample(source, pixels), valid
 
+
+def reproject(
+    depth_target: torch.Tensor, T_target_to_source: torch.Tensor, K: torch.Tensor, *, min_z: float = DEFAULT_MIN_Z
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Where each target pixel lands in the source image: p_s = proj(K T_{t->s} D_t(p_t) K^-1 p_t).
+
+    The maths of :func:`backproject`, a rigid transform and :func:`project`, with the matrices
+    folded: X_s = D_t (K R K^-1) p_t + K t, one 3x3 product, a scale and a shift per pixel. Written
+    by hand since the three kornia calls cost several times more where a loss warps every target
+    at every scale.
+
+    Args:
+        depth_target: ``[B, 1, H, W]`` depth D_t of the target view (positive).
+        T_target_to_source: ``[B, 4, 4]`` T_{t->s} (batch 1 broadcasts).
+        K: ``[B, 3, 3]`` intrinsics in pixels (batch 1 broadcasts).
+        min_z: floor of the divisor, as in :func:`project`.
+
+    Returns:
+        ``(pixels, z)``: ``[B, H, W, 2]`` source-image coordinates (u, v) and ``[B, 1, H, W]`` the
+        depth of each point in the source camera.
+    """
+    check_shape(depth_target, ["B", 1, "H", "W"], "depth_target")
+    check_shape(T_target_to_source, ["B", 4, 4], "T_target_to_source")
+    check_shape(K, ["B", 3, 3], "K")
+    b, _, h, w = depth_target.shape
+    # Geometry runs in the depth's dtype (so float64 intrinsics may serve float32 images).
+    K = K.to(depth_target.dtype)
+    T = T_target_to_source.to(depth_target.dtype)
+    rotate = K @ T[:, :3, :3] @ torch.linalg.inv(K)  # [B, 3, 3]
+    shift = K @ T[:, :3, 3:]  # [B, 3, 1]
+    grid = pixel_grid(h, w, device=depth_target.device, dtype=depth_target.dtype).view(h * w, 2)
+    homogeneous = torch.cat([grid, torch.ones_like(grid[:, :1])], dim=1).T  # [3, HW]
+    # points as columns, [B, 3, HW]: twice as fast as rows here, the transpose to [B, H, W, 2] included
+    camera = depth_target.view(b, 1, h * w) * (rotate @ homogeneous) + shift
+    z = camera[:, 2:3]
+    # A clamp (not z + eps) leaves valid points exact and gives a zero gradient below the floor.
+    pixels = (camera[:, :2] / z.clamp(min=min_z)).transpose(1, 2).reshape(b, h, w, 2)
+    return pixels, z.view(b, 1, h, w)
+
+
+def sample(source: torch.Tensor, pixels: torch.Tensor) -> torch.Tensor:
+    """Bilinear samples of ``source`` at pixel coordinates (the convention of this module).
+
+    Args:
+        source: ``[B, C, H, W]`` image.
+        pixels: ``[B, h, w, 2]`` coordinates (u, v) in ``source``'s pixels.
+
+    Returns:
+        ``[B, C, h, w]``; outside the image, the border pixel (``padding_mode="border"``).
+    """
+    h, w = source.shape[-2:]
     # (W-1), (H-1) normalisation is the align_corners=True convention; a 1-pixel axis maps to 0.
     scale = pixels.new_tensor([2.0 / max(w - 1, 1), 2.0 / max(h - 1, 1)])
     grid = (pixels * scale - 1.0).to(source.dtype)
-    warped = F.grid_sample(source, grid, mode="bilinear", padding_mode="border", align_corners=True)
-    return warped, valid
+    return F.grid_sample(source, grid, mode="bilinear", padding_mode="border", align_corners=True)
 
 
 def _check_batch(tensor: torch.Tensor, reference: torch.Tensor, name: str, reference_name: str) -> None:

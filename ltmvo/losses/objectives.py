@@ -20,6 +20,7 @@ Every function takes its settings as a :class:`~ltmvo.config.LossConfig`.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F
@@ -27,9 +28,9 @@ import torch.nn.functional as F
 from ltmvo.config import LossConfig
 from ltmvo.errors import ShapeError, check_shape
 from ltmvo.geometry import se3
-from ltmvo.geometry.camera import inverse_warp
+from ltmvo.geometry.camera import reproject, sample
 from ltmvo.losses.cycle import cycle_consistency
-from ltmvo.losses.photometric import identity_errors, min_reprojection
+from ltmvo.losses.photometric import identity_errors, min_reprojection, photometric_error
 from ltmvo.losses.smoothness import edge_aware_smoothness
 from ltmvo.nn.depth_net import disp_to_depth
 
@@ -55,8 +56,8 @@ def synthesise(
     if disp.shape[-2:] != (height, width):
         disp = F.interpolate(disp, size=(height, width), mode="bilinear", align_corners=False)
     _, depth = disp_to_depth(disp, weights.min_depth, weights.max_depth)
-    warped, _ = inverse_warp(source, depth, T_target_to_source, K)
-    return warped
+    pixels, _ = reproject(depth, T_target_to_source, K)
+    return sample(source, pixels)
 
 
 def _appearance(
@@ -80,6 +81,75 @@ def _appearance(
         identity = identity_errors(target, sources, weights.alpha, weights.norm)
     loss_map, _ = min_reprojection(target, warped, identity, weights.alpha, weights.norm)
     return loss_map.mean()
+
+
+# Warps per call: on a CPU the loss is bound by memory traffic, and SSIM's statistics of a few
+# images stay in the cache where those of a whole batch do not.
+JOB_CHUNK = 8
+
+
+@dataclass(frozen=True)
+class _TargetJobs:
+    """J warps into each of G targets (all scales, all sources of a target), full resolution.
+
+    Attributes:
+        target: ``[G, 3, H, W]``.
+        source: ``[G, J, 3, H, W]``.
+        disp: ``[G, J, 1, H, W]`` the target's disparity at the job's scale, upsampled.
+        pose: ``[G, J, 4, 4]`` T_{target->source}.
+        K: ``[G, 3, 3]``.
+    """
+
+    target: torch.Tensor
+    source: torch.Tensor
+    disp: torch.Tensor
+    pose: torch.Tensor
+    K: torch.Tensor
+
+
+def _full_resolution(disp: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
+    """``[B, T, 1, h, w]`` -> ``[B, T, 1, H, W]``, bilinear (Monodepth2's multi-scale warping)."""
+    if disp.shape[-2:] == tuple(size):
+        return disp
+    return F.interpolate(disp.flatten(0, 1), size=size, mode="bilinear", align_corners=False).unflatten(0, disp.shape[:2])
+
+
+def _job_errors(jobs: _TargetJobs, weights: LossConfig) -> torch.Tensor:
+    """rho(I_{s->t}, I_t) of every job, ``[G, J, 1, H, W]``.
+
+    A call warps up to :data:`JOB_CHUNK` sources into one target, whose SSIM statistics are then
+    computed once for all of them.
+    """
+    errors = []
+    for g in range(jobs.target.shape[0]):
+        for part in range(0, jobs.source.shape[1], JOB_CHUNK):
+            jobs_part = slice(part, part + JOB_CHUNK)
+            warped = synthesise(
+                jobs.source[g, jobs_part], jobs.disp[g, jobs_part], jobs.pose[g, jobs_part], jobs.K[g : g + 1], weights
+            )
+            errors.append(photometric_error(warped, jobs.target[g : g + 1], weights.alpha, weights.norm))
+    return torch.cat(errors).view(*jobs.source.shape[:2], *errors[0].shape[1:])
+
+
+def _minimum(errors: torch.Tensor, identity: torch.Tensor | None) -> torch.Tensor:
+    """The per-pixel minimum over sources (with auto-masking: over the identity errors too, which
+    come first, so that a tie goes to the identity), as :func:`min_reprojection`.
+
+    Args:
+        errors: ``[S, B', k, H, W]``: k warped sources per target, at every scale.
+        identity: ``[B', k', H, W]`` :func:`identity_errors` of the targets, or None.
+
+    Returns:
+        ``[S, B', H, W]``.
+    """
+    if identity is not None:
+        errors = torch.cat([identity.expand(errors.shape[0], *identity.shape), errors], dim=2)
+    return errors.min(dim=2).values
+
+
+def _scale_mean(loss_maps: torch.Tensor) -> torch.Tensor:
+    """The mean over pixels at each scale, then over the scales: ``[S, ...] -> []``."""
+    return loss_maps.flatten(1).mean(dim=1).mean()
 
 
 def _flat(x: torch.Tensor) -> torch.Tensor:
@@ -128,44 +198,58 @@ def full_objective(
 
     rel = poses["rel"]
     inner = n - 2  # targets t = 1..N-2
-    K_inner = K[:, None].expand(batch, inner, 3, 3).reshape(-1, 3, 3)
-    targets = _flat(frames[:, 1 : n - 1])
-    previous, following = _flat(frames[:, : n - 2]), _flat(frames[:, 2:])
-    T_to_previous = se3.inverse(_flat(rel[:, : n - 2]))  # T_{t->t-1}
-    T_to_following = _flat(rel[:, 1:])  # T_{t->t+1}
+    targets = frames[:, 1 : n - 1]
+    T_to_previous = se3.inverse(_flat(rel[:, : n - 2])).view(batch, inner, 4, 4)  # T_{t->t-1}
+    T_to_following = rel[:, 1:]  # T_{t->t+1}
+    with_abs_appearance = use_abs and weights.use_abs_appearance
 
     identity_inner = identity_abs = None
     if weights.automask:
-        identity_inner = identity_errors(targets, [previous, following], weights.alpha, weights.norm)
-    terms: dict[str, list[torch.Tensor]] = {"appearance": [], "smoothness": []}
-    if use_abs and weights.use_abs_appearance:
-        terms["appearance_abs"] = []
-        K_abs = K[:, None].expand(batch, n - 1, 3, 3).reshape(-1, 3, 3)
-        anchor = frames[:, :1].expand(batch, n - 1, *frames.shape[2:]).reshape(-1, *frames.shape[2:])
-        abs_sources = _flat(frames[:, 1:])
-        T_abs = _flat(poses["abs"])
-        if weights.automask:
-            identity_abs = identity_errors(anchor, [abs_sources], weights.alpha, weights.norm)
-    for scale, disp in enumerate(disps):
-        disp_inner = _flat(disp[:, 1 : n - 1])
-        terms["appearance"].append(
-            _appearance(
-                targets, [previous, following], [T_to_previous, T_to_following], disp_inner, K_inner, weights,
-                identity_inner,
-            )
+        identity_inner = identity_errors(
+            _flat(targets), [_flat(frames[:, : n - 2]), _flat(frames[:, 2:])], weights.alpha, weights.norm
         )
+        if with_abs_appearance:
+            anchor = frames[:, :1].expand(batch, n - 1, *frames.shape[2:])
+            identity_abs = identity_errors(_flat(anchor), [_flat(frames[:, 1:])], weights.alpha, weights.norm)
+
+    # Every scale's disparity at full resolution (Monodepth2), so that a target's warps from all its
+    # sources at all scales share one image size and one set of target statistics.
+    count = len(disps)
+    size = frames.shape[-2:]
+    full = torch.stack([_full_resolution(d[:, : n - 1], size) for d in disps], dim=2)  # [B, N-1, S, 1, H, W]
+
+    # L_A: target t from sources t-1 and t+1; jobs ordered (scale, source)
+    sources = torch.stack([frames[:, : n - 2], frames[:, 2:]], dim=2)  # [B, N-2, 2, 3, H, W]
+    inner_pose = torch.stack([T_to_previous, T_to_following], dim=2)  # [B, N-2, 2, 4, 4]
+    inner_jobs = _TargetJobs(
+        _flat(targets),
+        sources[:, :, None].expand(-1, -1, count, -1, -1, -1, -1).reshape(batch * inner, 2 * count, *sources.shape[3:]),
+        full[:, 1 : n - 1, :, None].expand(-1, -1, -1, 2, -1, -1, -1).reshape(batch * inner, 2 * count, 1, *size),
+        inner_pose[:, :, None].expand(-1, -1, count, -1, -1, -1).reshape(batch * inner, 2 * count, 4, 4),
+        K[:, None].expand(batch, inner, 3, 3).reshape(-1, 3, 3),
+    )
+    inner_errors = _job_errors(inner_jobs, weights).view(batch * inner, count, 2, *size).transpose(0, 1)
+    out = {"appearance": _scale_mean(_minimum(inner_errors, identity_inner))}
+    smoothness = []
+    for scale, disp in enumerate(disps):
         smooth_disp = _flat(disp[:, : n - 1])
         guide = _flat(frames[:, : n - 1])
         if guide.shape[-2:] != smooth_disp.shape[-2:]:
             guide = F.interpolate(guide, size=smooth_disp.shape[-2:], mode="area")
-        terms["smoothness"].append(edge_aware_smoothness(smooth_disp, guide) / 2**scale)
-        if "appearance_abs" in terms:
-            disp_anchor = disp[:, :1].expand(batch, n - 1, *disp.shape[2:]).reshape(-1, *disp.shape[2:])
-            terms["appearance_abs"].append(
-                _appearance(anchor, [abs_sources], [T_abs], disp_anchor, K_abs, weights, identity_abs)
-            )
-
-    out = {name: torch.stack(values).mean() for name, values in terms.items()}
+        smoothness.append(edge_aware_smoothness(smooth_disp, guide) / 2**scale)
+    out["smoothness"] = torch.stack(smoothness).mean()
+    if with_abs_appearance:
+        # L_{A,abs}: target 0 from every later frame t; jobs ordered (scale, t)
+        later = frames[:, 1:]
+        anchor_jobs = _TargetJobs(
+            frames[:, 0],
+            later[:, None].expand(-1, count, -1, -1, -1, -1).reshape(batch, count * (n - 1), *later.shape[2:]),
+            full[:, :1].transpose(1, 2).expand(-1, -1, n - 1, -1, -1, -1).reshape(batch, count * (n - 1), 1, *size),
+            poses["abs"][:, None].expand(-1, count, -1, -1, -1).reshape(batch, count * (n - 1), 4, 4),
+            K,
+        )
+        anchor_errors = _job_errors(anchor_jobs, weights).view(batch, count, n - 1, *size).transpose(0, 1)
+        out["appearance_abs"] = _scale_mean(_minimum(anchor_errors.reshape(count, -1, 1, *size), identity_abs))
     if use_abs and weights.use_cycle:
         out["cycle"] = cycle_consistency(poses["abs"], rel)
     total = out["appearance"] + weights.smoothness_weight * out["smoothness"]

@@ -34,6 +34,7 @@ import torch
 from ltmvo.config import ConfigError, ExperimentConfig, LossConfig
 from ltmvo.errors import ShapeError, check_shape
 from ltmvo.losses.objectives import full_objective
+from ltmvo.training.denormals import flush_denormals
 from ltmvo.training.optim import adam_with_step_decay
 from ltmvo.nn.vo_model import SnippetOutputs, VOModel
 from ltmvo.training.checkpoints import LIGHTNING_STAGE_KEY
@@ -122,6 +123,9 @@ class Stage1System(pl.LightningModule):
 
     def validation_step(self, batch: dict[str, Any], batch_idx: int) -> torch.Tensor:
         return self._shared_step(batch, "val")
+
+    def on_fit_start(self) -> None:
+        flush_denormals()
 
     def configure_optimizers(self) -> dict[str, Any]:
         optim = self.config.optim

@@ -48,6 +48,7 @@ from ltmvo.losses.objectives import long_term_frame_loss
 from ltmvo.nn.memory import MemoryBuffer
 from ltmvo.nn.pose_net import SecondLayer, SecondLayerState
 from ltmvo.nn.vo_model import VOModel
+from ltmvo.training.denormals import flush_denormals
 from ltmvo.training.optim import adam_with_step_decay
 from ltmvo.training.checkpoints import LIGHTNING_STAGE_KEY, load_model, save_checkpoint, state_dict_hash
 from ltmvo.training.feature_cache import FeatureCache, WindowDataset
@@ -274,6 +275,7 @@ class Stage2System(pl.LightningModule):
         return adam_with_step_decay(self.second.parameters(), cfg.lr, cfg.lr_drop_epoch, cfg.lr_drop_factor)
 
     def on_fit_start(self) -> None:
+        flush_denormals()
         datamodule = getattr(self.trainer, "datamodule", None)
         if isinstance(datamodule, CacheDataModule):
             datamodule.check_model(self.model, self.config.data.snippet_length)
