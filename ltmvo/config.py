@@ -35,6 +35,8 @@ __all__ = [
     "ExperimentConfig",
     "VARIANTS",
     "experiment_preset",
+    "DEVIATIONS",
+    "without_deviations",
     "config_from_dict",
     "save_config",
     "load_config",
@@ -78,7 +80,16 @@ class ModelConfig:
         second_hidden_channels: layer-2 ConvLSTM hidden channels.
         fusion_channels: output of layer 2's 3x3 fusion conv.
         kernel_size: ConvLSTM kernels.
+        first_layer_skip: a deviation from the paper: the first layer's pose head g1 reads
+            GAP(cat(O_t, reduce(PEnc(I_{t-1}, I_t)))), the cell's output beside its input, so that the
+            motion reaches g1 while the cell's gates are still untrained. The paper's g1 reads GAP(O_t)
+            alone (False); trained from scratch at 64 x 128, that head stays at a constant motion for
+            over 3000 steps (RESULTS.md, "Diagnosis").
         depth_layers: ResNet depth of the depth encoder (18 or 34).
+        pose_init: path of a FlowNet-S checkpoint (FlowNetPytorch's FlyingChairs weights or this
+            project's procedural pretraining, :mod:`ltmvo.pretraining`) loaded into PEnc before
+            stage 1; ``None``: PEnc starts from FlowNet's initialisation. The paper starts PEnc from
+            FlyingChairs FlowNet-S. Building the networks never reads it; the recipes' stage 1 does.
     """
 
     variant: Variant = "two_layer"
@@ -94,13 +105,17 @@ class ModelConfig:
     second_hidden_channels: int = 256
     fusion_channels: int = 256
     kernel_size: int = 3
+    first_layer_skip: bool = False
     depth_layers: int = 18
+    pose_init: str | None = None
 
     def __post_init__(self) -> None:
         _choice("variant", self.variant, ("baseline", "one_layer", "two_layer"))
         _choice("memory_query", self.memory_query, ("prev_second_layer", "current_first_layer"))
         _choice("depth_layers", self.depth_layers, (18, 34))
-        for name in ("use_memory", "use_pose_features", "use_depth_features"):
+        if self.pose_init is not None and (not isinstance(self.pose_init, str) or not self.pose_init):
+            raise ConfigError(f"pose_init: expected a file path (str) or None, got {self.pose_init!r}")
+        for name in ("use_memory", "use_pose_features", "use_depth_features", "first_layer_skip"):
             _choice(name, getattr(self, name), (True, False))
         for name in ("width", "memory_temperature", "memory_capacity", "reduce_channels", "hidden_channels",
                      "second_hidden_channels", "fusion_channels"):  # fmt: skip
@@ -463,6 +478,19 @@ _AUTOMASK_FROM_STEP = {"paper": 0, "tiny": 300, "smoke": 0}
 _STRIDE = {"paper": 1, "tiny": 3, "smoke": 1}
 
 
+# Deviations from the paper, as (section, field, the paper's value); the CPU presets may set them
+# (README and RESULTS.md list each one the default recipe uses, with its measured effect).
+DEVIATIONS: tuple[tuple[str, str, object], ...] = (("model", "first_layer_skip", False),)
+
+
+def without_deviations(config: ExperimentConfig) -> ExperimentConfig:
+    """``config`` with every field of :data:`DEVIATIONS` at the paper's value."""
+    sections = {name: getattr(config, name) for name in {section for section, _, _ in DEVIATIONS}}
+    for section, name, paper in DEVIATIONS:
+        sections[section] = replace(sections[section], **{name: paper})
+    return replace(config, **sections)
+
+
 def experiment_preset(variant: str, size: str = "tiny") -> ExperimentConfig:
     """The configuration of one of the paper's variants or ablations at a size preset.
 
@@ -491,6 +519,8 @@ def experiment_preset(variant: str, size: str = "tiny") -> ExperimentConfig:
         height=sizes.height, width=sizes.width, batch_size=batch, stage2_snippets=stage2.snippets, stride=_STRIDE[size]
     )
     model = ModelConfig(variant="two_layer", width=sizes.width_multiplier, memory_capacity=data.snippet_length)
+    if size == "tiny":
+        model = replace(model, first_layer_skip=True)  # see ModelConfig.first_layer_skip
     loss = LossConfig(automask_from_step=_AUTOMASK_FROM_STEP[size])
     if variant in ("baseline", "one_layer"):
         model = replace(model, variant=variant)

@@ -173,6 +173,7 @@ class RecurrentPoseNet(nn.Module):
         second_hidden_channels: layer-2 hidden channels.
         fusion_channels: output of layer 2's fusion conv.
         kernel_size: ConvLSTM kernels.
+        first_layer_skip: g1 also reads the reduced PEnc feature (see :class:`FirstLayer`).
     """
 
     def __init__(
@@ -192,6 +193,7 @@ class RecurrentPoseNet(nn.Module):
         second_hidden_channels: int = 256,
         fusion_channels: int = 256,
         kernel_size: int = 3,
+        first_layer_skip: bool = False,
     ) -> None:
         super().__init__()
         if layers not in (1, 2):
@@ -199,7 +201,9 @@ class RecurrentPoseNet(nn.Module):
         self.layers = layers
         self.encoder = FlowNetSEncoder(width)
         hidden = scaled_channels(hidden_channels, width)
-        self.first = FirstLayer(self.encoder.out_channels, scaled_channels(reduce_channels, width), hidden, kernel_size)
+        self.first = FirstLayer(
+            self.encoder.out_channels, scaled_channels(reduce_channels, width), hidden, kernel_size, skip=first_layer_skip
+        )
         self.second: SecondLayer | None = None
         if layers == 2:
             self.second = SecondLayer(
@@ -377,4 +381,5 @@ def build_pose_net(cfg: ModelConfig) -> PairPoseNet | RecurrentPoseNet:
         second_hidden_channels=cfg.second_hidden_channels,
         fusion_channels=cfg.fusion_channels,
         kernel_size=cfg.kernel_size,
+        first_layer_skip=cfg.first_layer_skip,
     )

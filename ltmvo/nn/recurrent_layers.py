@@ -63,18 +63,24 @@ class FirstLayer(nn.Module):
         reduce_channels: channels after the 1x1 reduction.
         hidden_channels: ConvLSTM hidden channels.
         kernel_size: ConvLSTM kernel.
+        skip: g1 reads GAP(cat(O_t, reduced feature)) instead of GAP(O_t) (a deviation from the paper,
+            :attr:`ltmvo.config.ModelConfig.first_layer_skip`); the recurrent state is the same.
     """
 
-    def __init__(self, in_channels: int, reduce_channels: int, hidden_channels: int, kernel_size: int = 3) -> None:
+    def __init__(
+        self, in_channels: int, reduce_channels: int, hidden_channels: int, kernel_size: int = 3, *, skip: bool = False
+    ) -> None:
         super().__init__()
+        self.skip = skip
         self.reduce = nn.Sequential(nn.Conv2d(in_channels, reduce_channels, 1), nn.ReLU(inplace=True))
         self.lstm = ConvLSTMCell(reduce_channels, hidden_channels, kernel_size)
-        self.head = PoseHead(hidden_channels)
+        self.head = PoseHead(hidden_channels + (reduce_channels if skip else 0))
 
     def step(self, feature: torch.Tensor, state: LSTMState | None) -> tuple[torch.Tensor, LSTMState]:
         """``[B, in_channels, h, w]`` -> (6-vector of T^_{t-1->t} ``[B, 6]``, new ``(H_t, C_t)``)."""
-        out, state = self.lstm(self.reduce(feature), state)
-        return self.head(out), state
+        reduced = self.reduce(feature)
+        out, state = self.lstm(reduced, state)
+        return self.head(torch.cat([out, reduced], dim=1) if self.skip else out), state
 
     def forward_sequence(
         self, features: torch.Tensor, state: LSTMState | None = None
