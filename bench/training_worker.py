@@ -10,6 +10,7 @@ parent with ``weights_only``-safe contents) and answers one line of JSON per com
 - ``step``: seconds of one training step (the model on the augmented frames, L_full on the raw
   ones, backward, and the optimiser that ``Stage1System.configure_optimizers`` builds, after the
   system's ``on_fit_start``);
+- ``profile N``: ``torch.profiler``'s operator table (top 15 by self CPU time) over N steps;
 - ``quit``.
 
 It uses nothing from ``bench`` (that would import the parent's tree), only torch and the tree's
@@ -64,6 +65,12 @@ def main() -> None:
         outputs = model(inputs)
         return full_objective(frames, outputs.disps, outputs.poses, K, config.loss)
 
+    def step() -> None:
+        loss = objective()["total"]
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+
     print(json.dumps({"ready": str(Path(ltmvo.__file__).parent)}), flush=True)
     for line in sys.stdin:
         command = line.strip()
@@ -73,11 +80,16 @@ def main() -> None:
                 print(json.dumps({k: float(v) for k, v in objective().items()}), flush=True)
         elif command == "step":
             start = time.perf_counter()
-            loss = objective()["total"]
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            optimizer.step()
+            step()
             print(json.dumps({"seconds": time.perf_counter() - start}), flush=True)
+        elif command.startswith("profile"):
+            from torch.profiler import ProfilerActivity, profile
+
+            with profile(activities=[ProfilerActivity.CPU]) as profiler:
+                for _ in range(int(command.split()[1])):
+                    step()
+            table = profiler.key_averages().table(sort_by="self_cpu_time_total", row_limit=15)
+            print(json.dumps({"table": table}), flush=True)
         elif command == "quit":
             return
         else:
