@@ -7,6 +7,10 @@
   and at the tiny preset's 64x128 (each frame rendered once: no render cache hits).
 - The whole training data path at the tiny preset: ``envs.snippets.SnippetDataset`` items (7 frames
   drawn through ``VOSequenceEnv``, with augmentation) in random order, as a shuffled DataLoader asks.
+- Flying-shapes pairs (``ltmvo.pretraining.FlyingShapes`` at 64x128, with photometric augmentation),
+  against the pairs a FlowNet-S pretraining step of the tiny preset consumes (batch 8, multi-scale
+  EPE, Adam). Rendering runs in the training process between steps, so a ratio of 1 would double
+  the pretraining's time; the recipe at the default steps measures the sum.
 
 A consumer is a stage-1 training step (batch 2 x 7 frames, L_full, Adam) at the same image size: the
 tiny preset at 64x128, the tiny network on 128x416 images, the paper preset at 192x640 (the step
@@ -21,7 +25,7 @@ import time
 
 import torch
 
-from bench.common import KITTI_ROOT, RESULTS, Figure, Options, Ratio, Section, train_step_seconds
+from bench.common import KITTI_ROOT, RESULTS, Figure, Options, Ratio, Section, median, repeat, train_step_seconds
 
 
 def frames_per_second(source: object, indices: range) -> float:
@@ -64,6 +68,35 @@ def snippet_items_per_second(count: int) -> float:
     for i in order[1:]:
         dataset[i]
     return count / (time.perf_counter() - start)
+
+
+def flying_shapes_pairs_per_second(count: int) -> float:
+    """Pairs/s of ``FlyingShapes(64, 128).batch`` in batches of 8 (the texture bank built before timing)."""
+    from ltmvo.pretraining import FlyingShapes
+
+    data = FlyingShapes(64, 128, seed=0)
+    data.batch(range(8))
+    start = time.perf_counter()
+    for first in range(8, 8 + count, 8):
+        data.batch(range(first, first + 8))
+    return count / (time.perf_counter() - start)
+
+
+def pretraining_pairs_per_second(device: str, steps: int, warmup: int) -> float:
+    """Pairs/s a FlowNet-S pretraining step of the tiny preset consumes (pairs rendered beforehand)."""
+    from ltmvo.config import size_preset
+    from ltmvo.nn.flownet_decoder import FlowNetS
+    from ltmvo.pretraining import FlyingShapes
+    from ltmvo.pretraining.train import DEFAULT_BATCH, DEFAULT_LR, pretraining_step
+
+    size = size_preset("tiny")
+    torch.manual_seed(0)
+    model = FlowNetS.of_width(size.width_multiplier).to(device).train()
+    optimizer = torch.optim.Adam(model.parameters(), lr=DEFAULT_LR)
+    pair = FlyingShapes(size.height, size.width, seed=0).batch(range(DEFAULT_BATCH))
+    pair = type(pair)(*(x.to(device) for x in pair))
+    times = repeat(lambda: pretraining_step(model, optimizer, pair), torch.device(device), repeats=steps, warmup=warmup)
+    return DEFAULT_BATCH / median(times)
 
 
 def run(options: Options) -> Section:
@@ -115,4 +148,11 @@ def run(options: Options) -> Section:
                                   "random order, through VOSequenceEnv"))  # fmt: skip
     section.ratios.append(Ratio("SnippetDataset snippets/s / training snippets/s, tiny", items / (2 / tiny_step),
                                 ">= 5", "the whole data path of a tiny-preset training step"))  # fmt: skip
+    pairs = flying_shapes_pairs_per_second(16 if quick else 96)
+    consumed = pretraining_pairs_per_second(device, steps * 2, warmup)
+    section.figures.append(Figure("flying-shapes pairs, 64x128", pairs, "pairs/s", "augmented, batches of 8"))
+    section.figures.append(Figure("FlowNet-S pretraining consumes, tiny", consumed, "pairs/s",
+                                  "batch 8, multi-scale EPE, Adam"))  # fmt: skip
+    section.ratios.append(Ratio("flying-shapes pairs/s / pretraining pairs/s, tiny", pairs / consumed, ">= 1",
+                                "rendering must outpace the step it feeds (both in the training process)"))  # fmt: skip
     return section

@@ -15,7 +15,7 @@ it once (two-layer and two-stage share stage 1; the stage-2 lengths share stage 
 
 from envs.experiment.cli import parse_recipe_args, recipe_parser
 from envs.experiment.data import build_data
-from envs.experiment.pipeline import prepare_run, run_method, with_seed
+from envs.experiment.pipeline import prepare_run, run_method, with_pose_init, with_seed
 from envs.experiment.report import (
     GEOMETRIC,
     evaluate_geometric,
@@ -45,7 +45,7 @@ data = build_data(args, config0.data)
 runs: dict = {}
 results = []
 for variant in variants:
-    config = with_seed(experiment_preset(variant, args.preset), args.seed)
+    config = with_pose_init(with_seed(experiment_preset(variant, args.preset), args.seed), args.pose_init)
     checkpoint = run_method(config, data, out / variant, args, runs)
     results += evaluate_model(checkpoint, data.test, variant, quiet=args.quiet, device=args.device, depth=True)
 results += evaluate_geometric(data.test, quiet=args.quiet)
@@ -53,7 +53,7 @@ results += evaluate_geometric(data.test, quiet=args.quiet)
 # The full method over more seeds.
 per_seed = {args.seed: [r for r in results if r.method == "two_stage"]}
 for seed in (s for s in ns.seeds if s != args.seed):
-    config = with_seed(experiment_preset("two_stage", args.preset), seed)
+    config = with_pose_init(with_seed(experiment_preset("two_stage", args.preset), seed), args.pose_init)
     checkpoint = run_method(config, data, out / f"two_stage_seed{seed}", args, runs)
     per_seed[seed] = evaluate_model(checkpoint, data.test, "two_stage", quiet=args.quiet, device=args.device)
 

@@ -1,7 +1,8 @@
 """The recipes' common command line.
 
 Every recipe takes the same options (``--data``, ``--root``, ``--train``/``--test``, ``--preset``,
-``--out``, ``--accelerator``/``--devices``/``--strategy``, ``--seed``, ``--resume``, ``--quiet``);
+``--out``, ``--accelerator``/``--devices``/``--strategy``, ``--seed``, ``--resume``, ``--init``,
+``--pose-init``, ``--quiet``);
 a recipe may add its own before parsing.
 """
 
@@ -46,6 +47,7 @@ class RecipeArgs:
     depth: bool = False
     checkpoint: Path | None = None
     init: Path | None = None
+    pose_init: Path | None = None
 
     @property
     def device(self) -> torch.device:
@@ -99,6 +101,9 @@ def recipe_parser(description: str) -> argparse.ArgumentParser:
     run.add_argument("--resume", action="store_true", help="continue an interrupted run from its last.ckpt")
     run.add_argument("--init", type=Path, help="start stage 1 from this ltmvo checkpoint's weights (fine-tuning, "
                      "test-time training); its model configuration must be the preset's")  # fmt: skip
+    run.add_argument("--pose-init", type=Path, help="start the pose encoder PEnc from this FlowNet-S checkpoint "
+                     "(FlowNetPytorch's FlyingChairs weights or recipes/pretrain_pose_encoder.py's, of the "
+                     "preset's width); recorded as model.pose_init; --init takes precedence")  # fmt: skip
     run.add_argument("--quiet", action="store_true", help="no progress bars")
     run.add_argument("--depth", action="store_true", help="also evaluate single-view depth where ground truth exists")
     return parser
@@ -116,6 +121,8 @@ def parse_recipe_args(
         parser.error(f"--root: {ns.root} does not exist")
     if ns.init is not None and not ns.init.is_file():
         parser.error(f"--init: {ns.init} is not a file")
+    if ns.pose_init is not None and not ns.pose_init.is_file():
+        parser.error(f"--pose-init: {ns.pose_init} is not a file")
     if ns.data != "synthetic" and ns.root is None:
         parser.error(f"--data {ns.data} needs --root (the dataset's location)")
     devices: int | str = int(ns.devices) if str(ns.devices).isdigit() else ns.devices
@@ -125,5 +132,6 @@ def parse_recipe_args(
         stride=ns.stride, preset=ns.preset, out=ns.out or Path("runs") / f"{recipe}-{ns.preset}",
         accelerator=ns.accelerator, devices=devices, strategy=ns.strategy, seed=ns.seed,
         resume=ns.resume, quiet=ns.quiet, depth=ns.depth, checkpoint=getattr(ns, "checkpoint", None), init=ns.init,
+        pose_init=ns.pose_init,
     )
     return args, ns

@@ -28,6 +28,7 @@ from envs.sources.base import Source
 from envs.validation import StreamingValidation
 from ltmvo.config import ExperimentConfig, save_config
 from ltmvo.nn.vo_model import VOModel
+from ltmvo.pretraining.checkpoint import load_pose_init
 from ltmvo.training.checkpoints import CheckpointError, load_model, save_checkpoint
 from ltmvo.training.feature_cache import CacheSequence, extract
 from ltmvo.training.stage1 import Stage1System
@@ -38,7 +39,7 @@ VALIDATION_FRAMES = 300
 # Segment lengths of the validation's relative errors over those frames (not the KITTI figures).
 VALIDATION_LENGTHS = tuple(25.0 * k for k in range(1, 9))
 
-__all__ = ["SourceFrames", "initial_model", "prepare_run", "run_stage1", "run_feature_cache", "run_stage2", "trainer_options", "run_method", "with_seed"]
+__all__ = ["SourceFrames", "initial_model", "prepare_run", "run_stage1", "run_feature_cache", "run_stage2", "trainer_options", "run_method", "with_seed", "with_pose_init"]
 
 
 def trainer_options(args: RecipeArgs) -> dict:
@@ -51,12 +52,21 @@ def with_seed(config: ExperimentConfig, seed: int) -> ExperimentConfig:
     return replace(config, optim=replace(config.optim, seed=seed))
 
 
+def with_pose_init(config: ExperimentConfig, path: Path | None) -> ExperimentConfig:
+    """``config`` with PEnc started from the FlowNet-S checkpoint ``path`` (``--pose-init``; ``None``:
+    ``config`` as it is). The path is recorded absolute."""
+    if path is None:
+        return config
+    return replace(config, model=replace(config.model, pose_init=str(Path(path).resolve())))
+
+
 def prepare_run(config: ExperimentConfig, args: RecipeArgs) -> tuple[ExperimentConfig, Path]:
-    """The configuration with the command line's seed (and ``--stride``), and the run folder, where
-    it is recorded (``DIR/config.yaml``)."""
+    """The configuration with the command line's seed (and ``--stride``, ``--pose-init``), and the run
+    folder, where it is recorded (``DIR/config.yaml``)."""
     config = with_seed(config, args.seed)
     if args.stride is not None:
         config = replace(config, data=replace(config.data, stride=args.stride))
+    config = with_pose_init(config, args.pose_init)
     args.out.mkdir(parents=True, exist_ok=True)
     save_config(args.out / "config.yaml", config)
     return config, args.out
@@ -79,12 +89,13 @@ def initial_model(path: Path, config: ExperimentConfig) -> VOModel:
     """The model of checkpoint ``path`` to start stage 1 from (``--init``).
 
     Raises:
-        CheckpointError: the file is not an ltmvo checkpoint, or its networks are not ``config.model``.
+        CheckpointError: the file is not an ltmvo checkpoint, or its networks are not ``config.model``
+            (``pose_init``, where each started, does not count).
     """
     model, saved = load_model(path)
-    if saved.model != config.model:
+    if replace(saved.model, pose_init=None) != replace(config.model, pose_init=None):
         theirs, ours = asdict(saved.model), asdict(config.model)
-        differ = sorted(k for k in ours if theirs.get(k) != ours[k])
+        differ = sorted(k for k in ours if theirs.get(k) != ours[k] and k != "pose_init")
         raise CheckpointError(f"{path}: --init needs the same networks as this run; these model settings differ: "
                               + ", ".join(f"{k} ({theirs.get(k)!r} there, {ours[k]!r} here)" for k in differ))  # fmt: skip
     return model.train()
@@ -95,8 +106,9 @@ def run_stage1(
 ) -> Path:
     """Stage 1: depth and pose nets trained jointly with L_full on N-frame snippets.
 
-    Validation runs the model as a streaming agent through ``VOSequenceEnv`` on ``validation``
-    after every epoch. Returns the path of ``DIR/stage1.pt``.
+    The model starts from ``--init`` when given, else with PEnc from ``config.model.pose_init``
+    when set. Validation runs the model as a streaming agent through ``VOSequenceEnv`` on
+    ``validation`` after every epoch. Returns the path of ``DIR/stage1.pt``.
     """
     from envs.snippets import SnippetDataModule
 
@@ -114,6 +126,8 @@ def run_stage1(
     )
     torch.manual_seed(config.optim.seed)
     model = VOModel.from_config(config.model) if args.init is None else initial_model(args.init, config)
+    if args.init is None and config.model.pose_init is not None:
+        load_pose_init(model, config.model.pose_init)
     system = Stage1System(model, config)
     # Streaming validation on the first VALIDATION_FRAMES frames of each held-out sequence keeps its
     # cost per epoch bounded; the final evaluation runs the whole sequences.

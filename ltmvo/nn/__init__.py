@@ -1,9 +1,11 @@
-"""Networks: depth net (ResNet + Monodepth2 decoder), FlowNet-S pose encoder, ConvLSTM, memory,
-and the pair / recurrent pose nets. Weight files are read with ``weights_only=True`` only."""
+"""Networks: depth net (ResNet + Monodepth2 decoder), FlowNet-S pose encoder (and its expanding
+part, for flow pretraining), ConvLSTM, memory, and the pair / recurrent pose nets. Weight files
+are read with ``weights_only=True`` only."""
 
 from ltmvo.nn.convlstm import ConvLSTMCell
 from ltmvo.nn.depth_net import DepthDecoder, DepthNet, build_depth_net, disp_to_depth
 from ltmvo.nn.flownet import FlowNetSEncoder, load_flownet_weights
+from ltmvo.nn.flownet_decoder import FlowNetS, FlowNetSDecoder, load_flownets_weights
 from ltmvo.nn.memory import MemoryBuffer, memory_readout
 from ltmvo.nn.pose_net import (
     FirstLayer,
@@ -22,6 +24,8 @@ __all__ = [
     "DepthDecoder",
     "DepthNet",
     "FirstLayer",
+    "FlowNetS",
+    "FlowNetSDecoder",
     "FlowNetSEncoder",
     "MemoryBuffer",
     "PairPoseNet",
@@ -35,6 +39,7 @@ __all__ = [
     "build_pose_net",
     "disp_to_depth",
     "load_flownet_weights",
+    "load_flownets_weights",
     "load_torchvision_weights",
     "memory_readout",
 ]

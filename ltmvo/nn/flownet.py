@@ -9,7 +9,9 @@ subtracting FlowNetPytorch's training mean. At 192 x 640 the output is 1024 x 3 
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from os import PathLike
+from typing import NamedTuple
 
 import torch
 from torch import nn
@@ -18,7 +20,14 @@ from ltmvo.errors import ShapeError, check_shape
 from ltmvo.nn.resnet import scaled_channels
 from ltmvo.nn.weights import load_into, read_weights, state_dict_from
 
-__all__ = ["FlowNetSEncoder", "load_flownet_weights", "flownet_init_", "FLOWNET_MEAN"]
+__all__ = [
+    "FlowNetSEncoder",
+    "FlowNetSFeatures",
+    "load_flownet_weights",
+    "load_flownet_state",
+    "flownet_init_",
+    "FLOWNET_MEAN",
+]
 
 FLOWNET_MEAN = (0.45, 0.432, 0.411)
 """RGB mean FlowNetPytorch subtracts from [0, 1] images (std 1)."""
@@ -37,6 +46,28 @@ _LAYERS = (
     ("conv6_1", 3, 1, 1024),
 )
 _DECODER_PREFIXES = ("deconv", "predict_flow", "upsampled_flow")
+# the layers whose outputs the expanding part reads
+_SKIPS = ("conv2", "conv3_1", "conv4_1", "conv5_1", "conv6_1")
+
+
+class FlowNetSFeatures(NamedTuple):
+    """The encoder's maps at each scale of FlowNet-S's expanding part, finest first.
+
+    With an input of ``[B, 3, H, W]`` and c(n) = ``scaled_channels(n, width)``:
+
+    Attributes:
+        conv2: ``[B, c(128), H/4, W/4]``.
+        conv3: ``[B, c(256), H/8, W/8]`` (conv3_1's output).
+        conv4: ``[B, c(512), H/16, W/16]`` (conv4_1's).
+        conv5: ``[B, c(512), H/32, W/32]`` (conv5_1's).
+        conv6: ``[B, c(1024), H/64, W/64]`` (conv6_1's; the encoder's output).
+    """
+
+    conv2: torch.Tensor
+    conv3: torch.Tensor
+    conv4: torch.Tensor
+    conv5: torch.Tensor
+    conv6: torch.Tensor
 
 
 def flownet_init_(module: nn.Module) -> nn.Module:
@@ -63,6 +94,7 @@ class FlowNetSEncoder(nn.Module):
         width: channel multiplier; 1.0 is FlowNet-S.
 
     Attributes:
+        width: the channel multiplier.
         out_channels: channels of the output, ``1024 * width``.
 
     Example:
@@ -75,6 +107,7 @@ class FlowNetSEncoder(nn.Module):
         super().__init__()
         if width <= 0:
             raise ValueError(f"width: expected > 0, got {width}")
+        self.width = float(width)
         in_channels = 6
         for name, kernel, stride, channels in _LAYERS:
             out = scaled_channels(channels, width)
@@ -95,14 +128,30 @@ class FlowNetSEncoder(nn.Module):
             ``[B, out_channels, h, w]`` with h = H / 64 and w = W / 64 rounded up at each of the
             six stride-2 layers (3 x 10 at 192 x 640).
         """
+        return self.features(earlier, later).conv6
+
+    def features(self, earlier: torch.Tensor, later: torch.Tensor) -> FlowNetSFeatures:
+        """The maps FlowNet-S's expanding part reads (its skip connections), and the output.
+
+        Args:
+            earlier: ``[B, 3, H, W]`` in [0, 1] (I_a).
+            later: ``[B, 3, H, W]`` in [0, 1] (I_b).
+
+        Returns:
+            the outputs of conv2, conv3_1, conv4_1, conv5_1 and conv6_1, at 1/4 ... 1/64 of the
+            input (each halving rounded up); ``conv6`` is what :meth:`forward` returns.
+        """
         check_shape(earlier, ["B", 3, "H", "W"], "earlier")
         check_shape(later, ["B", 3, "H", "W"], "later")
         if earlier.shape != later.shape:
             raise ShapeError(f"earlier and later: shapes differ, {list(earlier.shape)} vs {list(later.shape)}")
         x = torch.cat([earlier - self.mean, later - self.mean], dim=1)
+        kept = []
         for name, *_ in _LAYERS:
             x = getattr(self, name)(x)
-        return x
+            if name in _SKIPS:
+                kept.append(x)
+        return FlowNetSFeatures(*kept)
 
 
 def load_flownet_weights(encoder: FlowNetSEncoder, path: str | PathLike[str]) -> None:
@@ -113,16 +162,21 @@ def load_flownet_weights(encoder: FlowNetSEncoder, path: str | PathLike[str]) ->
     which are ignored. The batch-norm variant (``flownets_bn``) does not fit this encoder.
 
     Args:
-        encoder: a width-1.0 encoder.
+        encoder: an encoder of the file's width (1.0 for FlowNetPytorch's files; this project's
+            procedural pretraining records its width in the file).
         path: the checkpoint.
 
     Raises:
         FileNotFoundError: no such file.
         WeightsError: unsafe/unreadable file, or keys/shapes that do not match (listed).
     """
-    state = state_dict_from(read_weights(path), path)
+    load_flownet_state(encoder, state_dict_from(read_weights(path), path), path)
+
+
+def load_flownet_state(encoder: FlowNetSEncoder, state: Mapping[str, torch.Tensor], path: str | PathLike[str]) -> None:
+    """:func:`load_flownet_weights` on a state dict already read from ``path`` (named in errors)."""
     state = {k: v for k, v in state.items() if not k.startswith(_DECODER_PREFIXES)}
-    hint = "expected FlowNetPytorch's FlowNetS(batchNorm=False) checkpoint and an encoder of width 1.0"
+    hint = "expected a FlowNetS(batchNorm=False) checkpoint and an encoder of its width (1.0 for FlowNetPytorch's)"
     if any(k.startswith("conv1.1.") for k in state):
         hint = "this looks like the batch-norm variant (flownets_bn); FlowNetSEncoder has no batch norm"
     load_into(encoder, state, path, hint=hint)

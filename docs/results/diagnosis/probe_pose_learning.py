@@ -13,6 +13,8 @@ snippets of test sequence 09 (or training sequence 0 with ``--eval-train 1``).
     --sanity 1           a plain 5-layer CNN with batch norm as the pair pose net
     --first nolstm       recurrent nets: the first layer without its ConvLSTM cell (reduce -> head)
     --first stateless    recurrent nets: the cell from a zero state at every frame (no recurrence)
+    --first-skip 0|1     ModelConfig.first_layer_skip (default: the tiny preset's, on)
+    --pose-init FILE     PEnc from a FlowNet-S checkpoint (recipes/pretrain_pose_encoder.py)
 
 The "default init" rows of RESULTS.md ran before ``flownet_init_`` became part of the pose nets;
 with the current code every pose-net conv already starts from FlowNet's init. Run from the
@@ -45,11 +47,14 @@ p.add_argument("--eval-train", type=int, default=0); p.add_argument("--head-init
 p.add_argument("--stride", type=int, default=1); p.add_argument("--sanity", type=int, default=0)
 p.add_argument("--automask-from", type=int, default=0)
 p.add_argument("--first", default="lstm")  # recurrent nets' first layer: lstm | nolstm | stateless
+p.add_argument("--first-skip", type=int, default=None)  # ModelConfig.first_layer_skip (default: the preset's)
+p.add_argument("--pose-init", default=None)  # a FlowNet-S checkpoint for PEnc (recipes/pretrain_pose_encoder.py)
 a = p.parse_args()
 torch.set_num_threads(a.threads); torch.manual_seed(a.seed)
 rl.POSE_SCALE = a.pose_scale; pn.POSE_SCALE = a.pose_scale
 cfg = experiment_preset(a.variant, "tiny")
 if a.net_width: cfg = replace(cfg, model=replace(cfg.model, width=a.net_width))
+if a.first_skip is not None: cfg = replace(cfg, model=replace(cfg.model, first_layer_skip=bool(a.first_skip)))
 loss = replace(cfg.loss, automask=bool(a.automask))
 if a.min_depth: loss = replace(loss, min_depth=a.min_depth)
 if a.scales: loss = replace(loss, scales=a.scales)
@@ -60,6 +65,9 @@ train = [s.source(a.height, a.width) for s in split.train]
 if a.stride > 1: train = [Strided(t, a.stride) for t in train]
 ds = SnippetDataset(train, 7, height=a.height, width=a.width, augment=bool(a.augment))
 model = VOModel.from_config(cfg.model)
+if a.pose_init:
+    from ltmvo.pretraining.checkpoint import load_pose_init
+    load_pose_init(model, a.pose_init)
 if a.bn:
     enc = model.pose_net.encoder
     from ltmvo.nn.flownet import _LAYERS

@@ -1,0 +1,146 @@
+"""Pretraining FlowNet-S on flying shapes: training lowers the EPE, checkpoints load into PEnc, the
+cache is reused, the recipe writes a loadable file, and ``--pose-init`` reaches stage 1."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+import torch
+import yaml
+
+import ltmvo.pretraining.train as train_module
+from envs.experiment import pipeline
+from envs.experiment.cli import parse_recipe_args, recipe_parser
+from ltmvo.config import experiment_preset
+from ltmvo.nn.flownet import FlowNetSEncoder, load_flownet_weights
+from ltmvo.nn.flownet_decoder import FlowNetS, flownets_state_dict, load_flownets_weights
+from ltmvo.nn.vo_model import VOModel
+from ltmvo.nn.weights import WeightsError, read_weights
+from ltmvo.pretraining import FlyingShapes, cached_pretrained_encoder, held_out_epe, load_pose_init, pretrain_flownet
+from ltmvo.pretraining.checkpoint import checkpoint_metadata, save_pretrained
+
+ROOT = Path(__file__).resolve().parents[1]
+SMOKE = experiment_preset("baseline", "smoke")  # 64 x 64, width 0.0625
+
+
+def test_a_few_dozen_steps_lower_the_epe():
+    held_out = FlyingShapes(64, 64, seed=0, split="held_out")
+    torch.manual_seed(0)
+    before, zero = held_out_epe(FlowNetS.of_width(0.0625), held_out, count=16)
+    result = pretrain_flownet(0.0625, 64, 64, steps=40, batch=4, held_out=16, progress=False)
+    assert result.zero_flow_epe == pytest.approx(zero)
+    # from FlowNet's random initialisation (flows of several pixels) down towards the zero flow
+    assert result.held_out_epe < 0.7 * before, (before, result.held_out_epe, zero)
+
+
+def pretrained_file(path: Path, width: float = 0.0625, seed: int = 0) -> FlowNetS:
+    torch.manual_seed(seed)
+    model = FlowNetS.of_width(width)
+    save_pretrained(path, model, {"preset": "smoke", "width": width, "steps": 0, "held_out_epe": 1.5})
+    return model
+
+
+def test_checkpoint_is_flownetpytorch_layout_with_plain_metadata(tmp_path):
+    model = pretrained_file(tmp_path / "p.pt")
+    data = read_weights(tmp_path / "p.pt")  # weights_only=True
+    assert data["arch"] == "flownets" and data["div_flow"] == 20.0 and data["width"] == 0.0625
+    assert set(data["state_dict"]) == set(flownets_state_dict(model))
+    assert checkpoint_metadata(tmp_path / "p.pt")["held_out_epe"] == 1.5
+    encoder, whole = FlowNetSEncoder(0.0625), FlowNetS.of_width(0.0625)
+    load_flownet_weights(encoder, tmp_path / "p.pt")
+    load_flownets_weights(whole, tmp_path / "p.pt")
+    assert all(torch.equal(v, model.encoder.state_dict()[k]) for k, v in encoder.state_dict().items())
+    assert all(torch.equal(v, flownets_state_dict(model)[k]) for k, v in flownets_state_dict(whole).items())
+
+
+@pytest.mark.parametrize("variant", ["baseline", "two_stage"])
+def test_pose_init_loads_into_the_model(tmp_path, variant):
+    source = pretrained_file(tmp_path / "p.pt")
+    model = VOModel.from_config(experiment_preset(variant, "smoke").model)
+    depth_before = {k: v.clone() for k, v in model.depth_net.state_dict().items()}
+    assert load_pose_init(model, tmp_path / "p.pt")["preset"] == "smoke"
+    for name, value in model.pose_net.encoder.state_dict().items():
+        assert torch.equal(value, source.encoder.state_dict()[name]), name
+    assert all(torch.equal(v, depth_before[k]) for k, v in model.depth_net.state_dict().items())
+
+
+def test_pose_init_of_another_width_names_the_file_and_widths(tmp_path):
+    pretrained_file(tmp_path / "tiny.pt", width=0.125)
+    model = VOModel.from_config(SMOKE.model)
+    with pytest.raises(WeightsError, match=r"tiny\.pt.*width 0\.125.*width 0\.0625"):
+        load_pose_init(model, tmp_path / "tiny.pt")
+    with pytest.raises(FileNotFoundError, match="missing.pt"):
+        load_pose_init(model, tmp_path / "missing.pt")
+
+
+def test_cache_trains_once_per_setting(tmp_path, monkeypatch):
+    calls = []
+    real = train_module.pretrain_flownet
+
+    def counted(*args, **kwargs):
+        calls.append(kwargs["steps"])
+        return real(*args, **{**kwargs, "held_out": 2})
+
+    monkeypatch.setattr(train_module, "pretrain_flownet", counted)
+    first = cached_pretrained_encoder("smoke", steps=2, seed=0, cache_dir=tmp_path, batch=2, progress=False)
+    stamp = first.stat().st_mtime_ns
+    again = cached_pretrained_encoder("smoke", steps=2, seed=0, cache_dir=tmp_path, batch=2, progress=False)
+    assert again == first and again.stat().st_mtime_ns == stamp and calls == [2]
+    other = cached_pretrained_encoder("smoke", steps=3, seed=0, cache_dir=tmp_path, batch=2, progress=False)
+    assert other != first and calls == [2, 3]
+    assert checkpoint_metadata(other)["steps"] == 3
+    load_pose_init(VOModel.from_config(SMOKE.model), first)
+
+
+def test_recipe_writes_a_loadable_checkpoint(tmp_path):
+    out = tmp_path / "enc.pt"
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONWARNINGS": "ignore"}
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "recipes" / "pretrain_pose_encoder.py"), "--preset", "smoke", "--steps", "3",
+         "--batch", "2", "--out", str(out), "--quiet"],
+        cwd=ROOT, env=env, capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "held-out EPE" in proc.stdout and "zero flow" in proc.stdout
+    metadata = checkpoint_metadata(out)
+    assert metadata["preset"] == "smoke" and metadata["steps"] == 3 and metadata["width"] == 0.0625
+    load_pose_init(VOModel.from_config(SMOKE.model), out)
+
+
+def test_pose_init_option_is_recorded_and_loaded_by_stage1(tmp_path, monkeypatch):
+    source = pretrained_file(tmp_path / "p.pt", seed=3)
+    argv = ["--preset", "smoke", "--out", str(tmp_path / "run"), "--pose-init", str(tmp_path / "p.pt")]
+    args, _ = parse_recipe_args(recipe_parser("test"), "baseline", argv)
+    config, out = pipeline.prepare_run(SMOKE, args)
+    assert config.model.pose_init == str((tmp_path / "p.pt").resolve())
+    assert yaml.safe_load((out / "config.yaml").read_text())["model"]["pose_init"] == config.model.pose_init
+    assert VOModel.from_config(config.model)  # building the networks reads no file
+
+    trained = []
+
+    class Trainer:  # stands in for Lightning: records the model stage 1 would train
+        is_global_zero = False
+
+        def fit(self, system, **kwargs):
+            trained.append(system.model)
+
+    monkeypatch.setattr(pipeline, "build_trainer", lambda *a, **k: Trainer())
+    pipeline.run_stage1(config, [], [], out, args)
+    encoder = trained[0].pose_net.encoder
+    assert all(torch.equal(v, source.encoder.state_dict()[k]) for k, v in encoder.state_dict().items())
+
+    trained.clear()
+    plain, _ = parse_recipe_args(recipe_parser("test"), "baseline", ["--preset", "smoke", "--out", str(out)])
+    pipeline.run_stage1(replace(config, model=replace(config.model, pose_init=None)), [], [], out, plain)
+    assert not torch.equal(trained[0].pose_net.encoder.conv1[0].weight, source.encoder.conv1[0].weight)
+
+
+def test_pose_init_option_must_be_a_file(tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        parse_recipe_args(recipe_parser("test"), "baseline", ["--pose-init", str(tmp_path / "none.pt")])
+    assert "--pose-init" in capsys.readouterr().err
