@@ -502,8 +502,9 @@ def experiment_preset(variant: str, size: str = "tiny") -> ExperimentConfig:
 
     Sizes: ``"paper"`` (640 x 192, full width, the paper's schedule), ``"tiny"`` and ``"smoke"``
     (CPU sizes: fewer epochs, higher learning rates; ``"tiny"`` takes every third frame, see
-    :attr:`DataConfig.stride`, and starts auto-masking after 300 stage-1 steps, see
-    :attr:`LossConfig.automask_from_step`; ``"smoke"`` also uses batch 1 and
+    :attr:`DataConfig.stride`, starts auto-masking after 300 stage-1 steps, see
+    :attr:`LossConfig.automask_from_step`, and gives the recurrent nets' g1 the skip path of
+    :attr:`ModelConfig.first_layer_skip`; ``"smoke"`` also uses batch 1 and
     M = 2 snippets unless the variant fixes M).
 
     Example:
@@ -519,7 +520,7 @@ def experiment_preset(variant: str, size: str = "tiny") -> ExperimentConfig:
         height=sizes.height, width=sizes.width, batch_size=batch, stage2_snippets=stage2.snippets, stride=_STRIDE[size]
     )
     model = ModelConfig(variant="two_layer", width=sizes.width_multiplier, memory_capacity=data.snippet_length)
-    if size == "tiny":
+    if size == "tiny" and variant != "baseline":  # the pair net has no first layer
         model = replace(model, first_layer_skip=True)  # see ModelConfig.first_layer_skip
     loss = LossConfig(automask_from_step=_AUTOMASK_FROM_STEP[size])
     if variant in ("baseline", "one_layer"):

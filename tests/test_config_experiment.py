@@ -254,3 +254,18 @@ def test_any_valid_config_round_trips_through_yaml_and_json_text(cfg):
     data = cfg.to_dict()
     assert config_from_dict(yaml.safe_load(yaml.safe_dump(data))) == cfg
     assert config_from_dict(json.loads(json.dumps(data))) == cfg
+
+
+def test_deviations_are_off_in_the_paper_preset_and_without_deviations_restores_the_paper():
+    from ltmvo.config import DEVIATIONS, without_deviations
+
+    for variant in ("one_layer", "two_layer", "two_stage"):
+        assert experiment_preset(variant, "tiny").model.first_layer_skip
+        assert not experiment_preset(variant, "paper").model.first_layer_skip
+    assert not experiment_preset("baseline", "tiny").model.first_layer_skip  # the pair net has no first layer
+    tiny = experiment_preset("two_stage", "tiny")
+    paper_method = without_deviations(tiny)
+    for section, name, paper in DEVIATIONS:
+        assert getattr(getattr(paper_method, section), name) == paper
+    # nothing else changes
+    assert paper_method.data == tiny.data and paper_method.optim == tiny.optim and paper_method.loss == tiny.loss

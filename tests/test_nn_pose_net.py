@@ -311,3 +311,22 @@ def test_paper_sizes():
     assert net.first.lstm.hidden_channels == 256 and net.second.lstm.hidden_channels == 256
     # fusion: PEnc(I_0, I_t) 1024 + DEnc(I_0), DEnc(I_t) 2 x 512 + M_t 256 -> 256, 3x3
     assert net.second.fuse[0].weight.shape == (256, 1024 + 2 * 512 + 256, 3, 3)
+
+
+def test_the_first_layers_skip_path_feeds_g1_the_reduced_feature_beside_the_cell():
+    import torch
+
+    from ltmvo.nn.recurrent_layers import FirstLayer
+
+    torch.manual_seed(0)
+    plain, skip = FirstLayer(16, 8, 4), FirstLayer(16, 8, 4, skip=True)
+    assert plain.head.fc.in_features == 4 and skip.head.fc.in_features == 4 + 8
+    feature = torch.rand(2, 16, 2, 3)
+    with torch.no_grad():  # a cell whose gates ignore their input: its output is a constant
+        for layer in (plain, skip):
+            layer.lstm.conv.weight.zero_()
+    (plain_a, state), (plain_b, _) = plain.step(feature, None), plain.step(feature * 2, None)
+    (skip_a, _), (skip_b, _) = skip.step(feature, None), skip.step(feature * 2, None)
+    torch.testing.assert_close(plain_a, plain_b)  # g1 of the paper sees nothing of the input
+    assert (skip_a - skip_b).abs().max() > 1e-4  # the skip path still carries the motion feature
+    assert state[0].shape == (2, 4, 2, 3)  # the recurrent state is the cell's alone
