@@ -201,7 +201,8 @@ class DataConfig:
         augment: colour augmentation of the network inputs (the losses see the raw frames).
         stride: frame step (1: consecutive frames); recipes take every ``stride``-th frame of the
             training and the test sequences alike, so that the motion between the frames a network
-            sees is the same in both.
+            sees is the same in both. A deviation where it is not 1: the paper uses consecutive
+            frames (the tiny preset takes every third, see :data:`DEVIATIONS`).
         batch_size: snippets per batch (the paper: 2).
         num_workers: DataLoader worker processes.
     """
@@ -480,7 +481,11 @@ _STRIDE = {"paper": 1, "tiny": 3, "smoke": 1}
 
 # Deviations from the paper, as (section, field, the paper's value); the CPU presets may set them
 # (README and RESULTS.md list each one the default recipe uses, with its measured effect).
-DEVIATIONS: tuple[tuple[str, str, object], ...] = (("model", "first_layer_skip", False),)
+DEVIATIONS: tuple[tuple[str, str, object], ...] = (
+    ("model", "first_layer_skip", False),
+    ("data", "stride", 1),
+    ("loss", "automask_from_step", 0),
+)
 
 
 def without_deviations(config: ExperimentConfig) -> ExperimentConfig:

@@ -268,4 +268,9 @@ def test_deviations_are_off_in_the_paper_preset_and_without_deviations_restores_
     for section, name, paper in DEVIATIONS:
         assert getattr(getattr(paper_method, section), name) == paper
     # nothing else changes
-    assert paper_method.data == tiny.data and paper_method.optim == tiny.optim and paper_method.loss == tiny.loss
+    changed = {(section, name) for section, name, _ in DEVIATIONS}
+    for section in ("model", "data", "loss", "optim", "stage2"):
+        ours, theirs = getattr(paper_method, section), getattr(tiny, section)
+        for name in type(ours).__dataclass_fields__:
+            if (section, name) not in changed:
+                assert getattr(ours, name) == getattr(theirs, name), (section, name)
