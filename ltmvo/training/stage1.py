@@ -125,7 +125,13 @@ class Stage1System(pl.LightningModule):
         return self._shared_step(batch, "val")
 
     def on_fit_start(self) -> None:
-        flush_denormals()
+        self._denormals_before = flush_denormals()
+
+    def teardown(self, stage: str) -> None:
+        # the setting is process-wide: leave the process as the run found it
+        if hasattr(self, "_denormals_before"):
+            flush_denormals(self._denormals_before)
+            del self._denormals_before
 
     def configure_optimizers(self) -> dict[str, Any]:
         optim = self.config.optim

@@ -275,10 +275,16 @@ class Stage2System(pl.LightningModule):
         return adam_with_step_decay(self.second.parameters(), cfg.lr, cfg.lr_drop_epoch, cfg.lr_drop_factor)
 
     def on_fit_start(self) -> None:
-        flush_denormals()
+        self._denormals_before = flush_denormals()
         datamodule = getattr(self.trainer, "datamodule", None)
         if isinstance(datamodule, CacheDataModule):
             datamodule.check_model(self.model, self.config.data.snippet_length)
+
+    def teardown(self, stage: str) -> None:
+        # the setting is process-wide: leave the process as the run found it
+        if hasattr(self, "_denormals_before"):
+            flush_denormals(self._denormals_before)
+            del self._denormals_before
 
     def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         checkpoint[LIGHTNING_STAGE_KEY] = 2
