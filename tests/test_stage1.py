@@ -231,17 +231,3 @@ def test_ddp_on_two_cpu_processes_splits_the_data_and_keeps_weights_in_sync(two_
     assert reports[0]["parameters"] == reports[1]["parameters"] != reports[0]["initial"]  # all-reduced steps
     assert load_checkpoint(out / "checkpoints" / "last.ckpt").stage == 1
 
-
-def test_denormals_are_flushed_while_training_and_the_process_is_left_as_found(tmp_path, source):
-    from ltmvo.training.denormals import denormals_flushed
-
-    class _Seen(pl.Callback):
-        def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx):
-            self.flushed = denormals_flushed()
-
-    config = _config("baseline")
-    trainer = build_trainer(config, tmp_path, max_steps=1, quiet=True, logger=False, callbacks=[seen := _Seen()])
-    assert not denormals_flushed()
-    trainer.fit(Stage1System(VOModel.from_config(config.model), config), train_dataloaders=_loader(source, step=4))
-    assert seen.flushed  # during the run
-    assert not denormals_flushed()  # after it

@@ -34,7 +34,6 @@ import torch
 from ltmvo.config import ConfigError, ExperimentConfig, LossConfig
 from ltmvo.errors import ShapeError, check_shape
 from ltmvo.losses.objectives import full_objective
-from ltmvo.training.denormals import flush_denormals
 from ltmvo.training.optim import adam_with_step_decay
 from ltmvo.nn.vo_model import SnippetOutputs, VOModel
 from ltmvo.training.checkpoints import LIGHTNING_STAGE_KEY
@@ -123,15 +122,6 @@ class Stage1System(pl.LightningModule):
 
     def validation_step(self, batch: dict[str, Any], batch_idx: int) -> torch.Tensor:
         return self._shared_step(batch, "val")
-
-    def on_fit_start(self) -> None:
-        self._denormals_before = flush_denormals()
-
-    def teardown(self, stage: str) -> None:
-        # the setting is process-wide: leave the process as the run found it
-        if hasattr(self, "_denormals_before"):
-            flush_denormals(self._denormals_before)
-            del self._denormals_before
 
     def configure_optimizers(self) -> dict[str, Any]:
         optim = self.config.optim

@@ -48,7 +48,6 @@ from ltmvo.losses.objectives import long_term_frame_loss
 from ltmvo.nn.memory import MemoryBuffer
 from ltmvo.nn.pose_net import SecondLayer, SecondLayerState
 from ltmvo.nn.vo_model import VOModel
-from ltmvo.training.denormals import flush_denormals
 from ltmvo.training.optim import adam_with_step_decay
 from ltmvo.training.checkpoints import LIGHTNING_STAGE_KEY, load_model, save_checkpoint, state_dict_hash
 from ltmvo.training.feature_cache import FeatureCache, WindowDataset
@@ -275,16 +274,9 @@ class Stage2System(pl.LightningModule):
         return adam_with_step_decay(self.second.parameters(), cfg.lr, cfg.lr_drop_epoch, cfg.lr_drop_factor)
 
     def on_fit_start(self) -> None:
-        self._denormals_before = flush_denormals()
         datamodule = getattr(self.trainer, "datamodule", None)
         if isinstance(datamodule, CacheDataModule):
             datamodule.check_model(self.model, self.config.data.snippet_length)
-
-    def teardown(self, stage: str) -> None:
-        # the setting is process-wide: leave the process as the run found it
-        if hasattr(self, "_denormals_before"):
-            flush_denormals(self._denormals_before)
-            del self._denormals_before
 
     def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         checkpoint[LIGHTNING_STAGE_KEY] = 2
