@@ -30,7 +30,7 @@ from ltmvo.errors import ShapeError, check_shape
 from ltmvo.geometry import se3
 from ltmvo.geometry.camera import reproject, sample
 from ltmvo.losses.cycle import cycle_consistency
-from ltmvo.losses.photometric import identity_errors, min_reprojection, photometric_error
+from ltmvo.losses.photometric import PHOTOMETRIC_CHUNK, identity_errors, min_reprojection, photometric_error
 from ltmvo.losses.smoothness import edge_aware_smoothness
 from ltmvo.nn.depth_net import disp_to_depth
 
@@ -83,11 +83,6 @@ def _appearance(
     return loss_map.mean()
 
 
-# Warps per call: on a CPU the loss is bound by memory traffic, and SSIM's statistics of a few
-# images stay in the cache where those of a whole batch do not.
-JOB_CHUNK = 8
-
-
 @dataclass(frozen=True)
 class _TargetJobs:
     """J warps into each of G targets (all scales, all sources of a target), full resolution.
@@ -117,13 +112,13 @@ def _full_resolution(disp: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
 def _job_errors(jobs: _TargetJobs, weights: LossConfig) -> torch.Tensor:
     """rho(I_{s->t}, I_t) of every job, ``[G, J, 1, H, W]``.
 
-    A call warps up to :data:`JOB_CHUNK` sources into one target, whose SSIM statistics are then
+    A call warps up to :data:`PHOTOMETRIC_CHUNK` sources into one target, whose SSIM statistics are then
     computed once for all of them.
     """
     errors = []
     for g in range(jobs.target.shape[0]):
-        for part in range(0, jobs.source.shape[1], JOB_CHUNK):
-            jobs_part = slice(part, part + JOB_CHUNK)
+        for part in range(0, jobs.source.shape[1], PHOTOMETRIC_CHUNK):
+            jobs_part = slice(part, part + PHOTOMETRIC_CHUNK)
             warped = synthesise(
                 jobs.source[g, jobs_part], jobs.disp[g, jobs_part], jobs.pose[g, jobs_part], jobs.K[g : g + 1], weights
             )

@@ -21,9 +21,10 @@ SSIM_C1 = 0.01**2
 SSIM_C2 = 0.03**2
 # Magnitude of the tie-breaking noise added to identity errors (Monodepth2's 1e-5).
 IDENTITY_NOISE = 1e-5
-# Images per photometric call where a batch is split up: the CPU is bound by memory traffic, and
-# the statistics of 8 images at 64 x 128 stay in the cache where those of 32 do not.
-_CHUNK = 8
+# Images per photometric call where a batch is split up (here and in ltmvo.losses.objectives):
+# the CPU is bound by memory traffic, and the statistics of 8 images at 64 x 128 stay in the cache
+# where those of 32 do not.
+PHOTOMETRIC_CHUNK = 8
 
 
 def _check_same(x: torch.Tensor, y: torch.Tensor, x_name: str, y_name: str, *, broadcast: bool = False) -> None:
@@ -64,14 +65,6 @@ def ssim(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
     return _SSIM.apply(x, y)
 
 
-def _box(t: torch.Tensor) -> torch.Tensor:
-    """3x3 mean of the reflection-padded ``t`` (``[B, C, H, W]``): kornia's
-    ``box_blur(t, 3, border_type="reflect")`` exactly (tested). Not differentiable."""
-    padded = t.new_empty(*t.shape[:2], t.shape[2] + 2, t.shape[3] + 2)
-    padded[..., 1:-1, 1:-1] = t
-    return _box_filled(padded)
-
-
 def _reflect_border(padded: torch.Tensor) -> torch.Tensor:
     """Fill the one-pixel frame of ``padded`` (``[..., H+2, W+2]``) by reflection of its interior."""
     padded[..., 1:-1, 0] = padded[..., 1:-1, 2]
@@ -103,7 +96,7 @@ def _stack_padded(template: torch.Tensor, count: int, margin: int, *, zero: bool
 
 
 def _box_adjoint(g: torch.Tensor) -> torch.Tensor:
-    """The transpose of :func:`_box` on ``g`` given inside a zero frame of 2 pixels
+    """The transpose of :func:`_box_filled` on ``g`` given inside a zero frame of 2 pixels
     (``[..., H+4, W+4]`` -> ``[..., H, W]``): spread each value over its 3x3 window, then fold the
     reflected border rows and columns back onto the pixels they copy (rows/columns 1 and -2 of the
     image, 2 and -3 of the padded grid)."""
@@ -298,7 +291,7 @@ def identity_errors(
     with torch.no_grad():
         # a few images per call: on a CPU the statistics of a whole batch fall out of the cache
         errors = torch.cat([
-            torch.cat([photometric_error(p, t, alpha, norm) for p, t in zip(s.split(_CHUNK), target.split(_CHUNK))])
+            torch.cat([photometric_error(p, t, alpha, norm) for p, t in zip(s.split(PHOTOMETRIC_CHUNK), target.split(PHOTOMETRIC_CHUNK))])
             for s in identity
         ], dim=1)  # fmt: skip
         noise = torch.randn(errors.shape, generator=generator, device=errors.device, dtype=errors.dtype)
