@@ -241,8 +241,9 @@ def synthetic_frames(count: int, height: int, width: int, *, seed: int = 9) -> l
 # --------------------------------------------------------------------------------------- training
 
 
-def stage1_step(model: torch.nn.Module, optimizer: torch.optim.Optimizer, batch: dict[str, torch.Tensor],
-                loss_config: Any) -> torch.Tensor:  # fmt: skip
+def stage1_step(
+    model: torch.nn.Module, optimizer: torch.optim.Optimizer, batch: dict[str, torch.Tensor], loss_config: Any
+) -> torch.Tensor:
     """One stage-1 training step as :class:`~ltmvo.training.stage1.Stage1System` takes it.
 
     The model on the augmented inputs, L_full on the raw frames, backward, Adam step.
@@ -266,9 +267,17 @@ def snippet_batch(batch: int, frames: int, height: int, width: int, device: torc
     return {"frames": x, "frames_aug": x.clone(), "K": K}
 
 
-@functools.lru_cache(maxsize=None)
-def train_step_seconds(size: str, device_name: str, steps: int, batch: int = 2, frames: int = 7,
-                       height: int | None = None, width: int | None = None, warmup: int = 2) -> float:  # fmt: skip
+@functools.cache
+def train_step_seconds(
+    size: str,
+    device_name: str,
+    steps: int,
+    batch: int = 2,
+    frames: int = 7,
+    height: int | None = None,
+    width: int | None = None,
+    warmup: int = 2,
+) -> float:
     """Median seconds of a stage-1 training step (two-stage variant at a size preset), memoised.
 
     ``height`` / ``width`` override the preset's image size (the network width stays the preset's).

@@ -118,8 +118,9 @@ def run(options: Options) -> Section:
         what = "paper preset step, batch 2 (the memory benchmark's first step)"
         consumers["192x640"] = (frames_per_step / paper_step, what)
     for size, (rate, what) in consumers.items():
-        section.figures.append(Figure(f"training consumes, {size}", rate, "frames/s",
-                                      f"{what}: {frames_per_step} frames per step"))  # fmt: skip
+        section.figures.append(
+            Figure(f"training consumes, {size}", rate, "frames/s", f"{what}: {frames_per_step} frames per step")
+        )
 
     measured = []
     if (KITTI_ROOT / "sequences" / "06").is_dir():
@@ -141,18 +142,39 @@ def run(options: Options) -> Section:
             rate, what = consumers[size]
             section.ratios.append(Ratio(f"{name} {size} / training consumption", fps / rate, ">= 5", what))
         else:
-            section.notes.append(f"{name} {size}: no consumer timed at this size in this run "
-                                 "(the paper step comes from the full memory benchmark)")  # fmt: skip
+            section.notes.append(
+                f"{name} {size}: no consumer timed at this size in this run "
+                "(the paper step comes from the full memory benchmark)"
+            )
     items = snippet_items_per_second(8 if quick else 30)
-    section.figures.append(Figure("SnippetDataset items (7 frames, augmented), 64x128", items, "snippets/s",
-                                  "random order, through VOSequenceEnv"))  # fmt: skip
-    section.ratios.append(Ratio("SnippetDataset snippets/s / training snippets/s, tiny", items / (2 / tiny_step),
-                                ">= 5", "the whole data path of a tiny-preset training step"))  # fmt: skip
+    section.figures.append(
+        Figure(
+            "SnippetDataset items (7 frames, augmented), 64x128",
+            items,
+            "snippets/s",
+            "random order, through VOSequenceEnv",
+        )
+    )
+    section.ratios.append(
+        Ratio(
+            "SnippetDataset snippets/s / training snippets/s, tiny",
+            items / (2 / tiny_step),
+            ">= 5",
+            "the whole data path of a tiny-preset training step",
+        )
+    )
     pairs = flying_shapes_pairs_per_second(16 if quick else 96)
     consumed = pretraining_pairs_per_second(device, steps * 2, warmup)
     section.figures.append(Figure("flying-shapes pairs, 64x128", pairs, "pairs/s", "augmented, batches of 8"))
-    section.figures.append(Figure("FlowNet-S pretraining consumes, tiny", consumed, "pairs/s",
-                                  "batch 8, multi-scale EPE, Adam"))  # fmt: skip
-    section.ratios.append(Ratio("flying-shapes pairs/s / pretraining pairs/s, tiny", pairs / consumed, ">= 1",
-                                "rendering must outpace the step it feeds (both in the training process)"))  # fmt: skip
+    section.figures.append(
+        Figure("FlowNet-S pretraining consumes, tiny", consumed, "pairs/s", "batch 8, multi-scale EPE, Adam")
+    )
+    section.ratios.append(
+        Ratio(
+            "flying-shapes pairs/s / pretraining pairs/s, tiny",
+            pairs / consumed,
+            ">= 1",
+            "rendering must outpace the step it feeds (both in the training process)",
+        )
+    )
     return section

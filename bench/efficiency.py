@@ -106,8 +106,10 @@ def _variants(base: StreamingVO, config: Any, options: Options, threads: int) ->
     device = options.device
     variants: dict[str, dict[str, Any]] = {"as is": {"agent": base, "threads": threads}}
     cl_model = copy.deepcopy(base.model).to(memory_format=torch.channels_last)
-    variants["channels_last"] = {"agent": StreamingVO.from_model_and_config(cl_model, config, device=device),
-                                 "threads": threads}  # fmt: skip
+    variants["channels_last"] = {
+        "agent": StreamingVO.from_model_and_config(cl_model, config, device=device),
+        "threads": threads,
+    }
     channels_last = variants["channels_last"]["agent"]
     if device.type == "cpu":
         for k in thread_candidates():
@@ -115,12 +117,16 @@ def _variants(base: StreamingVO, config: Any, options: Options, threads: int) ->
                 variants[f"{k} threads"] = {"agent": copy.deepcopy(base), "threads": k}
                 variants[f"channels_last, {k} threads"] = {"agent": copy.deepcopy(channels_last), "threads": k}
     if device.type == "cuda":
+
         def bf16() -> contextlib.AbstractContextManager[None]:
             return torch.autocast("cuda", dtype=torch.bfloat16)
 
         variants["bf16 autocast"] = {"agent": copy.deepcopy(base), "threads": threads, "context": bf16}
-        variants["channels_last, bf16 autocast"] = {"agent": copy.deepcopy(channels_last), "threads": threads,
-                                                    "context": bf16}  # fmt: skip
+        variants["channels_last, bf16 autocast"] = {
+            "agent": copy.deepcopy(channels_last),
+            "threads": threads,
+            "context": bf16,
+        }
     if not options.quick:
         compiled = StreamingVO.from_model_and_config(copy.deepcopy(base.model), config, device=device)
         variants["torch.compile (encoders)"] = {"agent": compiled, "threads": threads, "after_reset": _compile_encoders}
@@ -180,7 +186,7 @@ def streaming(options: Options, section: Section) -> None:
         observation = {"image": frames[t]}
         for name, v in variants.items():
             torch.set_num_threads(v["threads"])
-            times[name].append(timed(lambda: _act(v, observation), device))
+            times[name].append(timed(lambda v=v, observation=observation: _act(v, observation), device))
     torch.set_num_threads(threads)
     after = ceilings()
     peak = {k: {op: max(peak[k][op], after[k][op]) for op in peak[k]} for k in peak}
@@ -206,27 +212,52 @@ def streaming(options: Options, section: Section) -> None:
     kept_threads = variants[kept]["threads"]
     top = peak[kept_threads]
     best_op = max(top.values())
-    section.figures.append(Figure("FLOPs per streaming frame, 640x192", flops / 1e9, "GFLOP",
-                                  "FlopCounterMode over one anchor cycle of 6 frames"))  # fmt: skip
+    section.figures.append(
+        Figure(
+            "FLOPs per streaming frame, 640x192",
+            flops / 1e9,
+            "GFLOP",
+            "FlopCounterMode over one anchor cycle of 6 frames",
+        )
+    )
     for k in thread_counts:
         size = "8192" if device.type == "cuda" else "2048"
-        section.figures.append(Figure(f"ceiling: fp32 matmul {size}^3, {k} thread(s)", peak[k]["matmul"] / 1e9,
-                                      "GFLOP/s", "best of repeats, before and after the model timings"))  # fmt: skip
-        section.figures.append(Figure(f"ceiling: 3x3 conv 128->128, {k} thread(s)", peak[k]["conv"] / 1e9,
-                                      "GFLOP/s", "best of repeats"))  # fmt: skip
+        section.figures.append(
+            Figure(
+                f"ceiling: fp32 matmul {size}^3, {k} thread(s)",
+                peak[k]["matmul"] / 1e9,
+                "GFLOP/s",
+                "best of repeats, before and after the model timings",
+            )
+        )
+        section.figures.append(
+            Figure(f"ceiling: 3x3 conv 128->128, {k} thread(s)", peak[k]["conv"] / 1e9, "GFLOP/s", "best of repeats")
+        )
     achieved = flops * fps
-    section.ratios.append(Ratio(
-        "streaming 640x192 FLOP/s / machine ceiling", achieved / best_op, ">= 0.3",
-        f"{achieved / 1e9:.1f} GFLOP/s achieved ({kept}, {kept_threads} thread(s)); "
-        f"ceiling {best_op / 1e9:.0f} GFLOP/s (max of matmul, conv at the same threads); "
-        f"vs matmul {achieved / top['matmul']:.2f}, vs conv {achieved / top['conv']:.2f}",
-    ))  # fmt: skip
+    section.ratios.append(
+        Ratio(
+            "streaming 640x192 FLOP/s / machine ceiling",
+            achieved / best_op,
+            ">= 0.3",
+            f"{achieved / 1e9:.1f} GFLOP/s achieved ({kept}, {kept_threads} thread(s)); "
+            f"ceiling {best_op / 1e9:.0f} GFLOP/s (max of matmul, conv at the same threads); "
+            f"vs matmul {achieved / top['matmul']:.2f}, vs conv {achieved / top['conv']:.2f}",
+        )
+    )
     for name in per_frame:
         if name != "as is":
-            section.ratios.append(Ratio(f"streaming 640x192 time per frame: as is / {name}", default / per_frame[name],
-                                        "", "> 1: the setting is faster"))  # fmt: skip
-    section.notes.append(f"streaming settings kept: {kept}"
-                         + ("" if kept != "as is" else f" (none was >= {100 * (1 - KEEP_IF_FASTER):.0f} % faster)"))
+            section.ratios.append(
+                Ratio(
+                    f"streaming 640x192 time per frame: as is / {name}",
+                    default / per_frame[name],
+                    "",
+                    "> 1: the setting is faster",
+                )
+            )
+    section.notes.append(
+        f"streaming settings kept: {kept}"
+        + ("" if kept != "as is" else f" (none was >= {100 * (1 - KEEP_IF_FASTER):.0f} % faster)")
+    )
     RESULTS["paper_stream_fps"] = fps
     RESULTS["ceiling"] = {k: max(v.values()) for k, v in peak.items()}
 
@@ -257,8 +288,14 @@ def grad_modes(options: Options, section: Section) -> None:
                 times[name].append(timed(work, device))
     base = median(times["autograd on"])
     for name in modes:
-        section.figures.append(Figure(f"one frame's DEnc + 2 PEnc pairs, {name}", 1e3 * median(times[name]), "ms",
-                                      f"{base / median(times[name]):.2f}x of autograd on"))  # fmt: skip
+        section.figures.append(
+            Figure(
+                f"one frame's DEnc + 2 PEnc pairs, {name}",
+                1e3 * median(times[name]),
+                "ms",
+                f"{base / median(times[name]):.2f}x of autograd on",
+            )
+        )
 
 
 def training(options: Options, section: Section) -> None:
@@ -268,8 +305,9 @@ def training(options: Options, section: Section) -> None:
     torch.manual_seed(0)
     model = VOModel.from_config(config.model).to(device).train()
     optimizer = torch.optim.Adam(model.parameters(), lr=config.optim.lr)
-    batch = snippet_batch(config.data.batch_size, config.data.snippet_length, config.data.height, config.data.width,
-                          device)  # fmt: skip
+    batch = snippet_batch(
+        config.data.batch_size, config.data.snippet_length, config.data.height, config.data.width, device
+    )
     threads = torch.get_num_threads()
     others = [k for k in thread_candidates() if k != threads] if device.type == "cpu" and not options.quick else []
     settings = [threads] + others
@@ -290,12 +328,17 @@ def training(options: Options, section: Section) -> None:
     best = min(settings, key=lambda k: median(times[k]))
     kept = best if median(times[best]) < KEEP_IF_FASTER * median(times[threads]) else threads
     for k in settings:
-        section.figures.append(Figure(f"training snippets/s, tiny, {k} thread{'s' if k > 1 else ''}",
-                                      b / median(times[k]), "snippets/s",
-                                      f"step {1e3 * median(times[k]):.0f} ms (batch {b} x 7 frames, median of "
-                                      f"{len(times[k])})"))  # fmt: skip
-    section.figures.append(Figure("FLOPs per training step, tiny", flops / 1e9, "GFLOP",
-                                  "forward + backward, convs and matmuls only"))  # fmt: skip
+        section.figures.append(
+            Figure(
+                f"training snippets/s, tiny, {k} thread{'s' if k > 1 else ''}",
+                b / median(times[k]),
+                "snippets/s",
+                f"step {1e3 * median(times[k]):.0f} ms (batch {b} x 7 frames, median of {len(times[k])})",
+            )
+        )
+    section.figures.append(
+        Figure("FLOPs per training step, tiny", flops / 1e9, "GFLOP", "forward + backward, convs and matmuls only")
+    )
     RESULTS["tiny_step_s"] = median(times[kept])
     RESULTS["tiny_step_flops"] = flops
     RESULTS["tiny_threads_kept"] = kept
@@ -310,9 +353,14 @@ def run(options: Options) -> Section:
     flops, step, kept = RESULTS.get("tiny_step_flops"), RESULTS.get("tiny_step_s"), RESULTS.get("tiny_threads_kept")
     top = RESULTS.get("ceiling", {}).get(kept)
     if flops and step and top:
-        section.ratios.append(Ratio("training (tiny) FLOP/s / machine ceiling", flops / step / top, "",
-                                    "no target: the tiny step is dominated by L_full's warps, which are not FLOPs "
-                                    "the counter sees"))  # fmt: skip
+        section.ratios.append(
+            Ratio(
+                "training (tiny) FLOP/s / machine ceiling",
+                flops / step / top,
+                "",
+                "no target: the tiny step is dominated by L_full's warps, which are not FLOPs the counter sees",
+            )
+        )
     if options.quick:
         section.notes.append("--quick: torch.compile and other thread counts for training not tried")
     return section

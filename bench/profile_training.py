@@ -32,8 +32,10 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1)
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    with worktree(args.against) if args.against else contextlib.nullcontext() as other, \
-            tempfile.TemporaryDirectory() as folder:  # fmt: skip
+    with (
+        worktree(args.against) if args.against else contextlib.nullcontext() as other,
+        tempfile.TemporaryDirectory() as folder,
+    ):
         write_inputs(Path(folder), args.size, args.batch)
         trees = {"this tree": ROOT, **({args.against: other} if other else {})}
         for name, tree in trees.items():

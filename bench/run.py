@@ -110,11 +110,17 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="smoke check: fewer frames and repeats")
     parser.add_argument("--only", default="", help=f"comma-separated subset of {', '.join(BENCHMARKS)}")
     parser.add_argument("--json", type=Path, default=None, help="also write the results to this JSON file")
-    parser.add_argument("--threads", default=None,
-                        help="torch threads: a number, or 'auto' to pick the fastest by a short probe now "
-                             "(default on a CPU: 1, see the module docstring; on CUDA: torch's default)")  # fmt: skip
-    parser.add_argument("--against", metavar="REV",
-                        help="git revision whose training step the training benchmark times beside this tree's")  # fmt: skip
+    parser.add_argument(
+        "--threads",
+        default=None,
+        help="torch threads: a number, or 'auto' to pick the fastest by a short probe now "
+        "(default on a CPU: 1, see the module docstring; on CUDA: torch's default)",
+    )
+    parser.add_argument(
+        "--against",
+        metavar="REV",
+        help="git revision whose training step the training benchmark times beside this tree's",
+    )
     args = parser.parse_args()
     only = [n.strip() for n in args.only.split(",") if n.strip()] or list(BENCHMARKS)
     unknown = [n for n in only if n not in BENCHMARKS]
@@ -141,8 +147,11 @@ def main() -> None:
     if args.against is not None:
         if "training" not in only:
             parser.error("--against: only the training benchmark compares with a revision (--only training)")
-        done = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--verify", "--quiet", f"{args.against}^{{commit}}"],
-                              capture_output=True, text=True)  # fmt: skip
+        done = subprocess.run(
+            ["git", "-C", str(ROOT), "rev-parse", "--verify", "--quiet", f"{args.against}^{{commit}}"],
+            capture_output=True,
+            text=True,
+        )
         if done.returncode != 0:
             parser.error(f"--against: {args.against!r} is not a commit of this repository")
     options = Options(quick=args.quick, device=device, against=args.against)
@@ -168,8 +177,13 @@ def main() -> None:
     header = f"ltmvo benchmarks ({mode}, {stamp}, {time.perf_counter() - started:.0f} s)"
     print(render(sections, machine, header))
     if args.json is not None:
-        payload = {"mode": mode, "time": stamp, "machine": machine, "wall_s": wall,
-                   "sections": [s.to_dict() for s in sections]}  # fmt: skip
+        payload = {
+            "mode": mode,
+            "time": stamp,
+            "machine": machine,
+            "wall_s": wall,
+            "sections": [s.to_dict() for s in sections],
+        }
         args.json.write_text(json.dumps(payload, indent=2, default=float) + "\n")
 
 

@@ -117,8 +117,9 @@ def _model(size: str, device: torch.device) -> tuple[Any, Any]:
     return VOModel.from_config(config.model).to(device), config
 
 
-def stage2_worker(frames: int, height: int, width: int, batch: int, device: torch.device,
-                  feature_size: tuple[int, int] | None = None) -> dict[str, Any]:  # fmt: skip
+def stage2_worker(
+    frames: int, height: int, width: int, batch: int, device: torch.device, feature_size: tuple[int, int] | None = None
+) -> dict[str, Any]:
     """Peak memory and time of one stage-2 step on a window of ``frames`` frames of ``height`` x ``width``.
 
     ``feature_size``: the image size whose feature grids (PEnc's and DEnc's) the cached maps get
@@ -170,8 +171,14 @@ def stage2_worker(frames: int, height: int, width: int, batch: int, device: torc
     if device.type == "cuda":
         torch.cuda.synchronize(device)
     seconds = time.perf_counter() - start
-    return {"peak_bytes": meter.peak_increase(), "input_bytes": inputs, "param_bytes": params, "step_s": seconds,
-            "grid": [int(c1h), int(c1w), int(dh), int(dw)], "peak_reset": meter.peak_reset}  # fmt: skip
+    return {
+        "peak_bytes": meter.peak_increase(),
+        "input_bytes": inputs,
+        "param_bytes": params,
+        "step_s": seconds,
+        "grid": [int(c1h), int(c1w), int(dh), int(dw)],
+        "peak_reset": meter.peak_reset,
+    }
 
 
 def stage1_worker(frames: int, height: int, width: int, batch: int, steps: int, device: torch.device) -> dict[str, Any]:
@@ -198,8 +205,13 @@ def stage1_worker(frames: int, height: int, width: int, batch: int, steps: int, 
             torch.cuda.synchronize(device)
         times.append(time.perf_counter() - start)
     inputs = sum(v.numel() * v.element_size() for v in data.values())
-    return {"peak_bytes": meter.peak_increase(), "input_bytes": inputs, "param_bytes": params, "step_s": times,
-            "peak_reset": meter.peak_reset}
+    return {
+        "peak_bytes": meter.peak_increase(),
+        "input_bytes": inputs,
+        "param_bytes": params,
+        "step_s": times,
+        "peak_reset": meter.peak_reset,
+    }
 
 
 # --------------------------------------------------------------------------------------- driver
@@ -215,18 +227,40 @@ def _plan(options: Options) -> dict[str, Any]:
     193 frames at 192x640, from which 769 frames at 192x640 are extrapolated along a straight line.
     """
     if options.device.type == "cuda":
-        return {"curve": ((192, 640), FRAMES), "paper": (), "stage1": (2, 3), "stage1_size": (192, 640),
-                "timeout": 120}  # fmt: skip
+        return {"curve": ((192, 640), FRAMES), "paper": (), "stage1": (2, 3), "stage1_size": (192, 640), "timeout": 120}
     if options.quick:
-        return {"curve": ((48, 160), FRAMES[:2]), "paper": (), "stage1": (1, 1), "stage1_size": (96, 320),
-                "timeout": 90}  # fmt: skip
-    return {"curve": ((48, 160), FRAMES), "paper": FRAMES[:2], "stage1": (2, 1), "stage1_size": (192, 640),
-            "timeout": 120}  # fmt: skip
+        return {
+            "curve": ((48, 160), FRAMES[:2]),
+            "paper": (),
+            "stage1": (1, 1),
+            "stage1_size": (96, 320),
+            "timeout": 90,
+        }
+    return {
+        "curve": ((48, 160), FRAMES),
+        "paper": FRAMES[:2],
+        "stage1": (2, 1),
+        "stage1_size": (192, 640),
+        "timeout": 120,
+    }
 
 
 def _stage2(frames: int, size: tuple[int, int], options: Options, timeout: float) -> dict[str, Any]:
-    args = ["stage2", "--frames", str(frames), "--height", str(size[0]), "--width", str(size[1]), "--batch", "2",
-            "--device", str(options.device), "--threads", str(torch.get_num_threads())]  # fmt: skip
+    args = [
+        "stage2",
+        "--frames",
+        str(frames),
+        "--height",
+        str(size[0]),
+        "--width",
+        str(size[1]),
+        "--batch",
+        "2",
+        "--device",
+        str(options.device),
+        "--threads",
+        str(torch.get_num_threads()),
+    ]
     return run_worker("stage2_memory", args, timeout)
 
 
@@ -257,8 +291,23 @@ def run(options: Options) -> Section:
         runs[(192, 640), frames] = _stage2(frames, (192, 640), options, timeout)
     batch1, steps1 = plan["stage1"]
     h1, w1 = plan["stage1_size"]
-    s1_args = ["stage1", "--frames", "7", "--height", str(h1), "--width", str(w1), "--batch", str(batch1),
-               "--steps", str(steps1), "--device", str(options.device), "--threads", str(torch.get_num_threads())]
+    s1_args = [
+        "stage1",
+        "--frames",
+        "7",
+        "--height",
+        str(h1),
+        "--width",
+        str(w1),
+        "--batch",
+        str(batch1),
+        "--steps",
+        str(steps1),
+        "--device",
+        str(options.device),
+        "--threads",
+        str(torch.get_num_threads()),
+    ]
     stage1 = run_worker("stage2_memory", s1_args, timeout)
 
     for (size, frames), r in runs.items():
@@ -280,14 +329,23 @@ def run(options: Options) -> Section:
     if len(curve) >= 2:
         ordered = sorted(curve)
         for a, b in zip(ordered, ordered[1:]):
-            section.figures.append(Figure(f"stage-2 growth per 96 frames, {a}->{b}, {_size(curve_size)}",
-                                          (curve[b] - curve[a]) / ((b - a) / 96) / MB, "MB"))  # fmt: skip
+            section.figures.append(
+                Figure(
+                    f"stage-2 growth per 96 frames, {a}->{b}, {_size(curve_size)}",
+                    (curve[b] - curve[a]) / ((b - a) / 96) / MB,
+                    "MB",
+                )
+            )
     if len(curve) >= 3:
         _, slope, r2 = _line(curve)
-        section.ratios.append(Ratio(
-            f"stage-2 peak vs frames: R^2 of a straight line, {_size(curve_size)}", r2, ">= 0.99",
-            f"{len(curve)} lengths {min(curve)}..{max(curve)}; slope {slope * 96 / MB:.0f} MB per 96 frames",
-        ))  # fmt: skip
+        section.ratios.append(
+            Ratio(
+                f"stage-2 peak vs frames: R^2 of a straight line, {_size(curve_size)}",
+                r2,
+                ">= 0.99",
+                f"{len(curve)} lengths {min(curve)}..{max(curve)}; slope {slope * 96 / MB:.0f} MB per 96 frames",
+            )
+        )
 
     paper = peaks((192, 640))
     paper_note = ""
@@ -297,20 +355,36 @@ def run(options: Options) -> Section:
         paper_note = f"extrapolated along the line through the measured {' and '.join(map(str, measured))} frames"
         for frames in FRAMES:
             if frames not in paper:
-                section.figures.append(Figure(f"stage-2 step peak, {frames} frames, 192x640 (extrapolated)",
-                                              (intercept + slope * frames) / MB, "MB", paper_note))  # fmt: skip
-        section.figures.append(Figure("stage-2 growth per 96 frames, 192x640", slope * 96 / MB, "MB",
-                                      f"from {' and '.join(map(str, measured))} frames"))  # fmt: skip
+                section.figures.append(
+                    Figure(
+                        f"stage-2 step peak, {frames} frames, 192x640 (extrapolated)",
+                        (intercept + slope * frames) / MB,
+                        "MB",
+                        paper_note,
+                    )
+                )
+        section.figures.append(
+            Figure(
+                "stage-2 growth per 96 frames, 192x640",
+                slope * 96 / MB,
+                "MB",
+                f"from {' and '.join(map(str, measured))} frames",
+            )
+        )
         paper = {f: paper.get(f, intercept + slope * f) for f in FRAMES}
     if 769 in paper:
         # the baseline held the weights on either device; the step needs them as well
         params = next((r["param_bytes"] for r in runs.values() if "param_bytes" in r), 0)
         need = paper[769] + params
-        section.ratios.append(Ratio(
-            "12 GB / stage-2 step at 769 frames, 192x640", TWELVE_GB / need, ">= 1",
-            f"{need / MB:.0f} MB incl. {params / MB:.0f} MB of weights (the whole model, as the stage-2 system "
-            f"holds it); CUDA context not counted" + (f"; {paper_note}" if paper_note else ""),
-        ))  # fmt: skip
+        section.ratios.append(
+            Ratio(
+                "12 GB / stage-2 step at 769 frames, 192x640",
+                TWELVE_GB / need,
+                ">= 1",
+                f"{need / MB:.0f} MB incl. {params / MB:.0f} MB of weights (the whole model, as the stage-2 system "
+                f"holds it); CUDA context not counted" + (f"; {paper_note}" if paper_note else ""),
+            )
+        )
     else:
         section.notes.append("12 GB check: needs the 192x640 runs (not in --quick on a CPU)")
 
@@ -319,23 +393,32 @@ def run(options: Options) -> Section:
     else:
         tag = f"batch {batch1} x 7 frames, {_size((h1, w1))}"
         times = ", ".join(f"{t:.1f}" for t in stage1["step_s"])
-        section.figures.append(Figure(f"stage-1 step peak, {tag}", stage1["peak_bytes"] / MB, "MB",
-                                      f"paper width; step times {times} s"))  # fmt: skip
+        section.figures.append(
+            Figure(f"stage-1 step peak, {tag}", stage1["peak_bytes"] / MB, "MB", f"paper width; step times {times} s")
+        )
         if (h1, w1) == (192, 640) and batch1 == 2:
             RESULTS["paper_step_s"] = stage1["step_s"][-1]
         reference = paper.get(97) if (h1, w1) == (192, 640) else curve.get(97) if (h1, w1) == curve_size else None
         if reference is not None:
             extrapolated = (h1, w1) == (192, 640) and 97 not in peaks((192, 640))
-            section.ratios.append(Ratio(
-                f"peak: stage-2 at 97 frames (batch 2) / stage-1 at 7 frames ({tag})", reference / stage1["peak_bytes"],
-                "", what + ("; stage 2 extrapolated" if extrapolated else ""),
-            ))  # fmt: skip
+            section.ratios.append(
+                Ratio(
+                    f"peak: stage-2 at 97 frames (batch 2) / stage-1 at 7 frames ({tag})",
+                    reference / stage1["peak_bytes"],
+                    "",
+                    what + ("; stage 2 extrapolated" if extrapolated else ""),
+                )
+            )
         else:
-            section.notes.append(f"stage-2 / stage-1 ratio: stage 1 ran at {_size((h1, w1))} ({tag}) to keep "
-                                 "--quick short, and no stage-2 run at that size")  # fmt: skip
-    section.notes.append(f"memory: {what} over the setup (imports, model, optimiser) in a fresh process per run, "
-                         "Adam's buffers included; random inputs shaped like a CachedWindow batch, paper network "
-                         "width")  # fmt: skip
+            section.notes.append(
+                f"stage-2 / stage-1 ratio: stage 1 ran at {_size((h1, w1))} ({tag}) to keep "
+                "--quick short, and no stage-2 run at that size"
+            )
+    section.notes.append(
+        f"memory: {what} over the setup (imports, model, optimiser) in a fresh process per run, "
+        "Adam's buffers included; random inputs shaped like a CachedWindow batch, paper network "
+        "width"
+    )
     if options.device.type == "cpu" and options.quick:
         section.notes.append("CPU --quick: 97 and 193 frames at 48x160 only, stage 1 at 96x320 batch 1")
     elif options.device.type == "cpu":

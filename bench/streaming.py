@@ -30,7 +30,6 @@ from ltmvo.geometry import se3
 from ltmvo.nn.resnet import fold_batchnorm
 from ltmvo.nn.vo_model import VOModel
 
-
 GPU_TARGET_FPS = 200.0  # streaming at 640x192 on an H100-class card
 
 
@@ -119,13 +118,13 @@ def measure(size: str, length: int, device: torch.device, *, window: int = 11, r
     rerun_times: dict[int, float] = {}
     for t in range(1, length + 1):
         observation = {"image": frames[t]}
-        stream.append(timed(lambda: agent.act(observation), device))
+        stream.append(timed(lambda observation=observation: agent.act(observation), device))
         k = t - offset  # the fresh agent's frame index
         if k == 0:
             fresh.reset({"image": frames[0]})
         elif k > 0:
             own = {"image": frames[k]}
-            fresh_times[k] = timed(lambda: fresh.act(own), device)
+            fresh_times[k] = timed(lambda own=own: fresh.act(own), device)
         if t in pushed:
             if t - 1 not in pushed:
                 rerun.clear()
@@ -168,32 +167,57 @@ def run(options: Options) -> Section:
         rerun = median(r["rerun_early"] + r["rerun_late"])
         where = f"{size} ({cfg.data.height}x{cfg.data.width}, width {cfg.model.width})"
         short = "" if plan["length"] >= 1000 else f"; a {plan['length']}-frame stream (shorter than 1000 to save time)"
-        section.ratios.append(Ratio(
-            f"step time, frames {l0}..{l1} / frames {e0}..{e1}, {size}", late / fresh, "<= 1.1",
-            f"medians; frames {e0}..{e1} of a fresh stream run interleaved with the long stream's last frames"
-            f"{short}; the long stream's own frames {e0}..{e1}, earlier: {late / early:.2f}",
-        ))  # fmt: skip
+        section.ratios.append(
+            Ratio(
+                f"step time, frames {l0}..{l1} / frames {e0}..{e1}, {size}",
+                late / fresh,
+                "<= 1.1",
+                f"medians; frames {e0}..{e1} of a fresh stream run interleaved with the long stream's last frames"
+                f"{short}; the long stream's own frames {e0}..{e1}, earlier: {late / early:.2f}",
+            )
+        )
         drift = float("nan")
         if r["rerun_late"] and r["rerun_early"]:
             drift = median(r["rerun_late"]) / median(r["rerun_early"])
-        section.ratios.append(Ratio(
-            f"7-frame snippet re-run / streaming step, {size}", rerun / stream_in_windows, ">= 3",
-            f"{len(r['rerun_early']) + len(r['rerun_late'])} re-runs interleaved with the stream; "
-            f"re-run late/early {drift:.2f} (machine drift)",
-        ))  # fmt: skip
-        section.figures.append(Figure(f"streaming step, {where}", 1e3 * median(r["stream"]), "ms",
-                                      f"median of {len(r['stream'])} frames; "
-                                      f"{1.0 / median(r['stream']):.1f} frames/s"))  # fmt: skip
-        section.figures.append(Figure(f"streaming step frames {l0}..{l1}, {size}", 1e3 * late, "ms",
-                                      f"fresh stream's frames {e0}..{e1} beside them {1e3 * fresh:.1f} ms; "
-                                      f"the long stream's frames {e0}..{e1} {1e3 * early:.1f} ms"))  # fmt: skip
+        section.ratios.append(
+            Ratio(
+                f"7-frame snippet re-run / streaming step, {size}",
+                rerun / stream_in_windows,
+                ">= 3",
+                f"{len(r['rerun_early']) + len(r['rerun_late'])} re-runs interleaved with the stream; "
+                f"re-run late/early {drift:.2f} (machine drift)",
+            )
+        )
+        section.figures.append(
+            Figure(
+                f"streaming step, {where}",
+                1e3 * median(r["stream"]),
+                "ms",
+                f"median of {len(r['stream'])} frames; {1.0 / median(r['stream']):.1f} frames/s",
+            )
+        )
+        section.figures.append(
+            Figure(
+                f"streaming step frames {l0}..{l1}, {size}",
+                1e3 * late,
+                "ms",
+                f"fresh stream's frames {e0}..{e1} beside them {1e3 * fresh:.1f} ms; "
+                f"the long stream's frames {e0}..{e1} {1e3 * early:.1f} ms",
+            )
+        )
         section.figures.append(Figure(f"snippet re-run per frame, {size}", 1e3 * rerun, "ms"))
         if size == "paper" and options.device.type == "cuda":
             fps = 1.0 / median(r["stream"])
-            section.ratios.append(Ratio(
-                f"streaming frames/s at {cfg.data.width}x{cfg.data.height} / {GPU_TARGET_FPS:.0f}", fps / GPU_TARGET_FPS,
-                ">= 1", f"{fps:.0f} frames/s; the target is for an H100-class card (the paper: 14.3 frames/s, TitanXP)",
-            ))  # fmt: skip
-    section.notes.append("two-stage variant with random initial weights (timing does not depend on them); "
-                         "synthetic frames rendered before timing")  # fmt: skip
+            section.ratios.append(
+                Ratio(
+                    f"streaming frames/s at {cfg.data.width}x{cfg.data.height} / {GPU_TARGET_FPS:.0f}",
+                    fps / GPU_TARGET_FPS,
+                    ">= 1",
+                    f"{fps:.0f} frames/s; the target is for an H100-class card (the paper: 14.3 frames/s, TitanXP)",
+                )
+            )
+    section.notes.append(
+        "two-stage variant with random initial weights (timing does not depend on them); "
+        "synthetic frames rendered before timing"
+    )
     return section

@@ -39,8 +39,10 @@ def main() -> None:
         source.image(i)
     elapsed = time.perf_counter() - start
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-    print(f"synthetic source {source.name}, {args.height}x{args.width}: {frames / elapsed:.1f} frames/s "
-          f"({1e3 * elapsed / frames:.2f} ms/frame, {frames} frames; first frame {first:.2f} s)")
+    print(
+        f"synthetic source {source.name}, {args.height}x{args.width}: {frames / elapsed:.1f} frames/s "
+        f"({1e3 * elapsed / frames:.2f} ms/frame, {frames} frames; first frame {first:.2f} s)"
+    )
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, load average {load:.2f}")
 
 

@@ -41,8 +41,18 @@ class _Worker:
     """A running :mod:`bench.training_worker` over one tree."""
 
     def __init__(self, tree: Path, size: str, inputs: Path, threads: int) -> None:
-        command = [sys.executable, str(WORKER), "--root", str(tree), "--size", size, "--inputs", str(inputs),
-                   "--threads", str(threads)]  # fmt: skip
+        command = [
+            sys.executable,
+            str(WORKER),
+            "--root",
+            str(tree),
+            "--size",
+            size,
+            "--inputs",
+            str(inputs),
+            "--threads",
+            str(threads),
+        ]
         self.process = subprocess.Popen(command, cwd=tree, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
         self.imported_from = self._read()["ready"]
 
@@ -74,8 +84,9 @@ def worktree(revision: str) -> Iterator[Path]:
     folder = Path(tempfile.mkdtemp(prefix="ltmvo-against-"))
     tree = folder / "tree"
     try:
-        done = subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(tree), revision],
-                              capture_output=True, text=True)  # fmt: skip
+        done = subprocess.run(
+            ["git", "-C", str(ROOT), "worktree", "add", "--detach", str(tree), revision], capture_output=True, text=True
+        )
         if done.returncode != 0:
             raise ValueError(f"--against {revision}: git worktree add failed: {done.stderr.strip()}")
         yield tree
@@ -148,11 +159,19 @@ def run(options: Options) -> Section:
             section.figures.append(Figure(f"{label}: {against}", theirs, "s", f"ltmvo from {origins[against]}"))
             worst, unmatched = terms_disagreement(terms[against], terms["this tree"])
             agree = worst <= TERMS_RTOL and not unmatched
-            note = f"loss terms agree within {worst:.1e} relative" + ("" if agree else " (NOT within 1e-5: different computations)")
+            note = f"loss terms agree within {worst:.1e} relative" + (
+                "" if agree else " (NOT within 1e-5: different computations)"
+            )
             if unmatched:
                 note += f"; terms of one tree only: {unmatched}"
-            section.ratios.append(Ratio(f"{size} step: {against} / this tree", theirs / ours if agree else float("nan"),
-                                        f">= {target}", note))  # fmt: skip
+            section.ratios.append(
+                Ratio(
+                    f"{size} step: {against} / this tree",
+                    theirs / ours if agree else float("nan"),
+                    f">= {target}",
+                    note,
+                )
+            )
             print(f"training step speed-up vs {against} ({size}, batch {batch}): {theirs / ours:.2f}", file=sys.stderr)
             if size == "tiny":
                 print(f"training step speed-up vs {against}: {theirs / ours:.2f}", flush=True)

@@ -47,8 +47,14 @@ def _grey(frames: torch.Tensor) -> torch.Tensor:
     return (0.299 * r + 0.587 * g + 0.114 * b).unsqueeze(-3)
 
 
-def color_jitter(frames: torch.Tensor, brightness: float, contrast: float, saturation: float, hue: float,
-                 order: Sequence[int] = (0, 1, 2, 3)) -> torch.Tensor:
+def color_jitter(
+    frames: torch.Tensor,
+    brightness: float,
+    contrast: float,
+    saturation: float,
+    hue: float,
+    order: Sequence[int] = (0, 1, 2, 3),
+) -> torch.Tensor:
     """One colour jitter applied to every frame of a snippet, with torchvision's definitions.
 
     Args:
@@ -107,8 +113,16 @@ class SnippetDataset(Dataset):
         augment: Monodepth2's colour jitter and flip (see the module docstring).
     """
 
-    def __init__(self, sources: Sequence[Source], snippet_length: int = 7, height: int | None = None,
-                 width: int | None = None, *, step: int = 1, augment: bool = False) -> None:
+    def __init__(
+        self,
+        sources: Sequence[Source],
+        snippet_length: int = 7,
+        height: int | None = None,
+        width: int | None = None,
+        *,
+        step: int = 1,
+        augment: bool = False,
+    ) -> None:
         if not sources:
             raise ValueError("sources: expected at least one source")
         if snippet_length < 2:
@@ -203,9 +217,17 @@ class LongSequenceDataset(SnippetDataset):
             snippet, N - 1 frames).
     """
 
-    def __init__(self, sources: Sequence[Source], num_snippets: int = 16, snippet_length: int = 7,
-                 height: int | None = None, width: int | None = None, *, step: int | None = None,
-                 augment: bool = False) -> None:
+    def __init__(
+        self,
+        sources: Sequence[Source],
+        num_snippets: int = 16,
+        snippet_length: int = 7,
+        height: int | None = None,
+        width: int | None = None,
+        *,
+        step: int | None = None,
+        augment: bool = False,
+    ) -> None:
         if num_snippets < 1 or snippet_length < 2:
             raise ValueError(
                 f"num_snippets >= 1 and snippet_length >= 2 expected, got {num_snippets}, {snippet_length}"
@@ -232,10 +254,20 @@ class SnippetDataModule(pl.LightningDataModule):
         step: frames between window starts (default 1 for snippets, N - 1 for long sequences).
     """
 
-    def __init__(self, train_sources: Sequence[Source], val_sources: Sequence[Source] = (), *,
-                 snippet_length: int = 7, num_snippets: int | None = None, height: int | None = None,
-                 width: int | None = None, batch_size: int = 2, num_workers: int = 0, augment: bool = True,
-                 step: int | None = None) -> None:
+    def __init__(
+        self,
+        train_sources: Sequence[Source],
+        val_sources: Sequence[Source] = (),
+        *,
+        snippet_length: int = 7,
+        num_snippets: int | None = None,
+        height: int | None = None,
+        width: int | None = None,
+        batch_size: int = 2,
+        num_workers: int = 0,
+        augment: bool = True,
+        step: int | None = None,
+    ) -> None:
         super().__init__()
         self.train_sources, self.val_sources = list(train_sources), list(val_sources)
         self.snippet_length, self.num_snippets = snippet_length, num_snippets
@@ -247,10 +279,12 @@ class SnippetDataModule(pl.LightningDataModule):
 
     def _dataset(self, sources: list[Source], augment: bool) -> SnippetDataset:
         if self.num_snippets is None:
-            return SnippetDataset(sources, self.snippet_length, self.height, self.width, step=self.step or 1,
-                                  augment=augment)
-        return LongSequenceDataset(sources, self.num_snippets, self.snippet_length, self.height, self.width,
-                                   step=self.step, augment=augment)
+            return SnippetDataset(
+                sources, self.snippet_length, self.height, self.width, step=self.step or 1, augment=augment
+            )
+        return LongSequenceDataset(
+            sources, self.num_snippets, self.snippet_length, self.height, self.width, step=self.step, augment=augment
+        )
 
     def setup(self, stage: str | None = None) -> None:
         if self.train_set is None and self.train_sources:
@@ -261,8 +295,14 @@ class SnippetDataModule(pl.LightningDataModule):
     def train_dataloader(self) -> DataLoader:
         if self.train_set is None:
             raise RuntimeError("SnippetDataModule: no training sources (or setup() not called)")
-        return DataLoader(self.train_set, batch_size=self.batch_size, shuffle=True, num_workers=self.num_workers,
-                          drop_last=len(self.train_set) >= self.batch_size, persistent_workers=self.num_workers > 0)
+        return DataLoader(
+            self.train_set,
+            batch_size=self.batch_size,
+            shuffle=True,
+            num_workers=self.num_workers,
+            drop_last=len(self.train_set) >= self.batch_size,
+            persistent_workers=self.num_workers > 0,
+        )
 
     def val_dataloader(self) -> DataLoader | list:
         if self.val_set is None:

@@ -190,10 +190,12 @@ class VOSequenceEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         self.random_start = bool(random_start)
         self.render_mode = render_mode
 
-        self.observation_space = spaces.Dict({
-            "image": spaces.Box(0, 255, (height, width, 3), np.uint8),
-            "intrinsics": spaces.Box(-INTRINSICS_BOUND, INTRINSICS_BOUND, (3, 3), np.float32),
-        })
+        self.observation_space = spaces.Dict(
+            {
+                "image": spaces.Box(0, 255, (height, width, 3), np.uint8),
+                "intrinsics": spaces.Box(-INTRINSICS_BOUND, INTRINSICS_BOUND, (3, 3), np.float32),
+            }
+        )
         high = np.array([math.pi] * 3 + [float(max_translation)] * 3, dtype=np.float32)
         self.action_space = spaces.Box(-high, high, (6,), np.float32)
 

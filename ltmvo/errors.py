@@ -21,7 +21,7 @@ class DataError(LtmvoError, ValueError):
     """A file or an array holds something malformed (the message names file and line)."""
 
 
-def check_shape(tensor: "torch.Tensor", shape: Sequence[int | str], name: str) -> None:
+def check_shape(tensor: torch.Tensor, shape: Sequence[int | str], name: str) -> None:
     """Raise :class:`ShapeError` unless ``tensor`` matches ``shape``.
 
     Args:

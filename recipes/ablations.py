@@ -13,10 +13,11 @@ it once (two-layer and two-stage share stage 1; the stage-2 lengths share stage 
     python recipes/ablations.py [--seeds 0 1 2] [--data kitti_odometry --root PATH] [--preset tiny]
 """
 
-from envs.experiment.cli import parse_recipe_args, recipe_parser
-from envs.experiment.data import build_data
-from envs.experiment.pipeline import prepare_run, run_method, with_pose_init, with_seed
-from envs.experiment.report import (
+from ltmvo.config import experiment_preset
+from recipes.experiment.cli import parse_recipe_args, recipe_parser
+from recipes.experiment.data import build_data
+from recipes.experiment.pipeline import prepare_run, run_method, with_pose_init, with_seed
+from recipes.experiment.report import (
     GEOMETRIC,
     evaluate_geometric,
     evaluate_model,
@@ -24,12 +25,20 @@ from envs.experiment.report import (
     write_report,
     write_table,
 )
-from ltmvo.config import experiment_preset
 
-TABLE_1 = {"baseline": "Baseline", "one_layer": "1-layer ConvLSTM", "two_layer": "2-layer ConvLSTM",
-           "two_stage": "2-layer + two-stage"}
-TABLE_7 = {"two_stage": "Full", "no_cycle": "w/o cycle consistency", "no_pose_features": "w/o pose features",
-           "no_depth_features": "w/o depth features", "no_memory": "w/o memory buffer"}
+TABLE_1 = {
+    "baseline": "Baseline",
+    "one_layer": "1-layer ConvLSTM",
+    "two_layer": "2-layer ConvLSTM",
+    "two_stage": "2-layer + two-stage",
+}
+TABLE_7 = {
+    "two_stage": "Full",
+    "no_cycle": "w/o cycle consistency",
+    "no_pose_features": "w/o pose features",
+    "no_depth_features": "w/o depth features",
+    "no_memory": "w/o memory buffer",
+}
 TABLE_8 = {"stage2_49": "49 frames", "stage2_73": "73 frames", "two_stage": "97 frames"}
 NORMS = {"l1": "rho with L1", "two_stage": "rho with L2 (paper)"}
 REFERENCE = {GEOMETRIC: "Geometric (OpenCV E + RANSAC)"}
@@ -66,4 +75,6 @@ tables = [
     seed_summary(out / "seeds.md", "2-layer + two-stage over seeds", per_seed),
 ]
 print("\n".join(tables))
-print(f"Tables in {out}/: table1.md, table7.md, table8.md, table_norm.md, seeds.md; per-variant runs in {out}/<variant>/")
+print(
+    f"Tables in {out}/: table1.md, table7.md, table8.md, table_norm.md, seeds.md; per-variant runs in {out}/<variant>/"
+)

@@ -10,10 +10,10 @@ with --depth where ground truth exists), beside the OpenCV geometric baseline.
 
 from pathlib import Path
 
-from envs.experiment.cli import parse_recipe_args, recipe_parser
-from envs.experiment.data import build_data
-from envs.experiment.report import evaluate_geometric, evaluate_model, summary, write_report
 from ltmvo.training.checkpoints import load_checkpoint
+from recipes.experiment.cli import parse_recipe_args, recipe_parser
+from recipes.experiment.data import build_data
+from recipes.experiment.report import evaluate_geometric, evaluate_model, summary, write_report
 
 parser = recipe_parser(__doc__)
 parser.add_argument("--checkpoint", type=Path, required=True, help="an ltmvo checkpoint (.pt) or a Lightning .ckpt")
@@ -22,7 +22,9 @@ config = load_checkpoint(args.checkpoint).config
 data = build_data(args, config.data)
 args.out.mkdir(parents=True, exist_ok=True)
 
-results = evaluate_model(args.checkpoint, data.test, config.name, quiet=args.quiet, device=args.device, depth=args.depth)
+results = evaluate_model(
+    args.checkpoint, data.test, config.name, quiet=args.quiet, device=args.device, depth=args.depth
+)
 results += evaluate_geometric(data.test, quiet=args.quiet)
 write_report(args.out, results, primary=config.name)
 print(summary(args.out, results))

@@ -7,11 +7,11 @@ relative errors) beside the OpenCV geometric baseline.
     python recipes/one_layer.py [--data kitti_odometry --root PATH] [--preset paper|tiny|smoke]
 """
 
-from envs.experiment.cli import parse_recipe_args, recipe_parser
-from envs.experiment.data import build_data
-from envs.experiment.pipeline import prepare_run, run_stage1
-from envs.experiment.report import evaluate_geometric, evaluate_model, plot_losses, summary, write_report
 from ltmvo.config import experiment_preset
+from recipes.experiment.cli import parse_recipe_args, recipe_parser
+from recipes.experiment.data import build_data
+from recipes.experiment.pipeline import prepare_run, run_stage1
+from recipes.experiment.report import evaluate_geometric, evaluate_model, plot_losses, summary, write_report
 
 args, _ = parse_recipe_args(recipe_parser(__doc__), "one_layer")
 config, out = prepare_run(experiment_preset("one_layer", args.preset), args)

@@ -24,8 +24,9 @@ from ltmvo.pretraining.train import DEFAULT_BATCH, DEFAULT_LR, DEFAULT_STEPS, pr
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--preset", choices=("paper", "tiny", "smoke"), default="tiny",
-                        help="network width and image size")  # fmt: skip
+    parser.add_argument(
+        "--preset", choices=("paper", "tiny", "smoke"), default="tiny", help="network width and image size"
+    )
     parser.add_argument("--steps", type=int, default=DEFAULT_STEPS, help="optimisation steps")
     parser.add_argument("--batch", type=int, default=DEFAULT_BATCH, help="pairs per step")
     parser.add_argument("--lr", type=float, default=DEFAULT_LR, help="Adam's initial learning rate")
@@ -42,16 +43,28 @@ def main(argv: list[str] | None = None) -> None:
     cv2.setNumThreads(args.threads)
 
     size = size_preset(args.preset)
-    print(f"FlowNet-S of width {size.width_multiplier} on {size.height}x{size.width} flying shapes, "
-          f"{args.steps} steps of {args.batch} pairs")  # fmt: skip
-    result = pretrain_flownet(size.width_multiplier, size.height, size.width, steps=args.steps, seed=args.seed,
-                              lr=args.lr, batch=args.batch, progress=not args.quiet)  # fmt: skip
+    print(
+        f"FlowNet-S of width {size.width_multiplier} on {size.height}x{size.width} flying shapes, "
+        f"{args.steps} steps of {args.batch} pairs"
+    )
+    result = pretrain_flownet(
+        size.width_multiplier,
+        size.height,
+        size.width,
+        steps=args.steps,
+        seed=args.seed,
+        lr=args.lr,
+        batch=args.batch,
+        progress=not args.quiet,
+    )
 
     metadata = pretrained_metadata(args.preset, result, steps=args.steps, seed=args.seed, lr=args.lr, batch=args.batch)
     save_pretrained(out, result.model, metadata)
     ratio = result.held_out_epe / result.zero_flow_epe
-    print(f"held-out EPE {result.held_out_epe:.3f} px vs zero flow {result.zero_flow_epe:.3f} px ({ratio:.2f}x); "
-          f"training took {result.seconds:.0f} s")  # fmt: skip
+    print(
+        f"held-out EPE {result.held_out_epe:.3f} px vs zero flow {result.zero_flow_epe:.3f} px ({ratio:.2f}x); "
+        f"training took {result.seconds:.0f} s"
+    )
     print(f"wrote {out}")
 
 

@@ -11,11 +11,11 @@ OpenCV geometric baseline.
     python recipes/two_stage.py --data kitti_odometry --root /data/kitti/odometry --preset paper
 """
 
-from envs.experiment.cli import parse_recipe_args, recipe_parser
-from envs.experiment.data import build_data
-from envs.experiment.pipeline import prepare_run, run_feature_cache, run_stage1, run_stage2
-from envs.experiment.report import evaluate_geometric, evaluate_model, plot_losses, summary, write_report
 from ltmvo.config import experiment_preset
+from recipes.experiment.cli import parse_recipe_args, recipe_parser
+from recipes.experiment.data import build_data
+from recipes.experiment.pipeline import prepare_run, run_feature_cache, run_stage1, run_stage2
+from recipes.experiment.report import evaluate_geometric, evaluate_model, plot_losses, summary, write_report
 
 args, _ = parse_recipe_args(recipe_parser(__doc__), "two_stage")
 config, out = prepare_run(experiment_preset("two_stage", args.preset), args)

@@ -14,7 +14,9 @@ from bench.training import compare_steps, terms_disagreement, worktree
 def test_against_a_worktree_times_both_trees_on_the_same_computation():
     with worktree("HEAD") as other:
         assert (other / "ltmvo" / "__init__.py").is_file()
-        times, terms, origins = compare_steps({"HEAD": other, "this tree": ROOT}, "smoke", 1, steps=2, warmup=0, threads=1)
+        times, terms, origins = compare_steps(
+            {"HEAD": other, "this tree": ROOT}, "smoke", 1, steps=2, warmup=0, threads=1
+        )
     assert not other.exists()  # the worktree is removed afterwards
     assert all(len(t) == 2 and min(t) > 0 for t in times.values())
     # each worker imported its own tree's ltmvo
@@ -33,9 +35,17 @@ def test_a_revision_that_does_not_exist_is_refused_before_any_work():
     with pytest.raises(ValueError, match="--against no-such-rev"):
         with worktree("no-such-rev"):
             pass
-    done = subprocess.run([sys.executable, "bench/run.py", "--only", "training", "--against", "no-such-rev"],
-                          cwd=ROOT, capture_output=True, text=True)  # fmt: skip
+    done = subprocess.run(
+        [sys.executable, "bench/run.py", "--only", "training", "--against", "no-such-rev"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+    )
     assert done.returncode == 2 and "--against: 'no-such-rev' is not a commit" in done.stderr
-    done = subprocess.run([sys.executable, "bench/run.py", "--only", "data", "--against", "HEAD"],
-                          cwd=ROOT, capture_output=True, text=True)  # fmt: skip
+    done = subprocess.run(
+        [sys.executable, "bench/run.py", "--only", "data", "--against", "HEAD"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+    )
     assert done.returncode == 2 and "--only training" in done.stderr

@@ -97,8 +97,9 @@ def test_hand_worked_bar_moves_four_columns_left():
     source = torch.zeros(1, 1, h, w, dtype=torch.float64)
     source[..., 20] = 1.0
     T_t_s = se3.from_vec(torch.tensor([[0.0, 0.0, 0.0, 2.0, 0.0, 0.0]], dtype=torch.float64))
-    warped, _ = camera.inverse_warp(source, torch.full((1, 1, h, w), 5.0, dtype=torch.float64), T_t_s,
-                                    intrinsics(10.0, 10.0, 15.5, 1.5))
+    warped, _ = camera.inverse_warp(
+        source, torch.full((1, 1, h, w), 5.0, dtype=torch.float64), T_t_s, intrinsics(10.0, 10.0, 15.5, 1.5)
+    )
     assert warped[0, 0, 0].argmax().item() == 16
     torch.testing.assert_close(warped[0, 0, 0].sum(), torch.tensor(1.0, dtype=torch.float64))
 
@@ -151,15 +152,19 @@ def test_points_behind_the_camera_are_invalid_and_finite(dtype):
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
 def test_points_leaving_the_image_are_invalid_and_finite(dtype):
     T = se3.from_vec(torch.tensor([[0.0, 0.3, 0.0, 1.5, 0.0, 0.0]], dtype=dtype))
-    _, valid = _finite_values_and_gradients(T, torch.full((1, 1, 6, 8), 3.0, dtype=dtype),
-                                            torch.rand(1, 3, 6, 8, dtype=dtype))
+    _, valid = _finite_values_and_gradients(
+        T, torch.full((1, 1, 6, 8), 3.0, dtype=dtype), torch.rand(1, 3, 6, 8, dtype=dtype)
+    )
     assert not valid.all()
 
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
 def test_zero_motion_zero_depth_and_constant_image_are_finite(dtype):
-    warped, valid = _finite_values_and_gradients(torch.eye(4, dtype=dtype)[None], torch.zeros(1, 1, 6, 8, dtype=dtype),
-                                                 torch.full((1, 3, 6, 8), 0.5, dtype=dtype))
+    warped, valid = _finite_values_and_gradients(
+        torch.eye(4, dtype=dtype)[None],
+        torch.zeros(1, 1, 6, 8, dtype=dtype),
+        torch.full((1, 3, 6, 8), 0.5, dtype=dtype),
+    )
     assert not valid.any()  # every point sits in the camera centre
     torch.testing.assert_close(warped, torch.full_like(warped, 0.5))
 

@@ -82,7 +82,9 @@ def test_a_pickle_that_would_run_code_is_refused_and_the_code_never_runs(tmp_pat
     assert not marker.exists()
     # the same object inside an otherwise valid Lightning-style checkpoint
     lightning = tmp_path / "last.ckpt"
-    torch.save({"state_dict": {}, "hyper_parameters": {"config": CONFIG.to_dict()}, "loops": _RunsCode(str(marker))}, lightning)
+    torch.save(
+        {"state_dict": {}, "hyper_parameters": {"config": CONFIG.to_dict()}, "loops": _RunsCode(str(marker))}, lightning
+    )
     with pytest.raises(CheckpointError, match=r"last\.ckpt: refused"):
         load_checkpoint(lightning)
     assert not marker.exists()
@@ -100,8 +102,17 @@ def test_lightning_checkpoints_of_ltmvo_systems_load(tmp_path, model):
     state = {f"model.{k}": v.clone() for k, v in model.state_dict().items()}
     state["other.weight"] = torch.zeros(2)  # something the system holds beside the model
     path = tmp_path / "epoch=0-step=1.ckpt"
-    torch.save({"epoch": 4, "global_step": 40, "state_dict": state, "hyper_parameters": {"config": CONFIG.to_dict()},
-                LIGHTNING_STAGE_KEY: 2, "optimizer_states": []}, path)  # fmt: skip
+    torch.save(
+        {
+            "epoch": 4,
+            "global_step": 40,
+            "state_dict": state,
+            "hyper_parameters": {"config": CONFIG.to_dict()},
+            LIGHTNING_STAGE_KEY: 2,
+            "optimizer_states": [],
+        },
+        path,
+    )
     loaded = load_checkpoint(path)
     assert loaded.stage == 2 and loaded.config == CONFIG and loaded.extra == {"epoch": 4, "global_step": 40}
     assert state_dict_hash(loaded.state_dict) == state_dict_hash(model.state_dict())
@@ -117,10 +128,12 @@ def test_lightning_checkpoints_of_ltmvo_systems_load(tmp_path, model):
         ({"format": "ltmvo", "version": 99, "stage": 1}, "format version 99"),
         ({"state_dict": {}, "hyper_parameters": {"lr": 1.0}}, r"without hyper_parameters\['config'\]"),
         ({"state_dict": {"net.w": torch.zeros(1)}, "hyper_parameters": {"config": {}}}, "no 'model.' entries"),
-        ({"format": "ltmvo", "version": 1, "stage": 1, "config": {"loss": {"alpah": 1}}, "state_dict": {}},
-         r"stored config is invalid: loss\.alpah"),
+        (
+            {"format": "ltmvo", "version": 1, "stage": 1, "config": {"loss": {"alpah": 1}}, "state_dict": {}},
+            r"stored config is invalid: loss\.alpah",
+        ),
     ],
-)  # fmt: skip
+)
 def test_malformed_checkpoints_are_explained(tmp_path, payload, message):
     path = tmp_path / "x.pt"
     torch.save(payload, path)

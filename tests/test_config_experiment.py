@@ -46,7 +46,7 @@ def test_every_preset_round_trips_through_files(tmp_path, variant, size, suffix)
     config = experiment_preset(variant, size)
     path = save_config(tmp_path / f"run{suffix}", config)
     assert load_config(path) == config
-    assert ExperimentConfig.from_dict(config.to_dict()) == config
+    assert config_from_dict(config.to_dict()) == config
     text = path.read_text()
     data = yaml.safe_load(text) if suffix == ".yaml" else json.loads(text)
     assert data == config.to_dict()  # the file is the plain nested dict, nothing language-specific
@@ -58,7 +58,12 @@ def test_paper_preset_is_the_papers_setting():
     assert (cfg.data.height, cfg.data.width, cfg.model.width) == (192, 640, 1.0)
     assert (cfg.data.snippet_length, cfg.data.stage2_snippets, cfg.data.stage2_length) == (7, 16, 97)
     assert cfg.data.batch_size == 2 and cfg.data.augment
-    assert (cfg.loss.alpha, cfg.loss.norm, cfg.loss.smoothness_weight, cfg.loss.cycle_weight) == (0.85, "l2", 1e-3, 1e-3)
+    assert (cfg.loss.alpha, cfg.loss.norm, cfg.loss.smoothness_weight, cfg.loss.cycle_weight) == (
+        0.85,
+        "l2",
+        1e-3,
+        1e-3,
+    )
     assert cfg.loss.scales == 4 and cfg.loss.automask
     opt = cfg.optim
     assert (opt.lr, opt.lr_drop_epoch, opt.epochs) == (5e-5, 15, 20)
@@ -239,14 +244,22 @@ optims = st.builds(
 def experiments(draw):
     snippets = draw(st.integers(1, 20))
     data = DataConfig(
-        snippet_length=draw(st.integers(3, 11)), stage2_snippets=snippets, height=32 * draw(st.integers(1, 8)),
-        width=32 * draw(st.integers(1, 20)), augment=draw(st.booleans()), batch_size=draw(st.integers(1, 8)),
+        snippet_length=draw(st.integers(3, 11)),
+        stage2_snippets=snippets,
+        height=32 * draw(st.integers(1, 8)),
+        width=32 * draw(st.integers(1, 20)),
+        augment=draw(st.booleans()),
+        batch_size=draw(st.integers(1, 8)),
     )
     stage2 = Stage2Config(
-        enabled=draw(st.booleans()), snippets=snippets, truncate_every=draw(st.none() | st.integers(1, 16)),
+        enabled=draw(st.booleans()),
+        snippets=snippets,
+        truncate_every=draw(st.none() | st.integers(1, 16)),
         lr=draw(st.floats(1e-8, 1.0)),
     )
-    return ExperimentConfig(draw(st.text(min_size=1, max_size=12)), ModelConfig(), data, draw(losses), draw(optims), stage2)
+    return ExperimentConfig(
+        draw(st.text(min_size=1, max_size=12)), ModelConfig(), data, draw(losses), draw(optims), stage2
+    )
 
 
 @given(experiments())

@@ -47,8 +47,12 @@ def test_paper_preset_and_ordering():
 def test_defaults_are_the_design_sizes():
     cfg = ModelConfig()
     assert (cfg.variant, cfg.reduce_channels, cfg.hidden_channels, cfg.fusion_channels, cfg.kernel_size) == (
-        "two_layer", 256, 256, 256, 3,
-    )  # fmt: skip
+        "two_layer",
+        256,
+        256,
+        256,
+        3,
+    )
     assert cfg.memory_capacity == 7 and cfg.depth_layers == 18
 
 

@@ -36,8 +36,13 @@ def test_zero_on_a_consistent_chain(b, n, seed):
     assert loss < 1e-20
 
 
-@given(b=st.integers(1, 3), n=st.integers(2, 8), seed=seeds, which=st.integers(0, 7),
-       delta=st.tuples(*[st.floats(-1.0, 1.0)] * 3).filter(lambda d: sum(x * x for x in d) > 1e-6))
+@given(
+    b=st.integers(1, 3),
+    n=st.integers(2, 8),
+    seed=seeds,
+    which=st.integers(0, 7),
+    delta=st.tuples(*[st.floats(-1.0, 1.0)] * 3).filter(lambda d: sum(x * x for x in d) > 1e-6),
+)
 def test_positive_on_an_inconsistent_chain(b, n, seed, which, delta):
     T_rel = random_motions(b, n, seed)
     T_abs = chain(T_rel)

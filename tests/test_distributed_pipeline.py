@@ -6,10 +6,10 @@ processes by hand and run the pipeline's feature-cache step and the report funct
 
 from __future__ import annotations
 
-from envs.experiment.cli import RecipeArgs
-from envs.experiment.distributed import is_global_zero, process_device, rank_and_world_size, wait_for_all_ranks
+from recipes.experiment.cli import RecipeArgs
+from recipes.experiment.distributed import is_global_zero, process_device, rank_and_world_size, wait_for_all_ranks
 
-_SCRIPT = '''
+_SCRIPT = """
 import json
 import socket
 import sys
@@ -19,9 +19,9 @@ import torch
 import torch.distributed as dist
 import torch.multiprocessing as mp
 
-import envs.experiment.pipeline as pipeline
-from envs.experiment.cli import RecipeArgs
-from envs.experiment.report import evaluate_geometric, evaluate_model, write_report
+import recipes.experiment.pipeline as pipeline
+from recipes.experiment.cli import RecipeArgs
+from recipes.experiment.report import evaluate_geometric, evaluate_model, write_report
 from envs.sources.synthetic import SyntheticSource
 from ltmvo.config import experiment_preset
 from ltmvo.nn.vo_model import VOModel
@@ -66,7 +66,7 @@ if __name__ == "__main__":
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     mp.spawn(worker, args=(out, port), nprocs=2)
-'''
+"""
 
 
 def test_two_ranks_share_the_cache_extraction_and_only_rank_0_evaluates_and_writes(two_rank_script):

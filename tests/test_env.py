@@ -251,8 +251,7 @@ def test_render_shows_the_frame_beside_the_paths() -> None:
 @pytest.mark.parametrize("mode", ["sync", "async"])
 def test_make_vec_batches_and_autoresets(mode: str) -> None:
     src = SyntheticSource(seed=0, length=20, height=16, width=48)
-    vec = gym.make_vec(ENV_ID, num_envs=2, vectorization_mode=mode, source=src, episode_length=3,
-                       random_start=True)
+    vec = gym.make_vec(ENV_ID, num_envs=2, vectorization_mode=mode, source=src, episode_length=3, random_start=True)
     obs, info = vec.reset(seed=4)
     assert obs["image"].shape == (2, 16, 48, 3) and obs["intrinsics"].shape == (2, 3, 3)
     zeros = np.zeros((2, 6), np.float32)

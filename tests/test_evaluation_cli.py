@@ -87,11 +87,22 @@ def test_cli_kitti_table_and_files(kitti_files, tmp_path, capsys):
     out = tmp_path / "out"
     rc = main(
         [
-            str(gt_path), str(est_path), "--names", "ORB-SLAM2", "--sequence", "00",
-            "--plot", str(out / "traj.png"), "--plot-errors", str(out / "err.png"),
-            "--json", str(out / "r.json"), "--markdown", str(out / "r.md"),
+            str(gt_path),
+            str(est_path),
+            "--names",
+            "ORB-SLAM2",
+            "--sequence",
+            "00",
+            "--plot",
+            str(out / "traj.png"),
+            "--plot-errors",
+            str(out / "err.png"),
+            "--json",
+            str(out / "r.json"),
+            "--markdown",
+            str(out / "r.md"),
         ]
-    )  # fmt: skip
+    )
     assert rc == 0
     printed = capsys.readouterr().out
     gt, _ = read_trajectory(gt_path)
@@ -152,7 +163,9 @@ def test_module_entry_point(kitti_files):
     gt_path, est_path = kitti_files
     result = subprocess.run(
         [sys.executable, "-m", "ltmvo.evaluation", str(gt_path), str(est_path), "--names", "ORB"],
-        capture_output=True, text=True, timeout=120,
-    )  # fmt: skip
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert result.returncode == 0, result.stderr
     assert result.stdout.splitlines()[2].startswith("| ORB | 0.938 |")

@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 import yaml
 
-from envs.experiment.cli import parse_recipe_args, recipe_parser
-from envs.experiment.data import SMOKE_SYNTHETIC, build_data
-from envs.experiment.pipeline import prepare_run
 from envs.sources import Resized, Strided
 from ltmvo.config import experiment_preset
+from recipes.experiment.cli import parse_recipe_args, recipe_parser
+from recipes.experiment.data import SMOKE_SYNTHETIC, build_data
+from recipes.experiment.pipeline import prepare_run
 
 
 def test_stride_takes_every_nth_frame_of_train_and_test(tmp_path):
@@ -36,7 +36,10 @@ def test_the_stride_option_overrides_the_preset_and_is_recorded(tmp_path):
     assert config.data.stride == 2
     assert yaml.safe_load((out / "config.yaml").read_text())["data"]["stride"] == 2
     args, _ = parse_recipe_args(recipe_parser("t"), "two_stage", ["--out", str(tmp_path)])
-    assert prepare_run(experiment_preset("two_stage", "tiny"), args)[0].data.stride == experiment_preset("two_stage", "tiny").data.stride
+    assert (
+        prepare_run(experiment_preset("two_stage", "tiny"), args)[0].data.stride
+        == experiment_preset("two_stage", "tiny").data.stride
+    )
 
 
 @pytest.mark.parametrize("value", ["0", "-1", "two"])

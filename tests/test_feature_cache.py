@@ -79,7 +79,7 @@ def test_cache_equals_the_streaming_networks(model, sequence, cache_root):
     torch.testing.assert_close(window.pose_features, torch.cat(pairs), atol=1e-5, rtol=1e-4)
     torch.testing.assert_close(window.depth_features, depth, atol=1e-5, rtol=1e-4)
     # float16 disparity: half a unit in the last place of values in (0, 1)
-    torch.testing.assert_close(window.anchor_disps, disps[0][0:FRAMES - 1:6], atol=5e-4, rtol=0)
+    torch.testing.assert_close(window.anchor_disps, disps[0][0 : FRAMES - 1 : 6], atol=5e-4, rtol=0)
     assert window.first_hidden[1:].abs().sum(dim=(1, 2, 3)).min() > 0
     torch.testing.assert_close(window.K, torch.tensor(sequence.K, dtype=torch.float32))
 

@@ -25,8 +25,10 @@ def test_weights_are_flownets():
 def test_constant_flow_against_zero_prediction(u, v, batch):
     # each scale: |target / 20| summed over its pixels, per image
     target = torch.tensor([u, v]).view(1, 2, 1, 1).expand(batch, 2, 64, 128)
-    expected = sum(wt * (h * w) * (u * u + v * v) ** 0.5 / 20 for wt, (h, w) in
-                   zip(MULTISCALE_WEIGHTS, [(16, 32), (8, 16), (4, 8), (2, 4), (1, 2)], strict=True))  # fmt: skip
+    expected = sum(
+        wt * (h * w) * (u * u + v * v) ** 0.5 / 20
+        for wt, (h, w) in zip(MULTISCALE_WEIGHTS, [(16, 32), (8, 16), (4, 8), (2, 4), (1, 2)], strict=True)
+    )
     assert float(multiscale_epe(predictions(batch, 64, 128), target)) == pytest.approx(expected, rel=1e-5, abs=1e-6)
 
 

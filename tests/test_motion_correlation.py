@@ -48,7 +48,9 @@ def test_a_constant_motion_estimate_is_uncorrelated_though_its_path_is_plausible
     # the same with a little noise (what a collapsed network outputs): near zero
     rng = np.random.default_rng(1)
     noisy = constant.copy()
-    noisy[:, :3, :3] = Rotation.from_rotvec(np.c_[np.zeros(len(noisy)), 0.004 + rng.normal(0, 1e-4, len(noisy)), np.zeros(len(noisy))]).as_matrix()
+    noisy[:, :3, :3] = Rotation.from_rotvec(
+        np.c_[np.zeros(len(noisy)), 0.004 + rng.normal(0, 1e-4, len(noisy)), np.zeros(len(noisy))]
+    ).as_matrix()
     noisy[:, 2, 3] += rng.normal(0, 1e-3, len(noisy))
     r = motion_correlation(gt, chain(noisy))
     assert abs(r.rotation) < 0.3 and abs(r.translation) < 0.3

@@ -13,17 +13,27 @@ from ltmvo.nn.weights import WeightsError
 # FlowNetPytorch models/FlowNetS.py, FlowNetS(batchNorm=False): conv(in, out, kernel, stride) blocks,
 # each Sequential(Conv2d(bias=True), LeakyReLU(0.1)).
 FLOWNETS_ENCODER = {
-    "conv1.0.weight": [64, 6, 7, 7], "conv1.0.bias": [64],
-    "conv2.0.weight": [128, 64, 5, 5], "conv2.0.bias": [128],
-    "conv3.0.weight": [256, 128, 5, 5], "conv3.0.bias": [256],
-    "conv3_1.0.weight": [256, 256, 3, 3], "conv3_1.0.bias": [256],
-    "conv4.0.weight": [512, 256, 3, 3], "conv4.0.bias": [512],
-    "conv4_1.0.weight": [512, 512, 3, 3], "conv4_1.0.bias": [512],
-    "conv5.0.weight": [512, 512, 3, 3], "conv5.0.bias": [512],
-    "conv5_1.0.weight": [512, 512, 3, 3], "conv5_1.0.bias": [512],
-    "conv6.0.weight": [1024, 512, 3, 3], "conv6.0.bias": [1024],
-    "conv6_1.0.weight": [1024, 1024, 3, 3], "conv6_1.0.bias": [1024],
-}  # fmt: skip
+    "conv1.0.weight": [64, 6, 7, 7],
+    "conv1.0.bias": [64],
+    "conv2.0.weight": [128, 64, 5, 5],
+    "conv2.0.bias": [128],
+    "conv3.0.weight": [256, 128, 5, 5],
+    "conv3.0.bias": [256],
+    "conv3_1.0.weight": [256, 256, 3, 3],
+    "conv3_1.0.bias": [256],
+    "conv4.0.weight": [512, 256, 3, 3],
+    "conv4.0.bias": [512],
+    "conv4_1.0.weight": [512, 512, 3, 3],
+    "conv4_1.0.bias": [512],
+    "conv5.0.weight": [512, 512, 3, 3],
+    "conv5.0.bias": [512],
+    "conv5_1.0.weight": [512, 512, 3, 3],
+    "conv5_1.0.bias": [512],
+    "conv6.0.weight": [1024, 512, 3, 3],
+    "conv6.0.bias": [1024],
+    "conv6_1.0.weight": [1024, 1024, 3, 3],
+    "conv6_1.0.bias": [1024],
+}
 # its decoder (ConvTranspose2d weights are [in, out, k, k]; no biases), which the loader ignores
 FLOWNETS_DECODER = {
     "deconv5.0.weight": [1024, 512, 4, 4],

@@ -196,8 +196,11 @@ def test_without_memory_the_second_layer_reads_the_current_state_only():
         layer = _second_layer(use_memory=use_memory)
         with torch.no_grad():
             _, state = layer.forward_sequence(inputs)
-            step = {"pose_feature": inputs.pose_features[:, 0], "depth_anchor": inputs.depth_anchor,
-                    "depth_current": inputs.depth_current[:, 0]}  # fmt: skip
+            step = {
+                "pose_feature": inputs.pose_features[:, 0],
+                "depth_anchor": inputs.depth_anchor,
+                "depth_current": inputs.depth_current[:, 0],
+            }
             h = inputs.first_hidden[:, 0]
             a, w, _ = layer.step(h, state, **step)
             # same recurrent state, different memory contents
@@ -216,14 +219,22 @@ def test_memory_query_selects_the_readout_query(query):
     layer = _second_layer(memory_query=query)
     inputs = _second_inputs()
     with torch.no_grad():
-        _, state = layer.forward_sequence(SecondLayerInputs(
-            inputs.first_hidden[:, :2], inputs.pose_features[:, :2], inputs.depth_anchor, inputs.depth_current[:, :2]
-        ))  # fmt: skip
+        _, state = layer.forward_sequence(
+            SecondLayerInputs(
+                inputs.first_hidden[:, :2],
+                inputs.pose_features[:, :2],
+                inputs.depth_anchor,
+                inputs.depth_current[:, :2],
+            )
+        )
         h = inputs.first_hidden[:, 2]
         _, weights, after = layer.step(
-            h, state, pose_feature=inputs.pose_features[:, 2], depth_anchor=inputs.depth_anchor,
+            h,
+            state,
+            pose_feature=inputs.pose_features[:, 2],
+            depth_anchor=inputs.depth_anchor,
             depth_current=inputs.depth_current[:, 2],
-        )  # fmt: skip
+        )
     q = h if query == "current_first_layer" else state.lstm[0]
     _, expected = memory_readout(q, after.memory.stacked())
     torch.testing.assert_close(weights, expected)
@@ -253,12 +264,23 @@ def test_second_layer_state_carries_across_snippets():
     inputs = _second_inputs(t=4)
     with torch.no_grad():
         whole, _ = layer.forward_sequence(inputs)
-        first, state = layer.forward_sequence(SecondLayerInputs(
-            inputs.first_hidden[:, :2], inputs.pose_features[:, :2], inputs.depth_anchor, inputs.depth_current[:, :2]
-        ))  # fmt: skip
-        second, _ = layer.forward_sequence(SecondLayerInputs(
-            inputs.first_hidden[:, 2:], inputs.pose_features[:, 2:], inputs.depth_anchor, inputs.depth_current[:, 2:]
-        ), state)  # fmt: skip
+        first, state = layer.forward_sequence(
+            SecondLayerInputs(
+                inputs.first_hidden[:, :2],
+                inputs.pose_features[:, :2],
+                inputs.depth_anchor,
+                inputs.depth_current[:, :2],
+            )
+        )
+        second, _ = layer.forward_sequence(
+            SecondLayerInputs(
+                inputs.first_hidden[:, 2:],
+                inputs.pose_features[:, 2:],
+                inputs.depth_anchor,
+                inputs.depth_current[:, 2:],
+            ),
+            state,
+        )
     torch.testing.assert_close(torch.cat([first["abs_vec"], second["abs_vec"]], 1), whole["abs_vec"])
 
 
@@ -292,8 +314,16 @@ def test_bad_inputs_are_refused(nets):
 
 
 def test_build_from_config_uses_sizes_and_flags():
-    cfg = ModelConfig(width=0.125, hidden_channels=128, second_hidden_channels=128, fusion_channels=64,
-                      reduce_channels=64, kernel_size=5, memory_capacity=11, use_depth_features=False)  # fmt: skip
+    cfg = ModelConfig(
+        width=0.125,
+        hidden_channels=128,
+        second_hidden_channels=128,
+        fusion_channels=64,
+        reduce_channels=64,
+        kernel_size=5,
+        memory_capacity=11,
+        use_depth_features=False,
+    )
     net = build_pose_net(cfg)
     assert isinstance(net, RecurrentPoseNet) and net.layers == 2
     assert net.encoder.out_channels == 128

@@ -37,14 +37,26 @@ RESNET18_CONVS = {
 }
 RESNET18_BNS = {
     "bn1": 64,
-    "layer1.0.bn1": 64, "layer1.0.bn2": 64, "layer1.1.bn1": 64, "layer1.1.bn2": 64,
-    "layer2.0.bn1": 128, "layer2.0.bn2": 128, "layer2.0.downsample.1": 128,
-    "layer2.1.bn1": 128, "layer2.1.bn2": 128,
-    "layer3.0.bn1": 256, "layer3.0.bn2": 256, "layer3.0.downsample.1": 256,
-    "layer3.1.bn1": 256, "layer3.1.bn2": 256,
-    "layer4.0.bn1": 512, "layer4.0.bn2": 512, "layer4.0.downsample.1": 512,
-    "layer4.1.bn1": 512, "layer4.1.bn2": 512,
-}  # fmt: skip
+    "layer1.0.bn1": 64,
+    "layer1.0.bn2": 64,
+    "layer1.1.bn1": 64,
+    "layer1.1.bn2": 64,
+    "layer2.0.bn1": 128,
+    "layer2.0.bn2": 128,
+    "layer2.0.downsample.1": 128,
+    "layer2.1.bn1": 128,
+    "layer2.1.bn2": 128,
+    "layer3.0.bn1": 256,
+    "layer3.0.bn2": 256,
+    "layer3.0.downsample.1": 256,
+    "layer3.1.bn1": 256,
+    "layer3.1.bn2": 256,
+    "layer4.0.bn1": 512,
+    "layer4.0.bn2": 512,
+    "layer4.0.downsample.1": 512,
+    "layer4.1.bn1": 512,
+    "layer4.1.bn2": 512,
+}
 RESNET18_FC = {"fc.weight": [1000, 512], "fc.bias": [1000]}
 
 

@@ -27,7 +27,14 @@ def snippet() -> dict[str, torch.Tensor]:
     # T_{a->b} maps camera-a points to camera b: X_b = P_b^-1 P_a X_a
     rel = torch.stack([torch.linalg.inv(P[t]) @ P[t - 1] for t in range(1, 7)]).float()[None]
     absolute = torch.stack([torch.linalg.inv(P[t]) @ P[0] for t in range(1, 7)]).float()[None]
-    return {"frames": frames, "depth": depth, "P": P, "rel": rel, "abs": absolute, "K": torch.from_numpy(src.K).float()[None]}
+    return {
+        "frames": frames,
+        "depth": depth,
+        "P": P,
+        "rel": rel,
+        "abs": absolute,
+        "K": torch.from_numpy(src.K).float()[None],
+    }
 
 
 def _true_disps(depth: torch.Tensor, cfg: LossConfig, scales: int = 4) -> list[torch.Tensor]:
@@ -42,7 +49,9 @@ def test_true_depth_and_poses_explain_the_snippet_best(snippet):
     disps = _true_disps(snippet["depth"], cfg)
     frames, K = snippet["frames"], snippet["K"]
     truth = full_objective(frames, disps, {"rel": snippet["rel"], "abs": snippet["abs"]}, K, cfg)
-    inverted = full_objective(frames, disps, {"rel": se3.inverse(snippet["rel"]), "abs": se3.inverse(snippet["abs"])}, K, cfg)
+    inverted = full_objective(
+        frames, disps, {"rel": se3.inverse(snippet["rel"]), "abs": se3.inverse(snippet["abs"])}, K, cfg
+    )
     still = torch.eye(4).expand(1, 6, 4, 4)
     static = full_objective(frames, disps, {"rel": still, "abs": still}, K, cfg)
     # the pose convention of the objective: the true T_{t-1->t} and T_{0->t}, not their inverses
@@ -92,7 +101,11 @@ def test_scales_setting_uses_the_finest_scales(snippet):
         torch.manual_seed(0)  # the same tie-breaking noise of auto-masking
         return full_objective(frames, d, poses, K, cfg)
 
-    one, only_finest, all_four = run(disps, LossConfig(scales=1)), run(disps[:1], LossConfig()), run(disps, LossConfig())
+    one, only_finest, all_four = (
+        run(disps, LossConfig(scales=1)),
+        run(disps[:1], LossConfig()),
+        run(disps, LossConfig()),
+    )
     for name in ("appearance", "smoothness", "appearance_abs"):
         assert torch.equal(one[name], only_finest[name])
     assert not torch.equal(one["smoothness"], all_four["smoothness"])
@@ -113,7 +126,9 @@ def test_long_term_objective_prefers_the_true_anchor_poses(snippet):
     # M = 2 snippets of N = 4 frames sharing frame 3: anchors 0 and 3
     cfg = LossConfig()
     P = snippet["P"]
-    T = torch.stack([torch.stack([torch.linalg.inv(P[a + j + 1]) @ P[a] for j in range(3)]) for a in (0, 3)])[None].float()
+    T = torch.stack([torch.stack([torch.linalg.inv(P[a + j + 1]) @ P[a] for j in range(3)]) for a in (0, 3)])[
+        None
+    ].float()
     disp = _true_disps(snippet["depth"], cfg, scales=1)[0][:, [0, 3]]
     frames, K = snippet["frames"], snippet["K"]
     truth = long_term_objective(frames, disp, T, K, cfg)
@@ -192,7 +207,10 @@ def per_scale_full_objective(frames, disps, poses, K, cfg):
     identity_abs = identity_errors(anchor, [later], cfg.alpha, cfg.norm) if cfg.automask else None
     inner, absolute = [], []
     for disp in disps[: cfg.scales]:
-        warped = [synthesise(s, flat(disp[:, 1 : n - 1]), T, K_inner, cfg) for s, T in ((previous, to_previous), (following, to_following))]
+        warped = [
+            synthesise(s, flat(disp[:, 1 : n - 1]), T, K_inner, cfg)
+            for s, T in ((previous, to_previous), (following, to_following))
+        ]
         inner.append(min_reprojection(targets, warped, identity_inner, cfg.alpha, cfg.norm)[0].mean())
         anchor_disp = flat(disp[:, :1].expand(b, n - 1, *disp.shape[2:]))
         warped = [synthesise(later, anchor_disp, to_later, K_abs, cfg)]
@@ -208,9 +226,14 @@ def test_batched_warps_equal_the_per_scale_loop(snippet, automask, norm):
     cfg = LossConfig(automask=automask, norm=norm)
     frames, K = snippet["frames"].double(), snippet["K"].double()
     gen = torch.Generator().manual_seed(0)
-    disps = [(d.double() * (1 + 0.2 * torch.rand(d.shape, generator=gen, dtype=torch.float64))).requires_grad_()
-             for d in _true_disps(snippet["depth"], cfg)]  # fmt: skip
-    vec = lambda T: se3.to_vec(T.double()) + 0.003 * torch.randn(T.shape[:-2] + (6,), generator=gen, dtype=torch.float64)  # noqa: E731
+    disps = [
+        (d.double() * (1 + 0.2 * torch.rand(d.shape, generator=gen, dtype=torch.float64))).requires_grad_()
+        for d in _true_disps(snippet["depth"], cfg)
+    ]
+
+    def vec(T: torch.Tensor) -> torch.Tensor:
+        return se3.to_vec(T.double()) + 0.003 * torch.randn(T.shape[:-2] + (6,), generator=gen, dtype=torch.float64)
+
     rel, absolute = vec(snippet["rel"]).requires_grad_(), vec(snippet["abs"]).requires_grad_()
     results = []
     for objective in (full_objective, per_scale_full_objective):

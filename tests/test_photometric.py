@@ -262,8 +262,13 @@ def test_ssim_gradients_pass_gradcheck_and_equal_autograds(shape, seed, broadcas
 
 
 @settings(max_examples=30, deadline=None)
-@given(shape=sizes, seed=seeds, alpha=st.sampled_from([0.0, 0.85, 1.0]), norm=st.sampled_from(["l1", "l2"]),
-       broadcast=st.booleans())  # fmt: skip
+@given(
+    shape=sizes,
+    seed=seeds,
+    alpha=st.sampled_from([0.0, 0.85, 1.0]),
+    norm=st.sampled_from(["l1", "l2"]),
+    broadcast=st.booleans(),
+)
 def test_photometric_error_gradients_equal_autograds(shape, seed, alpha, norm, broadcast):
     pred, target = images(shape, seed, count=2)
     if broadcast:
@@ -272,7 +277,9 @@ def test_photometric_error_gradients_equal_autograds(shape, seed, alpha, norm, b
     weights = images((shape[0], 1, *shape[2:]), seed + 1)[0]
     assert torch.autograd.gradcheck(lambda p, t: photometric_error(p, t, alpha, norm), (pred, target))
     ours = torch.autograd.grad((photometric_error(pred, target, alpha, norm) * weights).sum(), (pred, target))
-    reference = torch.autograd.grad((autograd_photometric_error(pred, target, alpha, norm) * weights).sum(), (pred, target))
+    reference = torch.autograd.grad(
+        (autograd_photometric_error(pred, target, alpha, norm) * weights).sum(), (pred, target)
+    )
     for a, b in zip(ours, reference):
         torch.testing.assert_close(a, b, atol=1e-11, rtol=0)
 
@@ -280,6 +287,8 @@ def test_photometric_error_gradients_equal_autograds(shape, seed, alpha, norm, b
 def test_photometric_error_with_one_target_equals_the_expanded_target():
     pred, target = images((4, 3, 6, 7), 3, count=2)
     shared = photometric_error(pred, target[:1], 0.85, "l2")
-    torch.testing.assert_close(shared, photometric_error(pred, target[:1].expand_as(pred).contiguous(), 0.85, "l2"), atol=0, rtol=0)
+    torch.testing.assert_close(
+        shared, photometric_error(pred, target[:1].expand_as(pred).contiguous(), 0.85, "l2"), atol=0, rtol=0
+    )
     with pytest.raises(ShapeError, match="target"):
         photometric_error(pred, target[:2])

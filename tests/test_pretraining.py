@@ -14,8 +14,6 @@ import torch
 import yaml
 
 import ltmvo.pretraining.train as train_module
-from envs.experiment import pipeline
-from envs.experiment.cli import parse_recipe_args, recipe_parser
 from ltmvo.config import experiment_preset
 from ltmvo.nn.flownet import FlowNetSEncoder, load_flownet_weights
 from ltmvo.nn.flownet_decoder import FlowNetS, flownets_state_dict, load_flownets_weights
@@ -23,6 +21,8 @@ from ltmvo.nn.vo_model import VOModel
 from ltmvo.nn.weights import WeightsError, read_weights
 from ltmvo.pretraining import FlyingShapes, cached_pretrained_encoder, held_out_epe, load_pose_init, pretrain_flownet
 from ltmvo.pretraining.checkpoint import checkpoint_metadata, save_pretrained
+from recipes.experiment import pipeline
+from recipes.experiment.cli import parse_recipe_args, recipe_parser
 
 ROOT = Path(__file__).resolve().parents[1]
 SMOKE = experiment_preset("baseline", "smoke")  # 64 x 64, width 0.0625
@@ -101,10 +101,25 @@ def test_recipe_writes_a_loadable_checkpoint(tmp_path):
     out = tmp_path / "enc.pt"
     env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONWARNINGS": "ignore"}
     proc = subprocess.run(
-        [sys.executable, str(ROOT / "recipes" / "pretrain_pose_encoder.py"), "--preset", "smoke", "--steps", "3",
-         "--batch", "2", "--out", str(out), "--quiet"],
-        cwd=ROOT, env=env, capture_output=True, text=True, timeout=120,
-    )  # fmt: skip
+        [
+            sys.executable,
+            str(ROOT / "recipes" / "pretrain_pose_encoder.py"),
+            "--preset",
+            "smoke",
+            "--steps",
+            "3",
+            "--batch",
+            "2",
+            "--out",
+            str(out),
+            "--quiet",
+        ],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "held-out EPE" in proc.stdout and "zero flow" in proc.stdout
     metadata = checkpoint_metadata(out)

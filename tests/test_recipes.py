@@ -19,11 +19,11 @@ import pytest
 import torch
 import yaml
 
-from envs.experiment.pipeline import initial_model
 from ltmvo.config import experiment_preset
 from ltmvo.evaluation.trajectory import read_trajectory
 from ltmvo.nn.vo_model import VOModel
 from ltmvo.training.checkpoints import CheckpointError, load_checkpoint, save_checkpoint
+from recipes.experiment.pipeline import initial_model
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -32,7 +32,11 @@ def run_recipe(name: str, *args: str, timeout: float = 300) -> subprocess.Comple
     env = {**os.environ, "OMP_NUM_THREADS": "2", "PYTHONWARNINGS": "ignore"}
     return subprocess.run(
         [sys.executable, str(ROOT / "recipes" / f"{name}.py"), *args],
-        cwd=ROOT, env=env, capture_output=True, text=True, timeout=timeout,
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
     )
 
 
@@ -94,8 +98,15 @@ def test_stage1_recipes_write_every_output(recipe, tmp_path):
 
 def test_evaluate_reproduces_the_recipe_metrics(two_stage_run, tmp_path):
     proc = run_recipe(
-        "evaluate", "--checkpoint", str(two_stage_run / "stage2" / "stage2.pt"), "--preset", "smoke", "--quiet",
-        "--out", str(tmp_path), "--depth",
+        "evaluate",
+        "--checkpoint",
+        str(two_stage_run / "stage2" / "stage2.pt"),
+        "--preset",
+        "smoke",
+        "--quiet",
+        "--out",
+        str(tmp_path),
+        "--depth",
     )
     assert_ran(proc)
     assert "| Method |" in proc.stdout
@@ -113,9 +124,24 @@ def test_a_kitti_layout_folder_runs(shared_data, tmp_path):
     save_checkpoint(tmp_path / "earlier.pt", earlier, config, stage=2)
     out = tmp_path / "run"
     proc = run_recipe(
-        "two_stage", "--data", "kitti_odometry", "--root", str(shared_data / "kitti_odometry"),
-        "--train", "06", "--test", "06", "--camera", "0", "--preset", "smoke", "--quiet", "--out", str(out),
-        "--init", str(tmp_path / "earlier.pt"),
+        "two_stage",
+        "--data",
+        "kitti_odometry",
+        "--root",
+        str(shared_data / "kitti_odometry"),
+        "--train",
+        "06",
+        "--test",
+        "06",
+        "--camera",
+        "0",
+        "--preset",
+        "smoke",
+        "--quiet",
+        "--out",
+        str(out),
+        "--init",
+        str(tmp_path / "earlier.pt"),
     )
     assert_ran(proc)
     stage1 = load_checkpoint(out / "stage1.pt")
@@ -132,7 +158,9 @@ def test_a_kitti_layout_folder_runs(shared_data, tmp_path):
 
 
 def test_a_wrong_root_is_a_clear_error(tmp_path):
-    proc = run_recipe("two_stage", "--data", "kitti_odometry", "--root", str(tmp_path / "nowhere"), "--out", str(tmp_path))
+    proc = run_recipe(
+        "two_stage", "--data", "kitti_odometry", "--root", str(tmp_path / "nowhere"), "--out", str(tmp_path)
+    )
     assert proc.returncode == 2
     assert "--root" in proc.stderr and "nowhere" in proc.stderr and "does not exist" in proc.stderr
 
@@ -143,8 +171,10 @@ def test_init_weights_of_other_networks_are_refused_naming_what_differs(tmp_path
     with pytest.raises(CheckpointError, match=r"baseline\.pt: --init needs the same networks.*variant"):
         initial_model(tmp_path / "baseline.pt", experiment_preset("two_stage", "smoke"))
     model = initial_model(tmp_path / "baseline.pt", config)
-    assert model.training and all(torch.equal(a, b) for a, b in zip(model.state_dict().values(),
-                                                                    load_checkpoint(tmp_path / "baseline.pt").state_dict.values()))
+    assert model.training and all(
+        torch.equal(a, b)
+        for a, b in zip(model.state_dict().values(), load_checkpoint(tmp_path / "baseline.pt").state_dict.values())
+    )
     proc = run_recipe("baseline", "--preset", "smoke", "--init", str(tmp_path / "missing.pt"), "--out", str(tmp_path))
     assert proc.returncode == 2 and "--init" in proc.stderr and "missing.pt" in proc.stderr
 
@@ -157,16 +187,31 @@ def test_an_unknown_option_is_a_clear_error(tmp_path):
 
 def test_a_missing_sequence_names_its_folder(shared_data, tmp_path):
     proc = run_recipe(
-        "baseline", "--data", "kitti_odometry", "--root", str(shared_data / "kitti_odometry"), "--train", "06",
-        "--test", "07", "--camera", "0", "--preset", "smoke", "--quiet", "--out", str(tmp_path),
+        "baseline",
+        "--data",
+        "kitti_odometry",
+        "--root",
+        str(shared_data / "kitti_odometry"),
+        "--train",
+        "06",
+        "--test",
+        "07",
+        "--camera",
+        "0",
+        "--preset",
+        "smoke",
+        "--quiet",
+        "--out",
+        str(tmp_path),
     )
     assert proc.returncode != 0
     assert "07" in proc.stderr and "sequence" in proc.stderr
 
 
 def test_ablations_write_the_papers_tables(tmp_path):
-    proc = run_recipe("ablations", "--preset", "smoke", "--quiet", "--out", str(tmp_path), "--seed", "3",
-                      "--seeds", "3", timeout=900)
+    proc = run_recipe(
+        "ablations", "--preset", "smoke", "--quiet", "--out", str(tmp_path), "--seed", "3", "--seeds", "3", timeout=900
+    )
     assert_ran(proc)
     tables = {
         "table1.md": ["Baseline", "1-layer ConvLSTM", "2-layer ConvLSTM", "2-layer + two-stage"],
@@ -189,8 +234,20 @@ def test_ablations_write_the_papers_tables(tmp_path):
 
 def test_a_split_with_missing_sequences_lists_them(shared_data, tmp_path):
     proc = run_recipe(
-        "baseline", "--data", "kitti_odometry", "--root", str(shared_data / "kitti_odometry"), "--split",
-        "kitti_odometry", "--camera", "0", "--preset", "smoke", "--quiet", "--out", str(tmp_path),
+        "baseline",
+        "--data",
+        "kitti_odometry",
+        "--root",
+        str(shared_data / "kitti_odometry"),
+        "--split",
+        "kitti_odometry",
+        "--camera",
+        "0",
+        "--preset",
+        "smoke",
+        "--quiet",
+        "--out",
+        str(tmp_path),
     )
     assert proc.returncode != 0
     for missing in ("00", "05", "07", "09", "10"):

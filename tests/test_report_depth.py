@@ -9,7 +9,7 @@ import pytest
 import torch
 from test_sources_kitti import _raw_calibration, write_raw
 
-import envs.experiment.report as report
+import recipes.experiment.report as report
 from envs.sources.base import Resized
 from envs.sources.kitti import KittiRaw
 from envs.sources.synthetic import SyntheticSource

@@ -28,7 +28,7 @@ coord = st.floats(-10.0, 10.0)
 
 
 @st.composite
-def six_vectors(draw, batch_shape=st.sampled_from([(), (1,), (3,), (2, 2)])) -> np.ndarray:
+def six_vectors(draw, batch_shape=st.sampled_from([(), (1,), (3,), (2, 2)])) -> np.ndarray:  # noqa: B008
     """Rotation (|r| < pi) then translation, with random leading dimensions."""
     shape = draw(batch_shape)
     n = int(np.prod(shape)) if shape else 1

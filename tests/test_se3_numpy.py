@@ -79,8 +79,11 @@ def test_float32_input_is_widened_to_float64():
 
 @pytest.mark.parametrize(
     ("fn", "arg", "name"),
-    [(se3_numpy.from_vec, np.zeros(5), "v"), (se3_numpy.to_vec, np.zeros((3, 4)), "T"),
-     (se3_numpy.inverse, np.zeros((2, 4, 4)), "T")],  # fmt: skip
+    [
+        (se3_numpy.from_vec, np.zeros(5), "v"),
+        (se3_numpy.to_vec, np.zeros((3, 4)), "T"),
+        (se3_numpy.inverse, np.zeros((2, 4, 4)), "T"),
+    ],
 )
 def test_bad_shapes_raise_shape_error_naming_the_argument(fn, arg, name):
     with pytest.raises(ShapeError, match=rf"^{name}: expected shape"):

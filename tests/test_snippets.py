@@ -126,8 +126,9 @@ def test_data_module_builds_loaders(source: SyntheticSource) -> None:
     assert batch["poses"].shape == (2, 5, 4, 4) and batch["has_pose"].all()
     val = module.val_dataloader()
     assert len(val.dataset) == (20 - 5) // 4 + 1 and not val.dataset.augment
-    long = SnippetDataModule([SyntheticSource(seed=1, length=40, height=12, width=40)], num_snippets=3,
-                             snippet_length=7, batch_size=1)
+    long = SnippetDataModule(
+        [SyntheticSource(seed=1, length=40, height=12, width=40)], num_snippets=3, snippet_length=7, batch_size=1
+    )
     long.setup()
     assert next(iter(long.train_dataloader()))["frames"].shape == (1, 19, 3, 12, 40)
     assert long.val_dataloader() == []

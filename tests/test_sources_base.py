@@ -18,9 +18,13 @@ class Constant(Source):
     def __init__(self, n: int = 6, poses: bool = True, stamps: np.ndarray | None = None) -> None:
         gt = np.tile(np.eye(4), (n, 1, 1))
         gt[:, 2, 3] = np.arange(n)
-        super().__init__(name="constant", K=np.diag([50.0, 50.0, 1.0]),
-                         timestamps=np.arange(n) * 0.1 if stamps is None else stamps,
-                         poses=gt if poses else None, image_size=(8, 10))
+        super().__init__(
+            name="constant",
+            K=np.diag([50.0, 50.0, 1.0]),
+            timestamps=np.arange(n) * 0.1 if stamps is None else stamps,
+            poses=gt if poses else None,
+            image_size=(8, 10),
+        )
 
     def _read_image(self, index: int) -> np.ndarray:
         return np.full((8, 10, 3), index, dtype=np.uint8)
@@ -58,10 +62,18 @@ def test_metadata_is_checked_when_the_source_is_made() -> None:
     with pytest.raises(DataError, match="frame 3 .* does not come after frame 2"):
         Constant(stamps=np.array([0.0, 0.1, 0.2, 0.2, 0.4, 0.5]))
     with pytest.raises(ShapeError, match="expected 6 poses"):
+
         class Bad(Constant):
             def __init__(self) -> None:
-                Source.__init__(self, name="bad", K=np.eye(3), timestamps=np.arange(6.0), poses=np.zeros((5, 4, 4)),
-                                image_size=(8, 10))
+                Source.__init__(
+                    self,
+                    name="bad",
+                    K=np.eye(3),
+                    timestamps=np.arange(6.0),
+                    poses=np.zeros((5, 4, 4)),
+                    image_size=(8, 10),
+                )
+
         Bad()
 
 

@@ -221,10 +221,12 @@ def write_raw(root: Path, n: int = 5, with_oxts: bool = True) -> tuple[Path, np.
         f"P_rect_00: {_row(P0)}\nP_rect_02: {_row(P_rect_02)}\n"
     )
     (date_dir / "calib_imu_to_velo.txt").write_text(
-        f"calib_time: 25-May-2012 16:47:16\nR: {_row(cal['imu_velo'][:3, :3])}\nT: {_row(cal['imu_velo'][:3, 3])}\n")
+        f"calib_time: 25-May-2012 16:47:16\nR: {_row(cal['imu_velo'][:3, :3])}\nT: {_row(cal['imu_velo'][:3, 3])}\n"
+    )
     (date_dir / "calib_velo_to_cam.txt").write_text(
         f"calib_time: 15-Mar-2012 11:37:16\nR: {_row(cal['velo_cam'][:3, :3])}\nT: {_row(cal['velo_cam'][:3, 3])}\n"
-        "delta_f: 0.0 0.0\ndelta_c: 0.0 0.0\n")
+        "delta_f: 0.0 0.0\ndelta_c: 0.0 0.0\n"
+    )
     # The vehicle drives north-east along a gentle curve, climbing, with some roll and pitch.
     k = np.arange(n, dtype=np.float64)
     east, north, alt = 7.0 * k, 3.0 * k + 0.2 * k**2, 110.0 + 0.05 * k
@@ -327,8 +329,9 @@ def test_resizing_before_the_rgb_conversion_gives_the_same_pixels(shared_data: P
     colour = KittiRaw(root, "2011_09_26", 1, camera=2)
     frame = (np.arange(20 * 30 * 3) % 251).astype(np.uint8).reshape(20, 30, 3)
     cv2.imwrite(str(colour.files[1]), frame)
-    assert np.array_equal(Resized(colour, 10, 15).image(1),
-                          cv2.resize(frame[..., ::-1], (15, 10), interpolation=cv2.INTER_AREA))
+    assert np.array_equal(
+        Resized(colour, 10, 15).image(1), cv2.resize(frame[..., ::-1], (15, 10), interpolation=cv2.INTER_AREA)
+    )
     cv2.imwrite(str(colour.files[0]), frame[:10])  # a frame of another size is an error naming it
     with pytest.raises(DataError, match=r"0000000000\.png: expected a 20x30 image"):
         Resized(colour, 10, 15).image(0)

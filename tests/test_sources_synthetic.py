@@ -10,10 +10,10 @@ import pytest
 import torch
 
 from envs.sources.synthetic import SyntheticSource, kitti_like_intrinsics, synthetic_split
-from envs.sources.synthetic_path import CAMERA_HEIGHT, DrivingPath
-from envs.sources.synthetic_kernels_shade import sample_wrapped
-from envs.sources.synthetic_render import VIEW_AHEAD, VIEW_BEHIND
-from envs.sources.synthetic_scene import BOX_COLUMNS, CELL_LENGTH, StreetScene, noise_tiles
+from envs.sources.synthetic.kernels_shade import sample_wrapped
+from envs.sources.synthetic.path import CAMERA_HEIGHT, DrivingPath
+from envs.sources.synthetic.render import VIEW_AHEAD, VIEW_BEHIND
+from envs.sources.synthetic.scene import BOX_COLUMNS, CELL_LENGTH, StreetScene, noise_tiles
 from ltmvo.geometry import camera, se3
 
 C = {name: i for i, name in enumerate(BOX_COLUMNS)}
@@ -257,7 +257,7 @@ def test_texture_lookups_are_bilinear_and_wrap_around() -> None:
     wx, wy = (x - x0)[:, None].astype(np.float64), (y - y0)[:, None].astype(np.float64)
     x1, y1 = (x0 + 1) % 512, (y0 + 1) % 512
     t = tile.astype(np.float64)
-    reference = ((1 - wy) * ((1 - wx) * t[y0, x0] + wx * t[y0, x1]) + wy * ((1 - wx) * t[y1, x0] + wx * t[y1, x1]))
+    reference = (1 - wy) * ((1 - wx) * t[y0, x0] + wx * t[y0, x1]) + wy * ((1 - wx) * t[y1, x0] + wx * t[y1, x1])
     np.testing.assert_allclose(ours, reference, rtol=0, atol=2e-6)
     np.testing.assert_array_equal(ours[128:192], tile[np.arange(64), 0])
 
@@ -269,6 +269,7 @@ def test_texture_lookups_match_opencv_remap() -> None:
     x, y = _lookup_points()
     ours = np.empty((x.size, 4), np.float32)
     sample_wrapped(tile, x, y, ours)
-    theirs = cv2.remap(tile, x.reshape(64, 64), y.reshape(64, 64), cv2.INTER_LINEAR,
-                       borderMode=cv2.BORDER_WRAP).reshape(-1, 4)
+    theirs = cv2.remap(
+        tile, x.reshape(64, 64), y.reshape(64, 64), cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP
+    ).reshape(-1, 4)
     np.testing.assert_allclose(ours, theirs, rtol=0, atol=1e-6)

@@ -21,7 +21,7 @@ def write_tum(root: Path, name: str = "rgbd_dataset_freiburg1_tiny", with_gt: bo
     (folder / "rgb").mkdir(parents=True)
     lines = ["# color images", "# file: 'rgbd_dataset_freiburg1_tiny.bag'", "# timestamp filename"]
     rng = np.random.default_rng(0)
-    for i, stamp in enumerate(RGB_STAMPS):
+    for stamp in RGB_STAMPS:
         image = rng.integers(0, 255, (48, 64, 3), dtype=np.uint8)
         cv2.imwrite(str(folder / "rgb" / f"{stamp:.6f}.png"), image)
         lines.append(f"{stamp:.6f} rgb/{stamp:.6f}.png")

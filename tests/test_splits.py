@@ -26,39 +26,78 @@ ODOMETRY_TRAIN = ("00", "01", "02", "03", "04", "05", "06", "07", "08")
 TABLE12 = tuple(
     f"{d}_sync"
     for d in [
-        "2011_09_26_drive_0036", "2011_09_26_drive_0086", "2011_09_26_drive_0101", "2011_09_26_drive_0117",
-        "2011_09_29_drive_0071", "2011_10_03_drive_0047", "2011_09_26_drive_0059", "2011_09_26_drive_0027",
-        "2011_09_26_drive_0009", "2011_09_26_drive_0013", "2011_09_26_drive_0029", "2011_09_26_drive_0064",
-        "2011_09_26_drive_0084", "2011_09_26_drive_0096", "2011_09_26_drive_0106", "2011_09_26_drive_0056",
-        "2011_09_26_drive_0023", "2011_09_26_drive_0093",
+        "2011_09_26_drive_0036",
+        "2011_09_26_drive_0086",
+        "2011_09_26_drive_0101",
+        "2011_09_26_drive_0117",
+        "2011_09_29_drive_0071",
+        "2011_10_03_drive_0047",
+        "2011_09_26_drive_0059",
+        "2011_09_26_drive_0027",
+        "2011_09_26_drive_0009",
+        "2011_09_26_drive_0013",
+        "2011_09_26_drive_0029",
+        "2011_09_26_drive_0064",
+        "2011_09_26_drive_0084",
+        "2011_09_26_drive_0096",
+        "2011_09_26_drive_0106",
+        "2011_09_26_drive_0056",
+        "2011_09_26_drive_0023",
+        "2011_09_26_drive_0093",
     ]
-)  # fmt: skip
+)
 
 EIGEN_DRIVES = (
-    [f"2011_09_26_drive_{n}_sync" for n in
-     "0002 0009 0013 0020 0023 0027 0029 0036 0046 0048 0052 0056 0059 0064 0084 0086 0093 0096 0101 0106 0117".split()]
+    [
+        f"2011_09_26_drive_{n}_sync"
+        for n in (
+            "0002 0009 0013 0020 0023 0027 0029 0036 0046 0048 0052 0056 0059 0064 0084 0086 0093 0096 0101 0106 0117"
+        ).split()
+    ]
     + ["2011_09_28_drive_0002_sync", "2011_09_29_drive_0071_sync"]
     + [f"2011_09_30_drive_{n}_sync" for n in ("0016", "0018", "0027")]
     + [f"2011_10_03_drive_{n}_sync" for n in ("0027", "0047")]
-)  # fmt: skip
+)
 
 TUM_TRAIN = tuple(
     f"rgbd_dataset_freiburg{s}"
     for s in [
-        "1_360", "1_floor", "1_room", "1_desk", "1_desk2", "1_plant", "1_teddy",
-        "2_xyz", "2_coke", "2_flowerbouquet", "2_pioneer_slam", "2_pioneer_slam2",
-        "3_teddy", "3_sitting_xyz", "3_sitting_halfsphere", "3_nostructure_notexture_far",
-        "3_nostructure_texture_far", "3_structure_notexture_near", "3_structure_texture_near",
+        "1_360",
+        "1_floor",
+        "1_room",
+        "1_desk",
+        "1_desk2",
+        "1_plant",
+        "1_teddy",
+        "2_xyz",
+        "2_coke",
+        "2_flowerbouquet",
+        "2_pioneer_slam",
+        "2_pioneer_slam2",
+        "3_teddy",
+        "3_sitting_xyz",
+        "3_sitting_halfsphere",
+        "3_nostructure_notexture_far",
+        "3_nostructure_texture_far",
+        "3_structure_notexture_near",
+        "3_structure_texture_near",
     ]
-)  # fmt: skip
+)
 TUM_TEST = tuple(
     f"rgbd_dataset_freiburg{s}"
     for s in [
-        "2_desk", "2_360_kidnap", "2_pioneer_360", "2_pioneer_slam3", "3_large_cabinet", "3_sitting_static",
-        "3_nostructure_notexture_near_withloop", "3_nostructure_texture_near_withloop",
-        "3_structure_notexture_far", "3_structure_texture_far",
+        "2_desk",
+        "2_360_kidnap",
+        "2_pioneer_360",
+        "2_pioneer_slam3",
+        "3_large_cabinet",
+        "3_sitting_static",
+        "3_nostructure_notexture_near_withloop",
+        "3_nostructure_texture_near_withloop",
+        "3_structure_notexture_far",
+        "3_structure_texture_far",
     ]
-)  # fmt: skip
+)
 
 
 def test_the_shipped_splits() -> None:
@@ -157,12 +196,14 @@ def test_custom_split_file(tmp_path: Path) -> None:
             "dataset eigen\ntest 2011_09_26_drive_0002_sync\nframe 2011_09_26/2011_09_26_drive_0009_sync 1 l\n",
             r":3: frame of 2011_09_26_drive_0009_sync, which is not a train or test sequence",
         ),
-        ("dataset eigen\ntest 2011_09_26_drive_0002_sync\nframe 2011_09_26/2011_09_26_drive_0002_sync 1 x\n",
-         r":3: expected side 'l' or 'r'"),
+        (
+            "dataset eigen\ntest 2011_09_26_drive_0002_sync\nframe 2011_09_26/2011_09_26_drive_0002_sync 1 x\n",
+            r":3: expected side 'l' or 'r'",
+        ),
         ("# only a header\n", r"bad\.txt: no 'dataset' line"),
         ("dataset tum\n", r"bad\.txt: no train or test sequence"),
     ],
-)  # fmt: skip
+)
 def test_split_file_errors_name_file_and_line(tmp_path: Path, text: str, message: str) -> None:
     path = tmp_path / "bad.txt"
     path.write_text(text)

@@ -97,8 +97,10 @@ def test_auto_masking_starts_at_the_configured_step(monkeypatch):
     assert config.loss.automask and config.loss.automask_from_step == 300
     system = Stage1System(VOModel.from_config(config.model), config)
     seen = []
-    monkeypatch.setattr("ltmvo.training.stage1.full_objective",
-                        lambda *args: seen.append(args[-1].automask) or {"total": torch.zeros(())})  # fmt: skip
+    monkeypatch.setattr(
+        "ltmvo.training.stage1.full_objective",
+        lambda *args: seen.append(args[-1].automask) or {"total": torch.zeros(())},
+    )
     batch = {"frames": torch.rand(1, 3, 3, 64, 128), "K": torch.eye(3)[None]}
     for step in (0, 299, 300, 1000):
         monkeypatch.setattr(Stage1System, "global_step", property(lambda self, step=step: step))
@@ -125,8 +127,9 @@ def test_resume_from_last_ckpt_equals_an_uninterrupted_run(tmp_path, source):
     def fit(out_dir: Path, epochs: int, ckpt: Path | None = None) -> tuple[VOModel, pl.Trainer]:
         trainer = build_trainer(config, out_dir, max_epochs=epochs, quiet=True, logger=False)
         model = VOModel.from_config(config.model)
-        trainer.fit(Stage1System(model, config), train_dataloaders=_loader(source, step=4), ckpt_path=ckpt,
-                    weights_only=True)  # fmt: skip
+        trainer.fit(
+            Stage1System(model, config), train_dataloaders=_loader(source, step=4), ckpt_path=ckpt, weights_only=True
+        )
         return model, trainer
 
     straight, t_straight = fit(tmp_path / "straight", 2)
@@ -230,4 +233,3 @@ def test_ddp_on_two_cpu_processes_splits_the_data_and_keeps_weights_in_sync(two_
     assert reports[0]["initial"] == reports[1]["initial"]  # the same seed on both ranks
     assert reports[0]["parameters"] == reports[1]["parameters"] != reports[0]["initial"]  # all-reduced steps
     assert load_checkpoint(out / "checkpoints" / "last.ckpt").stage == 1
-

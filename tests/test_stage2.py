@@ -96,7 +96,12 @@ def _grads(second, fn):
 @pytest.mark.parametrize(
     ("truncate_every", "automask"),
     # the default run covers each value of each setting; the other two pairs run with -m slow
-    [(None, True), (1, False), pytest.param(None, False, marks=pytest.mark.slow), pytest.param(1, True, marks=pytest.mark.slow)],
+    [
+        (None, True),
+        (1, False),
+        pytest.param(None, False, marks=pytest.mark.slow),
+        pytest.param(1, True, marks=pytest.mark.slow),
+    ],
 )
 def test_memory_saving_backward_equals_the_full_graph(model, config, cache_root, truncate_every, automask):
     weights = replace(config.loss, automask=automask)

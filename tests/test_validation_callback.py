@@ -133,9 +133,15 @@ class Counting(StreamingValidation):
 
 def _trainer(epochs: int, **kwargs) -> pl.Trainer:
     return pl.Trainer(
-        accelerator="cpu", max_epochs=epochs, limit_train_batches=1, logger=False, enable_checkpointing=False,
-        enable_progress_bar=False, enable_model_summary=False, **kwargs,
-    )  # fmt: skip
+        accelerator="cpu",
+        max_epochs=epochs,
+        limit_train_batches=1,
+        logger=False,
+        enable_checkpointing=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+        **kwargs,
+    )
 
 
 def _loader() -> torch.utils.data.DataLoader:
@@ -182,13 +188,19 @@ def test_callback_every_n_epochs_skips_the_sanity_check_and_reads_the_config(mod
 def test_only_finite_values_are_logged():
     callback = StreamingValidation([SyntheticSource(seed=0, length=5, height=64, width=64)], prefix="v")
     nan = float("nan")
-    logged = callback.summarise({
-        "a": {"ate_m": 1.0, "t_rel_percent": nan, "r_rel_deg_per_m": nan},
-        "b": {"ate_m": 3.0, "t_rel_percent": 2.0, "r_rel_deg_per_m": nan},
-    })
+    logged = callback.summarise(
+        {
+            "a": {"ate_m": 1.0, "t_rel_percent": nan, "r_rel_deg_per_m": nan},
+            "b": {"ate_m": 3.0, "t_rel_percent": 2.0, "r_rel_deg_per_m": nan},
+        }
+    )
     assert logged == {
-        "v/ate_m/a": 1.0, "v/ate_m/b": 3.0, "v/ate_m": 2.0, "v/t_rel_percent/b": 2.0, "v/t_rel_percent": 2.0,
-    }  # fmt: skip
+        "v/ate_m/a": 1.0,
+        "v/ate_m/b": 3.0,
+        "v/ate_m": 2.0,
+        "v/t_rel_percent/b": 2.0,
+        "v/t_rel_percent": 2.0,
+    }
 
 
 def test_callback_refuses_bad_setup(model):

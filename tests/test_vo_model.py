@@ -15,9 +15,7 @@ def test_snippet_outputs_have_the_documented_shapes(variant):
     model = VOModel.from_config(ModelConfig(variant=variant, width=size.width_multiplier))
     b, n = 2, 4
     out = model(torch.rand(b, n, 3, size.height, size.width))
-    assert [tuple(d.shape) for d in out.disps] == [
-        (b, n, 1, size.height // 2**s, size.width // 2**s) for s in range(4)
-    ]
+    assert [tuple(d.shape) for d in out.disps] == [(b, n, 1, size.height // 2**s, size.width // 2**s) for s in range(4)]
     assert out.depth_features.shape[:3] == (b, n, model.depth_net.feature_channels)
     assert out.poses["rel"].shape == (b, n - 1, 4, 4)
     assert ("abs" in out.poses) == (variant == "two_layer") == model.has_second_layer

@@ -2,7 +2,7 @@
 
 The reference a learned depth must beat: with per-image median scaling, a constant prediction
 becomes the median of the ground truth. Same test frames (every 10th of the recipe's test
-sequences), the same full-resolution ground truth, 1e-3..80 m, as ``envs.experiment.report``.
+sequences), the same full-resolution ground truth, 1e-3..80 m, as ``recipes.experiment.report``.
 
     PYTHONPATH=. python docs/results/blind_depth.py [--preset tiny]
 """
@@ -12,11 +12,11 @@ import json
 
 import numpy as np
 
-from envs.experiment.cli import parse_recipe_args, recipe_parser
-from envs.experiment.data import build_data
 from envs.sources.base import Resized
 from ltmvo.config import experiment_preset
 from ltmvo.evaluation.depth import evaluate_depth
+from recipes.experiment.cli import parse_recipe_args, recipe_parser
+from recipes.experiment.data import build_data
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument("--preset", default="tiny")

@@ -176,7 +176,7 @@ class Source(abc.ABC):
         """
         raise DataError(f"{self.name}: this source has no depth ground truth (has_depth is False)")
 
-    def close(self) -> None:
+    def close(self) -> None:  # noqa: B027 (a no-op default: most sources hold no open files)
         """Release open files (a later access reopens them)."""
 
     def __repr__(self) -> str:

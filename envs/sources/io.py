@@ -60,7 +60,9 @@ def read_image(path: str | Path) -> np.ndarray:
     return to_rgb(decode_image(path), str(path))
 
 
-def read_image_resized(path: str | Path, expected: tuple[int, int], size: tuple[int, int], interpolation: int) -> np.ndarray:
+def read_image_resized(
+    path: str | Path, expected: tuple[int, int], size: tuple[int, int], interpolation: int
+) -> np.ndarray:
     """:func:`read_image` of ``path`` resized to ``size`` = ``(height, width)``, as RGB uint8.
 
     The image is resized in its stored channels (one for a grey camera) and converted to RGB after,
@@ -72,8 +74,10 @@ def read_image_resized(path: str | Path, expected: tuple[int, int], size: tuple[
     """
     image = decode_image(path)
     if image.shape[:2] != tuple(expected):
-        raise DataError(f"{path}: expected a {expected[0]}x{expected[1]} image like the sequence's first, "
-                        f"got {image.shape[0]}x{image.shape[1]}")  # fmt: skip
+        raise DataError(
+            f"{path}: expected a {expected[0]}x{expected[1]} image like the sequence's first, "
+            f"got {image.shape[0]}x{image.shape[1]}"
+        )
     return to_rgb(cv2.resize(image, (size[1], size[0]), interpolation=interpolation), str(path))
 
 

@@ -17,9 +17,9 @@ import numpy as np
 
 from envs.sources.base import Source
 from envs.sources.io import read_image, read_image_resized, read_lines, require_dir, require_file
-from ltmvo.evaluation.velodyne import project_velodyne, read_velodyne_bin, velo_to_image
 from ltmvo.errors import DataError
 from ltmvo.evaluation.trajectory import read_trajectory
+from ltmvo.evaluation.velodyne import project_velodyne, read_velodyne_bin, velo_to_image
 
 __all__ = ["KittiOdometry", "KittiRaw", "oxts_to_poses", "read_calib"]
 
@@ -145,8 +145,10 @@ class KittiOdometry(_ImageFiles):
         stamps = np.array(times)[numbers]
         bad = np.flatnonzero(np.diff(stamps) <= 0)
         if bad.size:
-            raise DataError(f"{times_path}:{lines[numbers[bad[0] + 1]]}: timestamps must increase, "
-                            f"{stamps[bad[0] + 1]!r} follows {stamps[bad[0]]!r}")
+            raise DataError(
+                f"{times_path}:{lines[numbers[bad[0] + 1]]}: timestamps must increase, "
+                f"{stamps[bad[0] + 1]!r} follows {stamps[bad[0]]!r}"
+            )
 
         poses = None
         pose_path = root / "poses" / f"{seq}.txt"
@@ -205,19 +207,36 @@ def oxts_to_poses(oxts: np.ndarray) -> np.ndarray:
     """
     lat, lon, alt, roll, pitch, yaw = (oxts[:, k] for k in range(6))
     scale = np.cos(np.radians(lat[0]))
-    t = np.stack([
-        scale * np.radians(lon) * EARTH_RADIUS,
-        scale * EARTH_RADIUS * np.log(np.tan(np.radians(90.0 + lat) / 2.0)),
-        alt,
-    ], -1)
+    t = np.stack(
+        [
+            scale * np.radians(lon) * EARTH_RADIUS,
+            scale * EARTH_RADIUS * np.log(np.tan(np.radians(90.0 + lat) / 2.0)),
+            alt,
+        ],
+        -1,
+    )
     c, s = np.cos, np.sin
     one, zero = np.ones_like(roll), np.zeros_like(roll)
-    rx = np.stack([np.stack([one, zero, zero], -1), np.stack([zero, c(roll), -s(roll)], -1),
-                   np.stack([zero, s(roll), c(roll)], -1)], -2)
-    ry = np.stack([np.stack([c(pitch), zero, s(pitch)], -1), np.stack([zero, one, zero], -1),
-                   np.stack([-s(pitch), zero, c(pitch)], -1)], -2)
-    rz = np.stack([np.stack([c(yaw), -s(yaw), zero], -1), np.stack([s(yaw), c(yaw), zero], -1),
-                   np.stack([zero, zero, one], -1)], -2)
+    rx = np.stack(
+        [
+            np.stack([one, zero, zero], -1),
+            np.stack([zero, c(roll), -s(roll)], -1),
+            np.stack([zero, s(roll), c(roll)], -1),
+        ],
+        -2,
+    )
+    ry = np.stack(
+        [
+            np.stack([c(pitch), zero, s(pitch)], -1),
+            np.stack([zero, one, zero], -1),
+            np.stack([-s(pitch), zero, c(pitch)], -1),
+        ],
+        -2,
+    )
+    rz = np.stack(
+        [np.stack([c(yaw), -s(yaw), zero], -1), np.stack([s(yaw), c(yaw), zero], -1), np.stack([zero, zero, one], -1)],
+        -2,
+    )
     poses = np.zeros((oxts.shape[0], 4, 4))
     poses[:, :3, :3] = rz @ ry @ rx
     poses[:, :3, 3] = t
@@ -270,16 +289,19 @@ class KittiRaw(_ImageFiles):
 
         cam_path = date_dir / "calib_cam_to_cam.txt"
         calib = read_calib(cam_path)
-        K, t_cam = _projection(_calib_matrix(calib, f"P_rect_{camera:02d}", (3, 4), cam_path), cam_path,
-                               f"P_rect_{camera:02d}")
+        K, t_cam = _projection(
+            _calib_matrix(calib, f"P_rect_{camera:02d}", (3, 4), cam_path), cam_path, f"P_rect_{camera:02d}"
+        )
         _, t_ref = _projection(_calib_matrix(calib, "P_rect_00", (3, 4), cam_path), cam_path, "P_rect_00")
         first = read_image(self.files[0])
         size_key = f"S_rect_{camera:02d}"
         if size_key in calib:
             width, height = calib[size_key][0][:2]
             if (int(round(height)), int(round(width))) != first.shape[:2]:
-                raise DataError(f"{cam_path}:{calib[size_key][1]}: {size_key} says {int(width)}x{int(height)}, but "
-                                f"{self.files[0]} is {first.shape[1]}x{first.shape[0]}")
+                raise DataError(
+                    f"{cam_path}:{calib[size_key][1]}: {size_key} says {int(width)}x{int(height)}, but "
+                    f"{self.files[0]} is {first.shape[1]}x{first.shape[0]}"
+                )
 
         poses = None
         oxts_dir = drive_dir / "oxts" / "data"
@@ -307,7 +329,10 @@ class KittiRaw(_ImageFiles):
             cams = oxts_to_poses(np.array(packets)) @ np.linalg.inv(imu_to_cam)
             poses = np.linalg.inv(cams[0]) @ cams
         super().__init__(
-            name=f"kitti-raw-{date}-{int(drive):04d}-cam{camera}", K=K, timestamps=stamps, poses=poses,
+            name=f"kitti-raw-{date}-{int(drive):04d}-cam{camera}",
+            K=K,
+            timestamps=stamps,
+            poses=poses,
             image_size=first.shape[:2],
         )
         # Depth ground truth from the velodyne scans, when every frame has one (read lazily).

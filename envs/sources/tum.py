@@ -55,8 +55,13 @@ class TumRgbd(Source):
     """
 
     def __init__(
-        self, root: str | Path, K: np.ndarray | None = None, *, distortion: Sequence[float] | None = None,
-        undistort: bool = True, max_diff: float = 0.02,
+        self,
+        root: str | Path,
+        K: np.ndarray | None = None,
+        *,
+        distortion: Sequence[float] | None = None,
+        undistort: bool = True,
+        max_diff: float = 0.02,
     ) -> None:
         root = require_dir(Path(root), "TUM RGB-D sequence folder")
         rgb_path = require_file(root / "rgb.txt", "rgb.txt")

@@ -253,8 +253,14 @@ def depth_metrics(
     """
     _check_options(median_scaling, scale, min_depth, max_depth)
     return _metrics(
-        gt, pred, median_scaling=median_scaling, scale=scale, min_depth=min_depth, max_depth=max_depth,
-        crop=crop, where="",
+        gt,
+        pred,
+        median_scaling=median_scaling,
+        scale=scale,
+        min_depth=min_depth,
+        max_depth=max_depth,
+        crop=crop,
+        where="",
     )
 
 
@@ -290,8 +296,14 @@ def evaluate_depth(
         raise DataError("gts: no images to evaluate")
     per_image = tuple(
         _metrics(
-            g, p, median_scaling=median_scaling, scale=scale, min_depth=min_depth, max_depth=max_depth,
-            crop=crop, where=f"image {i}: ",
+            g,
+            p,
+            median_scaling=median_scaling,
+            scale=scale,
+            min_depth=min_depth,
+            max_depth=max_depth,
+            crop=crop,
+            where=f"image {i}: ",
         )
         for i, (g, p) in enumerate(zip(gts, preds))
     )

@@ -22,8 +22,8 @@ import numpy as np
 from evo.core.trajectory import PosePath3D, PoseTrajectory3D
 from scipy.spatial.transform import Rotation
 
-from ltmvo.files import atomic_write
 from ltmvo.errors import DataError, ShapeError, check_shape
+from ltmvo.files import atomic_write
 from ltmvo.geometry.se3_numpy import rigid_inverse  # also exported from here, where evaluation code imports it
 
 TrajectoryFormat = Literal["kitti", "tum"]

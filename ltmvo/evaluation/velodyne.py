@@ -54,9 +54,7 @@ def read_velodyne_bin(path: str | Path) -> np.ndarray:
     path = Path(path)
     size = path.stat().st_size
     if size % 16:
-        raise DataError(
-            f"{path}: {size} bytes is not a multiple of 16 (4 float32 per point); the scan is truncated"
-        )
+        raise DataError(f"{path}: {size} bytes is not a multiple of 16 (4 float32 per point); the scan is truncated")
     return np.fromfile(path, dtype="<f4").reshape(-1, 4)
 
 

@@ -106,7 +106,9 @@ def _full_resolution(disp: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
     """``[B, T, 1, h, w]`` -> ``[B, T, 1, H, W]``, bilinear (Monodepth2's multi-scale warping)."""
     if disp.shape[-2:] == tuple(size):
         return disp
-    return F.interpolate(disp.flatten(0, 1), size=size, mode="bilinear", align_corners=False).unflatten(0, disp.shape[:2])
+    return F.interpolate(disp.flatten(0, 1), size=size, mode="bilinear", align_corners=False).unflatten(
+        0, disp.shape[:2]
+    )
 
 
 def _job_errors(jobs: _TargetJobs, weights: LossConfig) -> torch.Tensor:
@@ -307,6 +309,8 @@ def long_term_objective(
     image_shape = frames.shape[2:]
     anchor = anchors[:, :, None].expand(batch, m, steps, *image_shape).reshape(-1, *image_shape)
     sources = frames[:, 1:].reshape(batch, m, steps, *image_shape).reshape(-1, *image_shape)
-    disp = anchor_disps[:, :, None].expand(batch, m, steps, *anchor_disps.shape[2:]).reshape(-1, *anchor_disps.shape[2:])
+    disp = (
+        anchor_disps[:, :, None].expand(batch, m, steps, *anchor_disps.shape[2:]).reshape(-1, *anchor_disps.shape[2:])
+    )
     K_all = K[:, None].expand(batch, m * steps, 3, 3).reshape(-1, 3, 3)
     return long_term_frame_loss(anchor, sources, disp, T_anchor_to_frame.reshape(-1, 4, 4), K_all, weights)

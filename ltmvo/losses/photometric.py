@@ -11,7 +11,6 @@ from collections.abc import Sequence
 from typing import Literal
 
 import torch
-import torch.nn.functional as F
 
 from ltmvo.errors import ShapeError, check_shape
 
@@ -85,7 +84,9 @@ def _box_filled(padded: torch.Tensor) -> torch.Tensor:
     return out.div_(9.0)
 
 
-def _stack_padded(template: torch.Tensor, count: int, margin: int, *, zero: bool) -> tuple[torch.Tensor, list[torch.Tensor]]:
+def _stack_padded(
+    template: torch.Tensor, count: int, margin: int, *, zero: bool
+) -> tuple[torch.Tensor, list[torch.Tensor]]:
     """A ``[B, count C, H + 2 margin, W + 2 margin]`` buffer and the interior view of each of its
     ``count`` channel groups, to be written in place of a concatenation and a padding."""
     b, c, h, w = template.shape
@@ -290,10 +291,18 @@ def identity_errors(
         _check_same(target, s, "target", f"identity[{i}]")
     with torch.no_grad():
         # a few images per call: on a CPU the statistics of a whole batch fall out of the cache
-        errors = torch.cat([
-            torch.cat([photometric_error(p, t, alpha, norm) for p, t in zip(s.split(PHOTOMETRIC_CHUNK), target.split(PHOTOMETRIC_CHUNK))])
-            for s in identity
-        ], dim=1)  # fmt: skip
+        errors = torch.cat(
+            [
+                torch.cat(
+                    [
+                        photometric_error(p, t, alpha, norm)
+                        for p, t in zip(s.split(PHOTOMETRIC_CHUNK), target.split(PHOTOMETRIC_CHUNK))
+                    ]
+                )
+                for s in identity
+            ],
+            dim=1,
+        )
         noise = torch.randn(errors.shape, generator=generator, device=errors.device, dtype=errors.dtype)
         return errors - IDENTITY_NOISE * noise.abs()
 

@@ -87,11 +87,14 @@ class PairPoseNet(nn.Module):
         self.encoder = FlowNetSEncoder(width)
         c = scaled_channels(head_channels, width)
         self.head = nn.Sequential(
-            nn.Conv2d(self.encoder.out_channels, c, 1), nn.ReLU(inplace=True),
-            nn.Conv2d(c, c, 3, padding=1), nn.ReLU(inplace=True),
-            nn.Conv2d(c, c, 3, padding=1), nn.ReLU(inplace=True),
+            nn.Conv2d(self.encoder.out_channels, c, 1),
+            nn.ReLU(inplace=True),
+            nn.Conv2d(c, c, 3, padding=1),
+            nn.ReLU(inplace=True),
+            nn.Conv2d(c, c, 3, padding=1),
+            nn.ReLU(inplace=True),
             nn.Conv2d(c, 6, 1),
-        )  # fmt: skip
+        )
         flownet_init_(self.head)  # see flownet_init_: PyTorch's default init left the output constant
 
     def pair(self, earlier: torch.Tensor, later: torch.Tensor) -> torch.Tensor:
@@ -202,7 +205,11 @@ class RecurrentPoseNet(nn.Module):
         self.encoder = FlowNetSEncoder(width)
         hidden = scaled_channels(hidden_channels, width)
         self.first = FirstLayer(
-            self.encoder.out_channels, scaled_channels(reduce_channels, width), hidden, kernel_size, skip=first_layer_skip
+            self.encoder.out_channels,
+            scaled_channels(reduce_channels, width),
+            hidden,
+            kernel_size,
+            skip=first_layer_skip,
         )
         self.second: SecondLayer | None = None
         if layers == 2:

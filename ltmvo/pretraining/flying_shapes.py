@@ -112,8 +112,13 @@ class FlyingShapes:
         textures: int = 32,
         length: int = 1_000_000,
     ) -> None:
-        for name, value, least in (("height", height, 4), ("width", width, 4), ("textures", textures, 1),
-                                   ("length", length, 1), ("seed", seed, 0)):  # fmt: skip
+        for name, value, least in (
+            ("height", height, 4),
+            ("width", width, 4),
+            ("textures", textures, 1),
+            ("length", length, 1),
+            ("seed", seed, 0),
+        ):
             if not _is_integer(value) or value < least:
                 raise ValueError(f"{name}: expected an integer >= {least}, got {value!r}")
         if split not in _SPLITS:

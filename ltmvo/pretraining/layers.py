@@ -83,14 +83,22 @@ def _draw(layer: Layer, frame: int, box: Box) -> np.ndarray:
     u0, v0, u1, v1 = box
     to_source = layer.to_source[frame] @ np.array([[1.0, 0.0, u0], [0.0, 1.0, v0], [0.0, 0.0, 1.0]])
     border = cv2.BORDER_WRAP if layer.wrap else cv2.BORDER_CONSTANT
-    return cv2.warpAffine(layer.source, to_source[:2], (u1 - u0, v1 - v0),
-                          flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=border)  # fmt: skip
+    return cv2.warpAffine(
+        layer.source,
+        to_source[:2],
+        (u1 - u0, v1 - v0),
+        flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+        borderMode=border,
+    )
 
 
 def flow_and_validity(
-    layers: list[Layer], owners: tuple[np.ndarray, np.ndarray], cleans: tuple[np.ndarray, np.ndarray],
-    grid: tuple[np.ndarray, np.ndarray], flow: np.ndarray,
-) -> np.ndarray:  # fmt: skip
+    layers: list[Layer],
+    owners: tuple[np.ndarray, np.ndarray],
+    cleans: tuple[np.ndarray, np.ndarray],
+    grid: tuple[np.ndarray, np.ndarray],
+    flow: np.ndarray,
+) -> np.ndarray:
     """Write each pixel's flow (its frame-1 owner's motion) into ``flow``; return its validity.
 
     Args:

@@ -217,15 +217,24 @@ def cached_pretrained_encoder(
         or set it as ``ModelConfig.pose_init``).
     """
     size = size_preset(preset)
-    key = {"generator_version": GENERATOR_VERSION, "preset": preset, "width": size.width_multiplier,
-           "image_size": [size.height, size.width], "steps": steps, "seed": seed, "lr": lr, "batch": batch,
-           "held_out": HELD_OUT_PAIRS}  # fmt: skip
+    key = {
+        "generator_version": GENERATOR_VERSION,
+        "preset": preset,
+        "width": size.width_multiplier,
+        "image_size": [size.height, size.width],
+        "steps": steps,
+        "seed": seed,
+        "lr": lr,
+        "batch": batch,
+        "held_out": HELD_OUT_PAIRS,
+    }
     digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:12]
     folder = Path(cache_dir) if cache_dir is not None else Path.home() / ".cache" / "ltmvo" / "pretraining"
     path = folder / f"flownets-{preset}-{steps}steps-seed{seed}-{digest}.pt"
     if path.is_file():
         return path
-    result = pretrain_flownet(size.width_multiplier, size.height, size.width, steps=steps, seed=seed, lr=lr,
-                              batch=batch, progress=progress)  # fmt: skip
+    result = pretrain_flownet(
+        size.width_multiplier, size.height, size.width, steps=steps, seed=seed, lr=lr, batch=batch, progress=progress
+    )
     metadata = pretrained_metadata(preset, result, steps=steps, seed=seed, lr=lr, batch=batch)
     return save_pretrained(path, result.model, metadata)

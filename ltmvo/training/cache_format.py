@@ -68,9 +68,18 @@ CACHE_VERSION = 1
 SECOND_LAYER_PREFIX = "pose_net.second."
 # what must agree between a cache and the model / settings that use it
 IDENTITY_KEYS = (
-    "format", "version", "sequence", "num_frames", "state_dict_hash", "frozen_hash", "model_config",
-    "snippet_length", "image_size", "K", "arrays",
-)  # fmt: skip
+    "format",
+    "version",
+    "sequence",
+    "num_frames",
+    "state_dict_hash",
+    "frozen_hash",
+    "model_config",
+    "snippet_length",
+    "image_size",
+    "K",
+    "arrays",
+)
 
 
 class CacheError(LtmvoError):

@@ -29,8 +29,8 @@ from typing import Any
 import torch
 
 from ltmvo.config import ConfigError, ExperimentConfig, config_from_dict
-from ltmvo.files import atomic_write
 from ltmvo.errors import LtmvoError
+from ltmvo.files import atomic_write
 from ltmvo.nn.vo_model import VOModel
 
 __all__ = [
@@ -185,7 +185,9 @@ def load_checkpoint(path: str | os.PathLike[str]) -> LoadedCheckpoint:
         raise CheckpointError(f"{path}: expected a checkpoint dict, got {type(data).__name__}")
     if data.get("format") == FORMAT:
         if data.get("version") != VERSION:
-            raise CheckpointError(f"{path}: checkpoint format version {data.get('version')!r}, this ltmvo reads {VERSION}")
+            raise CheckpointError(
+                f"{path}: checkpoint format version {data.get('version')!r}, this ltmvo reads {VERSION}"
+            )
         stage = data.get("stage")
         if stage not in (1, 2):
             raise CheckpointError(f"{path}: stage: expected 1 or 2, got {stage!r}")
@@ -193,13 +195,18 @@ def load_checkpoint(path: str | os.PathLike[str]) -> LoadedCheckpoint:
         if not isinstance(extra, Mapping):
             raise CheckpointError(f"{path}: extra: expected a dict, got {type(extra).__name__}")
         return LoadedCheckpoint(
-            _config(path, data.get("config")), _tensors(path, data.get("state_dict"), "state_dict"),
-            stage, dict(extra), path,
-        )  # fmt: skip
+            _config(path, data.get("config")),
+            _tensors(path, data.get("state_dict"), "state_dict"),
+            stage,
+            dict(extra),
+            path,
+        )
     if "state_dict" in data and "hyper_parameters" in data:  # Lightning
         hparams = data["hyper_parameters"]
         if not isinstance(hparams, Mapping) or "config" not in hparams:
-            raise CheckpointError(f"{path}: a Lightning checkpoint without hyper_parameters['config'] (not an ltmvo system)")
+            raise CheckpointError(
+                f"{path}: a Lightning checkpoint without hyper_parameters['config'] (not an ltmvo system)"
+            )
         state = _tensors(path, data["state_dict"], "state_dict")
         weights = {k[len(_MODEL_PREFIX) :]: v for k, v in state.items() if k.startswith(_MODEL_PREFIX)}
         if not weights:

@@ -197,9 +197,16 @@ def _valid_record(seq_dir: Path, k: int, start: int, stop: int, arrays: Iterable
 
 @torch.no_grad()
 def _compute_chunk(
-    model: VOModel, seq: CacheSequence, seq_dir: Path, header: Mapping[str, Any], k: int, start: int, stop: int,
-    batch_size: int, device: torch.device,
-) -> dict[str, np.ndarray]:  # fmt: skip
+    model: VOModel,
+    seq: CacheSequence,
+    seq_dir: Path,
+    header: Mapping[str, Any],
+    k: int,
+    start: int,
+    stop: int,
+    batch_size: int,
+    device: torch.device,
+) -> dict[str, np.ndarray]:
     pose_net = _check_model(model)
     n_snip = header["snippet_length"]
     size = tuple(header["image_size"])
@@ -268,18 +275,30 @@ def _write_chunk(seq_dir: Path, k: int, start: int, stop: int, arrays: Mapping[s
     files = {}
     for name, value in arrays.items():
         path = _chunk_path(seq_dir, k, name)
-        files[name] = {"file": path.name, "sha256": _save_npy(path, value), "shape": list(value.shape),
-                       "dtype": str(value.dtype)}  # fmt: skip
+        files[name] = {
+            "file": path.name,
+            "sha256": _save_npy(path, value),
+            "shape": list(value.shape),
+            "dtype": str(value.dtype),
+        }
     record = {"index": k, "start": start, "stop": stop, "files": files}
     _write_json(seq_dir / f"c{k:05d}.json", record)
     return record
 
 
 def _extract_one(
-    model: VOModel, seq: CacheSequence, root: Path, *, snippet_length: int, chunk_size: int, batch_size: int,
-    overwrite: bool, on_chunk: Callable[[str, int, int], None] | None, device: torch.device,
+    model: VOModel,
+    seq: CacheSequence,
+    root: Path,
+    *,
+    snippet_length: int,
+    chunk_size: int,
+    batch_size: int,
+    overwrite: bool,
+    on_chunk: Callable[[str, int, int], None] | None,
+    device: torch.device,
     weights: Mapping[str, Any],
-) -> Path:  # fmt: skip
+) -> Path:
     n = len(seq.frames)
     if n < 1:
         raise DataError(f"sequence {seq.name!r}: no frames")
@@ -405,10 +424,20 @@ def extract(
     model.eval()
     try:
         return [
-            _extract_one(model, seq, root, snippet_length=snippet_length, chunk_size=chunk_size,
-                         batch_size=batch_size, overwrite=overwrite, on_chunk=on_chunk, device=device,
-                         weights=weights)
-            for i, seq in enumerate(sequences) if i % world_size == rank
-        ]  # fmt: skip
+            _extract_one(
+                model,
+                seq,
+                root,
+                snippet_length=snippet_length,
+                chunk_size=chunk_size,
+                batch_size=batch_size,
+                overwrite=overwrite,
+                on_chunk=on_chunk,
+                device=device,
+                weights=weights,
+            )
+            for i, seq in enumerate(sequences)
+            if i % world_size == rank
+        ]
     finally:
         model.train(was_training)

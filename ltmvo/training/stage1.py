@@ -34,9 +34,9 @@ import torch
 from ltmvo.config import ConfigError, ExperimentConfig, LossConfig
 from ltmvo.errors import ShapeError, check_shape
 from ltmvo.losses.objectives import full_objective
-from ltmvo.training.optim import adam_with_step_decay
 from ltmvo.nn.vo_model import SnippetOutputs, VOModel
 from ltmvo.training.checkpoints import LIGHTNING_STAGE_KEY
+from ltmvo.training.optim import adam_with_step_decay
 
 __all__ = ["Stage1System", "split_batch"]
 
@@ -105,9 +105,14 @@ class Stage1System(pl.LightningModule):
         on_step = stage == "train"
         for name, value in terms.items():
             self.log(
-                f"{stage}/{name}", value, batch_size=frames.shape[0], prog_bar=name == "total",
-                on_step=on_step, on_epoch=not on_step, sync_dist=not on_step,
-            )  # fmt: skip
+                f"{stage}/{name}",
+                value,
+                batch_size=frames.shape[0],
+                prog_bar=name == "total",
+                on_step=on_step,
+                on_epoch=not on_step,
+                sync_dist=not on_step,
+            )
         return terms["total"]
 
     def loss_settings(self, stage: str = "train") -> LossConfig:
@@ -128,13 +133,17 @@ class Stage1System(pl.LightningModule):
         return adam_with_step_decay(self.model.parameters(), optim.lr, optim.lr_drop_epoch, optim.lr_drop_factor)
 
     def configure_gradient_clipping(
-        self, optimizer: torch.optim.Optimizer, gradient_clip_val: float | None = None,
+        self,
+        optimizer: torch.optim.Optimizer,
+        gradient_clip_val: float | None = None,
         gradient_clip_algorithm: str | None = None,
-    ) -> None:  # fmt: skip
+    ) -> None:
         # the config, not the Trainer, holds the clipping value, so every trainer clips alike
         clip = self.config.optim.gradient_clip if gradient_clip_val is None else gradient_clip_val
         if clip is not None:
-            self.clip_gradients(optimizer, gradient_clip_val=clip, gradient_clip_algorithm=gradient_clip_algorithm or "norm")
+            self.clip_gradients(
+                optimizer, gradient_clip_val=clip, gradient_clip_algorithm=gradient_clip_algorithm or "norm"
+            )
 
     def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         checkpoint[LIGHTNING_STAGE_KEY] = 1

@@ -48,9 +48,9 @@ from ltmvo.losses.objectives import long_term_frame_loss
 from ltmvo.nn.memory import MemoryBuffer
 from ltmvo.nn.pose_net import SecondLayer, SecondLayerState
 from ltmvo.nn.vo_model import VOModel
-from ltmvo.training.optim import adam_with_step_decay
 from ltmvo.training.checkpoints import LIGHTNING_STAGE_KEY, load_model, save_checkpoint, state_dict_hash
 from ltmvo.training.feature_cache import FeatureCache, WindowDataset
+from ltmvo.training.optim import adam_with_step_decay
 from ltmvo.training.trainer import build_trainer, last_checkpoint
 
 __all__ = [
@@ -155,9 +155,12 @@ def long_term_loss(
         for j in range(step):
             with torch.set_grad_enabled(pose_gradients):
                 leaf = vecs[:, m, j].detach().requires_grad_(pose_gradients)
-                loss = long_term_frame_loss(
-                    images[:, a], images[:, a + j + 1], anchor_disps[:, m], se3.from_vec(leaf), K, weights
-                ) * scale
+                loss = (
+                    long_term_frame_loss(
+                        images[:, a], images[:, a + j + 1], anchor_disps[:, m], se3.from_vec(leaf), K, weights
+                    )
+                    * scale
+                )
                 if grads is not None:
                     (grads[:, m, j],) = torch.autograd.grad(loss, leaf)
             total = total + loss.detach()
@@ -314,9 +317,15 @@ class CacheDataModule(pl.LightningDataModule):
     """
 
     def __init__(
-        self, train_cache: str | os.PathLike[str], val_cache: str | os.PathLike[str] | None = None, *,
-        snippets: int, batch_size: int = 2, num_workers: int = 0, seed: int = 0,
-    ) -> None:  # fmt: skip
+        self,
+        train_cache: str | os.PathLike[str],
+        val_cache: str | os.PathLike[str] | None = None,
+        *,
+        snippets: int,
+        batch_size: int = 2,
+        num_workers: int = 0,
+        seed: int = 0,
+    ) -> None:
         super().__init__()
         self.train_cache, self.val_cache = Path(train_cache), None if val_cache is None else Path(val_cache)
         self.snippets, self.batch_size, self.num_workers, self.seed = snippets, batch_size, num_workers, seed
@@ -337,8 +346,13 @@ class CacheDataModule(pl.LightningDataModule):
                 dataset.cache.check_model(model, snippet_length=snippet_length)
 
     def _loader(self, dataset: WindowDataset, sampler: Sampler[int] | None) -> DataLoader:
-        return DataLoader(dataset, batch_size=self.batch_size, sampler=sampler, num_workers=self.num_workers,
-                          persistent_workers=self.num_workers > 0)  # fmt: skip
+        return DataLoader(
+            dataset,
+            batch_size=self.batch_size,
+            sampler=sampler,
+            num_workers=self.num_workers,
+            persistent_workers=self.num_workers > 0,
+        )
 
     def train_dataloader(self) -> DataLoader:
         self.setup()
@@ -379,8 +393,14 @@ def train_stage2(
     config = stored if config is None else config
     stage1_hash = state_dict_hash(model.state_dict())
     system = Stage2System(model, config)
-    data = CacheDataModule(cache, val_cache, snippets=config.stage2.snippets, batch_size=config.data.batch_size,
-                           num_workers=config.data.num_workers, seed=config.optim.seed)  # fmt: skip
+    data = CacheDataModule(
+        cache,
+        val_cache,
+        snippets=config.stage2.snippets,
+        batch_size=config.data.batch_size,
+        num_workers=config.data.num_workers,
+        seed=config.optim.seed,
+    )
     data.check_model(model, config.data.snippet_length)  # before any device is set up
     trainer_kwargs.setdefault("max_epochs", config.stage2.epochs)
     trainer_kwargs.setdefault("steps_per_epoch", config.stage2.steps_per_epoch)

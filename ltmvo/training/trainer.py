@@ -63,7 +63,9 @@ class ReseedEachStep(Callback):
     def __init__(self, seed: int) -> None:
         self.seed = seed
 
-    def on_train_batch_start(self, trainer: pl.Trainer, pl_module: pl.LightningModule, batch: Any, batch_idx: int) -> None:
+    def on_train_batch_start(
+        self, trainer: pl.Trainer, pl_module: pl.LightningModule, batch: Any, batch_idx: int
+    ) -> None:
         key = f"{self.seed}:{trainer.global_rank}:{trainer.global_step}".encode()
         value = int.from_bytes(hashlib.sha256(key).digest()[:8], "little")
         random.seed(value)

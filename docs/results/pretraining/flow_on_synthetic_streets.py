@@ -78,16 +78,26 @@ def main() -> None:
             flow, valid = true_flow(source, int(i), int(i) + args.gap)
             a, b = image(source, int(i)), image(source, int(i) + args.gap)
             mask = valid[:, 0]
-            estimates = {"pretrained": pretrained.eval().flow(a, b), "untrained": untrained.eval().flow(a, b),
-                         "zero flow": torch.zeros_like(flow)}  # fmt: skip
+            estimates = {
+                "pretrained": pretrained.eval().flow(a, b),
+                "untrained": untrained.eval().flow(a, b),
+                "zero flow": torch.zeros_like(flow),
+            }
             for name, estimate in estimates.items():
                 sums[name] += float(torch.linalg.vector_norm(estimate - flow, dim=1)[mask].sum())
             magnitude += float(torch.linalg.vector_norm(flow, dim=1)[mask].sum())
             pixels += int(mask.sum())
     result = {name: total / pixels for name, total in sums.items()}
-    result.update(pixels_scored=pixels, valid_fraction=pixels / (len(starts) * height * width),
-                  mean_true_flow_px=magnitude / pixels, pairs=len(starts), gap=args.gap, sequence=args.sequence,
-                  size=[height, width], checkpoint=str(args.checkpoint))  # fmt: skip
+    result.update(
+        pixels_scored=pixels,
+        valid_fraction=pixels / (len(starts) * height * width),
+        mean_true_flow_px=magnitude / pixels,
+        pairs=len(starts),
+        gap=args.gap,
+        sequence=args.sequence,
+        size=[height, width],
+        checkpoint=str(args.checkpoint),
+    )
     print(json.dumps(result, indent=2))
 
 

@@ -3,7 +3,7 @@
 :func:`config_from_dict` checks a (possibly partial) nested dict against the dataclasses' type hints
 and names the dotted key of any bad value; :func:`save_config` / :func:`load_config` write and read
 a config file (``.yaml``, ``.yml`` or ``.json``), errors naming the file and its 1-based line. All
-three are also importable from :mod:`ltmvo.config`.
+three are importable from :mod:`ltmvo.config`.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ import typing
 from pathlib import Path
 from typing import Any, Literal
 
-from ltmvo.config import ConfigError, ExperimentConfig
+from ltmvo.config.schema import ConfigError, ExperimentConfig
 from ltmvo.files import atomic_write
 
 __all__ = ["config_from_dict", "save_config", "load_config"]

@@ -12,14 +12,22 @@ from pathlib import Path
 
 import numpy as np
 
-from envs.experiment.cli import RecipeArgs
 from envs.sources import (
-    KittiOdometry, KittiRaw, Resized, Source, Strided, SyntheticSource, TumRgbd, VideoFile, synthetic_split,
+    KittiOdometry,
+    KittiRaw,
+    Resized,
+    Source,
+    Strided,
+    SyntheticSource,
+    TumRgbd,
+    VideoFile,
+    synthetic_split,
 )
 from ltmvo.config import DataConfig
 from ltmvo.errors import DataError, LtmvoError
 from ltmvo.evaluation.splits import load_split, resolve_split
 from ltmvo.evaluation.trajectory import read_trajectory
+from recipes.experiment.cli import RecipeArgs
 
 __all__ = ["ExperimentData", "WithGroundTruth", "build_data", "SMOKE_SYNTHETIC"]
 
@@ -54,8 +62,9 @@ class WithGroundTruth(Source):
         if len(poses) != len(source):
             raise DataError(f"{origin}: {len(poses)} poses for {len(source)} frames of {source.name}")
         self.source = source
-        super().__init__(name=source.name, K=source.K, timestamps=source.timestamps, poses=poses,
-                         image_size=source.image_size)
+        super().__init__(
+            name=source.name, K=source.K, timestamps=source.timestamps, poses=poses, image_size=source.image_size
+        )
 
     def close(self) -> None:
         self.source.close()

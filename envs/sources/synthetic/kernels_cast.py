@@ -1,6 +1,6 @@
 """Compiled ray casting of the synthetic source: box projection, ground, backdrop, slab tests.
 
-The per-pixel work of :class:`~envs.sources.synthetic_render.Renderer` as numba kernels: one
+The per-pixel work of :class:`~envs.sources.synthetic.render.Renderer` as numba kernels: one
 thread, IEEE arithmetic in a fixed order (no ``fastmath``: no reassociation, no contraction into
 fused multiply-adds), so a frame is the same on every run. The cast leaves the nearest hit of every
 pixel in two arrays: its ray parameter ``t`` (camera z, float32) and its surface (int32 row of the
@@ -38,8 +38,9 @@ _SLAB_E1, _SLAB_E2, _SLAB_Y = np.int32(0), np.int32(1), np.int32(2)
 
 
 @njit(cache=True, error_model="numpy")
-def project_boxes(boxes: np.ndarray, rot: np.ndarray, centre: np.ndarray, K: np.ndarray, height: int,
-                  width: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # pragma: no cover
+def project_boxes(
+    boxes: np.ndarray, rot: np.ndarray, centre: np.ndarray, K: np.ndarray, height: int, width: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # pragma: no cover
     """Which boxes project into the image, how near they come, and the tiles they may cover.
 
     The part of a box in front of the near plane is the hull of its corners there and of its
@@ -108,8 +109,17 @@ def project_boxes(boxes: np.ndarray, rot: np.ndarray, centre: np.ndarray, K: np.
 
 
 @njit(cache=True, error_model="numpy")
-def cast_environment(rays: np.ndarray, rot: np.ndarray, ground: np.float32, ox: np.float32, oz: np.float32,
-                     c: np.float32, d: np.ndarray, t: np.ndarray, surface: np.ndarray) -> None:  # pragma: no cover
+def cast_environment(
+    rays: np.ndarray,
+    rot: np.ndarray,
+    ground: np.float32,
+    ox: np.float32,
+    oz: np.float32,
+    c: np.float32,
+    d: np.ndarray,
+    t: np.ndarray,
+    surface: np.ndarray,
+) -> None:  # pragma: no cover
     """World ray directions, and the ground or backdrop hit of every pixel.
 
     Args:
@@ -141,8 +151,17 @@ def cast_environment(rays: np.ndarray, rot: np.ndarray, ground: np.float32, ox: 
 
 
 @njit(cache=True, error_model="numpy")
-def _slab_tile(d: np.ndarray, t: np.ndarray, surface: np.ndarray, tile: int, ex: np.float32, ez: np.float32,
-               lo: tuple, hi: tuple, first: np.int32) -> None:  # pragma: no cover
+def _slab_tile(
+    d: np.ndarray,
+    t: np.ndarray,
+    surface: np.ndarray,
+    tile: int,
+    ex: np.float32,
+    ez: np.float32,
+    lo: tuple,
+    hi: tuple,
+    first: np.int32,
+) -> None:  # pragma: no cover
     """Slab test of one box against the 64 pixels of ``tile``; keeps the nearer hits in place.
 
     ``lo``, ``hi``: the box's three float32 slab bounds; ``first``: the table row of its first face.
@@ -178,9 +197,18 @@ def _slab_tile(d: np.ndarray, t: np.ndarray, surface: np.ndarray, tile: int, ex:
 
 
 @njit(cache=True, error_model="numpy")
-def merge_boxes(d: np.ndarray, t: np.ndarray, surface: np.ndarray, e1: np.ndarray, slab_lo: np.ndarray,
-                slab_hi: np.ndarray, zmin: np.ndarray, tiles: np.ndarray, passes: np.ndarray,
-                tiles_x: int) -> int:  # pragma: no cover
+def merge_boxes(
+    d: np.ndarray,
+    t: np.ndarray,
+    surface: np.ndarray,
+    e1: np.ndarray,
+    slab_lo: np.ndarray,
+    slab_hi: np.ndarray,
+    zmin: np.ndarray,
+    tiles: np.ndarray,
+    passes: np.ndarray,
+    tiles_x: int,
+) -> int:  # pragma: no cover
     """Slab-test every box against the tiles its projection touches; keep the nearest hits.
 
     Boxes are cast in passes by the camera z of their nearest point, near ones first; a (box,

@@ -2,5 +2,5 @@
 
 The recipes under ``recipes/`` read top to bottom as the experiment; the glue they share (parsing
 the common options, building sources from ``--data``/``--root``, running a training stage, writing
-trajectories, metrics and plots) lives here, next to the environment it drives.
+trajectories, metrics and plots) lives here, above both ``ltmvo`` and ``envs``.
 """

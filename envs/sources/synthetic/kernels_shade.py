@@ -1,11 +1,11 @@
 """Compiled shading of the synthetic source: texture coordinates, tile lookups, octave fades, colour.
 
-The per-pixel half of :class:`~envs.sources.synthetic_shade.Shader` as numba kernels: one thread,
+The per-pixel half of :class:`~envs.sources.synthetic.shade.Shader` as numba kernels: one thread,
 IEEE float32 arithmetic in a fixed order (no ``fastmath``). The noise tiles are sampled as
 ``cv2.remap(tile, x, y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)`` samples them in OpenCV 5
 on a CPU with FMA: weights from the float32 fractions (not OpenCV 4's 1/32 fixed-point table) and
 one fused multiply-add per linear interpolation. Here that is an explicit ``llvm.fma``, correctly
-rounded on any CPU; nothing else is contracted. See :mod:`envs.sources.synthetic_shade` for what
+rounded on any CPU; nothing else is contracted. See :mod:`envs.sources.synthetic.shade` for what
 is computed and why.
 
 numba's on-disk cache is invalidated by edits to this file only, so the layout of the surface
@@ -21,7 +21,7 @@ from numba.extending import intrinsic
 
 __all__ = ["TABLE_COLUMNS", "sample_wrapped", "shade_pixels"]
 
-#: Columns of the per-surface table, see :meth:`~envs.sources.synthetic_shade.Shader.surface_table`.
+#: Columns of the per-surface table, see :meth:`~envs.sources.synthetic.shade.Shader.surface_table`.
 TABLE_COLUMNS = ("ex", "ez", "off_u", "off_v", "m0", "m2", "r", "g", "b", "shade_mid", "shade_half", "contrast")
 _EX, _EZ, _OFF_U, _OFF_V, _M0, _M2 = (TABLE_COLUMNS.index(c) for c in ("ex", "ez", "off_u", "off_v", "m0", "m2"))
 _LOOKS = TABLE_COLUMNS.index("r")  # r g b shade_mid shade_half contrast: what the colour stage needs
@@ -104,13 +104,27 @@ def sample_wrapped(tile: np.ndarray, x: np.ndarray, y: np.ndarray, out: np.ndarr
 
 
 @njit(cache=True, error_model="numpy")
-def shade_pixels(d: np.ndarray, t: np.ndarray, surface: np.ndarray, table: np.ndarray, ray_sq: np.ndarray,
-                 min_cos: np.ndarray, tile_a: np.ndarray, tile_b: np.ndarray, fade_slope: np.ndarray,
-                 chroma: np.ndarray, constants: np.ndarray, backdrop: np.ndarray, tiles_x: int, side: int,
-                 image: np.ndarray, depth: np.ndarray) -> None:  # pragma: no cover
+def shade_pixels(
+    d: np.ndarray,
+    t: np.ndarray,
+    surface: np.ndarray,
+    table: np.ndarray,
+    ray_sq: np.ndarray,
+    min_cos: np.ndarray,
+    tile_a: np.ndarray,
+    tile_b: np.ndarray,
+    fade_slope: np.ndarray,
+    chroma: np.ndarray,
+    constants: np.ndarray,
+    backdrop: np.ndarray,
+    tiles_x: int,
+    side: int,
+    image: np.ndarray,
+    depth: np.ndarray,
+) -> None:  # pragma: no cover
     """Colour and depth of every pixel of the image from its nearest hit.
 
-    Per-pixel inputs are tile-major (see :mod:`envs.sources.synthetic_kernels_cast`): ``[tiles,
+    Per-pixel inputs are tile-major (see :mod:`envs.sources.synthetic.kernels_cast`): ``[tiles,
     side^2]``, tile ``ty * tiles_x + tx``, lane ``side ly + lx``. Each tile goes through in stages
     over its lanes, so that the arithmetic runs as vectors and only the table and texture lookups
     and the backdrop's arctangent run a pixel at a time.
@@ -185,7 +199,8 @@ def shade_pixels(d: np.ndarray, t: np.ndarray, surface: np.ndarray, table: np.nd
             # Octave 4 is the coarsest of tile B: where it is faded out, so are 5-7 (far pixels).
             if _fade(per_metre[i], fade_slope[4], fade_offset) > _ZERO:
                 octaves[4, i], octaves[5, i], octaves[6, i], octaves[7, i] = _bilinear(
-                    tile_b, _wrap_texels(tex_u[i] * b_per_a), _wrap_texels(tex_v[i] * b_per_a))
+                    tile_b, _wrap_texels(tex_u[i] * b_per_a), _wrap_texels(tex_v[i] * b_per_a)
+                )
             else:
                 octaves[4, i] = octaves[5, i] = octaves[6, i] = octaves[7, i] = _ZERO
         for i in range(lanes):
@@ -208,5 +223,8 @@ def shade_pixels(d: np.ndarray, t: np.ndarray, surface: np.ndarray, table: np.nd
                 i = ly * side + lx
                 r, col = row0 + ly, col0 + lx
                 image[r, col, 0], image[r, col, 1], image[r, col, 2] = (
-                    np.uint8(rgb[0, i]), np.uint8(rgb[1, i]), np.uint8(rgb[2, i]))
+                    np.uint8(rgb[0, i]),
+                    np.uint8(rgb[1, i]),
+                    np.uint8(rgb[2, i]),
+                )
                 depth[r, col] = t[tile, i]

@@ -25,7 +25,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from envs.sources.synthetic_path import CAMERA_HEIGHT, DrivingPath
+from envs.sources.synthetic.path import CAMERA_HEIGHT, DrivingPath
 
 __all__ = [
     "BOX_COLUMNS",
@@ -50,8 +50,15 @@ BOX_COLUMNS = ("cx", "cz", "ex", "ez", "h1", "h2", "ytop", "ybot", "r", "g", "b"
 _COL = {name: i for i, name in enumerate(BOX_COLUMNS)}
 
 _FACADE_COLOURS = np.array(
-    [[182, 160, 130], [150, 90, 70], [200, 195, 180], [120, 120, 125], [170, 140, 100], [95, 100, 115],
-     [210, 180, 150]],
+    [
+        [182, 160, 130],
+        [150, 90, 70],
+        [200, 195, 180],
+        [120, 120, 125],
+        [170, 140, 100],
+        [95, 100, 115],
+        [210, 180, 150],
+    ],
     dtype=np.float64,
 )
 _CAR_COLOURS = np.array(
@@ -156,13 +163,35 @@ class StreetScene:
         across = np.array([np.cos(heading), -np.sin(heading)])  # to the right of the road
         rows: list[list[float]] = []
 
-        def add(offset_across: float, offset_along: float, half_across: float, half_along: float, height: float,
-                colour: np.ndarray, contrast: float, yaw_jitter: float = 0.0) -> None:
+        def add(
+            offset_across: float,
+            offset_along: float,
+            half_across: float,
+            half_along: float,
+            height: float,
+            colour: np.ndarray,
+            contrast: float,
+            yaw_jitter: float = 0.0,
+        ) -> None:
             c, s = np.cos(yaw_jitter), np.sin(yaw_jitter)
             e1 = c * across + s * along
             xz = centre + offset_across * across + offset_along * along
-            rows.append([xz[0], xz[1], e1[0], e1[1], half_across, half_along, self.ground_y - height, self.ground_y,
-                         *colour, contrast, rng.uniform(0, 40.96), rng.uniform(0, 40.96)])
+            rows.append(
+                [
+                    xz[0],
+                    xz[1],
+                    e1[0],
+                    e1[1],
+                    half_across,
+                    half_along,
+                    self.ground_y - height,
+                    self.ground_y,
+                    *colour,
+                    contrast,
+                    rng.uniform(0, 40.96),
+                    rng.uniform(0, 40.96),
+                ]
+            )
 
         for side in (-1.0, 1.0):
             setback = rng.uniform(7.0, 14.0)
@@ -171,22 +200,51 @@ class StreetScene:
                 depth = rng.uniform(8.0, 20.0)
                 colour = _FACADE_COLOURS[rng.integers(len(_FACADE_COLOURS))] * rng.uniform(0.85, 1.15, 3)
                 height = rng.uniform(5.0, 22.0) if rng.random() < 0.8 else rng.uniform(22.0, 40.0)
-                add(side * (setback + depth / 2), 0.0, depth / 2, (CELL_LENGTH - gap) / 2, height, colour,
-                    rng.uniform(0.2, 0.35))
+                add(
+                    side * (setback + depth / 2),
+                    0.0,
+                    depth / 2,
+                    (CELL_LENGTH - gap) / 2,
+                    height,
+                    colour,
+                    rng.uniform(0.2, 0.35),
+                )
             if rng.random() < 0.6:
                 depth = rng.uniform(10.0, 25.0)
                 colour = _FACADE_COLOURS[rng.integers(len(_FACADE_COLOURS))] * rng.uniform(0.7, 1.0, 3)
-                add(side * (rng.uniform(22.0, 45.0) + depth / 2), rng.uniform(-2.0, 2.0), depth / 2,
-                    rng.uniform(4.0, 6.0), rng.uniform(12.0, 40.0), colour, rng.uniform(0.2, 0.35))
+                add(
+                    side * (rng.uniform(22.0, 45.0) + depth / 2),
+                    rng.uniform(-2.0, 2.0),
+                    depth / 2,
+                    rng.uniform(4.0, 6.0),
+                    rng.uniform(12.0, 40.0),
+                    colour,
+                    rng.uniform(0.2, 0.35),
+                )
             kerb = min(rng.uniform(3.6, 5.0), setback - 1.6)
             for slot in (-3.0, 3.0):
                 if rng.random() < 0.35:
                     colour = _CAR_COLOURS[rng.integers(len(_CAR_COLOURS))] * rng.uniform(0.85, 1.1, 3)
-                    add(side * kerb, slot + rng.uniform(-0.6, 0.6), rng.uniform(0.85, 0.95), rng.uniform(2.0, 2.4),
-                        rng.uniform(1.4, 1.6), colour, rng.uniform(0.15, 0.3), rng.uniform(-0.05, 0.05))
+                    add(
+                        side * kerb,
+                        slot + rng.uniform(-0.6, 0.6),
+                        rng.uniform(0.85, 0.95),
+                        rng.uniform(2.0, 2.4),
+                        rng.uniform(1.4, 1.6),
+                        colour,
+                        rng.uniform(0.15, 0.3),
+                        rng.uniform(-0.05, 0.05),
+                    )
             if rng.random() < 0.3:
-                add(side * (setback - 0.6), rng.uniform(-5.0, 5.0), 0.13, 0.13, rng.uniform(4.0, 8.0),
-                    np.array([110.0, 110.0, 115.0]) * rng.uniform(0.8, 1.2), 0.3)
+                add(
+                    side * (setback - 0.6),
+                    rng.uniform(-5.0, 5.0),
+                    0.13,
+                    0.13,
+                    rng.uniform(4.0, 8.0),
+                    np.array([110.0, 110.0, 115.0]) * rng.uniform(0.8, 1.2),
+                    0.3,
+                )
         boxes = np.array(rows, dtype=np.float64).reshape(-1, len(BOX_COLUMNS))
         return boxes[self._clear_of_road(boxes, s_mid)]
 

@@ -52,7 +52,7 @@ class RecipeArgs:
     @property
     def device(self) -> torch.device:
         """Where this process runs inference (evaluation, feature cache): its GPU or the CPU."""
-        from envs.experiment.distributed import process_device
+        from recipes.experiment.distributed import process_device
 
         return process_device(self.accelerator)
 
@@ -81,16 +81,32 @@ def recipe_parser(description: str) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=description, formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     data = parser.add_argument_group("data")
     data.add_argument("--data", choices=DATA_KINDS, default="synthetic", help="kind of frame source")
-    data.add_argument("--root", type=Path, help="dataset root (KITTI odometry/raw root, TUM folder of sequences, or a video file)")
-    data.add_argument("--train", type=_sequences, default=(), help="training sequences, e.g. '00-08' (KITTI default: the paper's split)")
+    data.add_argument(
+        "--root", type=Path, help="dataset root (KITTI odometry/raw root, TUM folder of sequences, or a video file)"
+    )
+    data.add_argument(
+        "--train",
+        type=_sequences,
+        default=(),
+        help="training sequences, e.g. '00-08' (KITTI default: the paper's split)",
+    )
     data.add_argument("--test", type=_sequences, default=(), help="test sequences, e.g. '09,10'")
     data.add_argument("--split", help="a named split of ltmvo.evaluation.splits (overrides --train/--test)")
-    data.add_argument("--allow-missing", action="store_true", help="evaluate the sequences of --split that exist; say what was skipped")
-    data.add_argument("--gt-dir", type=Path, help="folder of KITTI-format ground truth files (e.g. pseudo ground truth for 11-21)")
+    data.add_argument(
+        "--allow-missing",
+        action="store_true",
+        help="evaluate the sequences of --split that exist; say what was skipped",
+    )
+    data.add_argument(
+        "--gt-dir", type=Path, help="folder of KITTI-format ground truth files (e.g. pseudo ground truth for 11-21)"
+    )
     data.add_argument("--camera", type=int, default=2, help="KITTI camera index (0/1 grey, 2/3 colour)")
     data.add_argument("--fov-deg", type=float, help="horizontal field of view of a video (its intrinsics)")
-    data.add_argument("--stride", type=_positive, help="use every N-th frame for training and testing "
-                      "(default: the preset's, 3 at tiny, 1 at paper)")
+    data.add_argument(
+        "--stride",
+        type=_positive,
+        help="use every N-th frame for training and testing (default: the preset's, 3 at tiny, 1 at paper)",
+    )
     run = parser.add_argument_group("run")
     run.add_argument("--preset", choices=("paper", "tiny", "smoke"), default="tiny", help="model and input size")
     run.add_argument("--out", type=Path, help="output folder (default: runs/<recipe>-<preset>)")
@@ -99,11 +115,19 @@ def recipe_parser(description: str) -> argparse.ArgumentParser:
     run.add_argument("--strategy", default="auto", help="Lightning strategy, e.g. ddp")
     run.add_argument("--seed", type=int, default=0)
     run.add_argument("--resume", action="store_true", help="continue an interrupted run from its last.ckpt")
-    run.add_argument("--init", type=Path, help="start stage 1 from this ltmvo checkpoint's weights (fine-tuning, "
-                     "test-time training); its model configuration must be the preset's")  # fmt: skip
-    run.add_argument("--pose-init", type=Path, help="start the pose encoder PEnc from this FlowNet-S checkpoint "
-                     "(FlowNetPytorch's FlyingChairs weights or recipes/pretrain_pose_encoder.py's, of the "
-                     "preset's width); recorded as model.pose_init; --init takes precedence")  # fmt: skip
+    run.add_argument(
+        "--init",
+        type=Path,
+        help="start stage 1 from this ltmvo checkpoint's weights (fine-tuning, "
+        "test-time training); its model configuration must be the preset's",
+    )
+    run.add_argument(
+        "--pose-init",
+        type=Path,
+        help="start the pose encoder PEnc from this FlowNet-S checkpoint "
+        "(FlowNetPytorch's FlyingChairs weights or recipes/pretrain_pose_encoder.py's, of the "
+        "preset's width); recorded as model.pose_init; --init takes precedence",
+    )
     run.add_argument("--quiet", action="store_true", help="no progress bars")
     run.add_argument("--depth", action="store_true", help="also evaluate single-view depth where ground truth exists")
     return parser
@@ -127,11 +151,27 @@ def parse_recipe_args(
         parser.error(f"--data {ns.data} needs --root (the dataset's location)")
     devices: int | str = int(ns.devices) if str(ns.devices).isdigit() else ns.devices
     args = RecipeArgs(
-        data=ns.data, root=ns.root, train=tuple(ns.train), test=tuple(ns.test), split=ns.split,
-        allow_missing=ns.allow_missing, gt_dir=ns.gt_dir, camera=ns.camera, fov_deg=ns.fov_deg,
-        stride=ns.stride, preset=ns.preset, out=ns.out or Path("runs") / f"{recipe}-{ns.preset}",
-        accelerator=ns.accelerator, devices=devices, strategy=ns.strategy, seed=ns.seed,
-        resume=ns.resume, quiet=ns.quiet, depth=ns.depth, checkpoint=getattr(ns, "checkpoint", None), init=ns.init,
+        data=ns.data,
+        root=ns.root,
+        train=tuple(ns.train),
+        test=tuple(ns.test),
+        split=ns.split,
+        allow_missing=ns.allow_missing,
+        gt_dir=ns.gt_dir,
+        camera=ns.camera,
+        fov_deg=ns.fov_deg,
+        stride=ns.stride,
+        preset=ns.preset,
+        out=ns.out or Path("runs") / f"{recipe}-{ns.preset}",
+        accelerator=ns.accelerator,
+        devices=devices,
+        strategy=ns.strategy,
+        seed=ns.seed,
+        resume=ns.resume,
+        quiet=ns.quiet,
+        depth=ns.depth,
+        checkpoint=getattr(ns, "checkpoint", None),
+        init=ns.init,
         pose_init=ns.pose_init,
     )
     return args, ns

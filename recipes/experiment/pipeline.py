@@ -21,9 +21,6 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from envs.experiment.cli import RecipeArgs
-from envs.experiment.data import ExperimentData
-from envs.experiment.distributed import rank_and_world_size, wait_for_all_ranks
 from envs.sources.base import Source
 from envs.validation import StreamingValidation
 from ltmvo.config import ExperimentConfig, save_config
@@ -34,12 +31,26 @@ from ltmvo.training.feature_cache import CacheSequence, extract
 from ltmvo.training.stage1 import Stage1System
 from ltmvo.training.stage2 import train_stage2
 from ltmvo.training.trainer import build_trainer, last_checkpoint
+from recipes.experiment.cli import RecipeArgs
+from recipes.experiment.data import ExperimentData
+from recipes.experiment.distributed import rank_and_world_size, wait_for_all_ranks
 
 VALIDATION_FRAMES = 300
 # Segment lengths of the validation's relative errors over those frames (not the KITTI figures).
 VALIDATION_LENGTHS = tuple(25.0 * k for k in range(1, 9))
 
-__all__ = ["SourceFrames", "initial_model", "prepare_run", "run_stage1", "run_feature_cache", "run_stage2", "trainer_options", "run_method", "with_seed", "with_pose_init"]
+__all__ = [
+    "SourceFrames",
+    "initial_model",
+    "prepare_run",
+    "run_stage1",
+    "run_feature_cache",
+    "run_stage2",
+    "trainer_options",
+    "run_method",
+    "with_seed",
+    "with_pose_init",
+]
 
 
 def trainer_options(args: RecipeArgs) -> dict:
@@ -96,8 +107,10 @@ def initial_model(path: Path, config: ExperimentConfig) -> VOModel:
     if replace(saved.model, pose_init=None) != replace(config.model, pose_init=None):
         theirs, ours = asdict(saved.model), asdict(config.model)
         differ = sorted(k for k in ours if theirs.get(k) != ours[k] and k != "pose_init")
-        raise CheckpointError(f"{path}: --init needs the same networks as this run; these model settings differ: "
-                              + ", ".join(f"{k} ({theirs.get(k)!r} there, {ours[k]!r} here)" for k in differ))  # fmt: skip
+        raise CheckpointError(
+            f"{path}: --init needs the same networks as this run; these model settings differ: "
+            + ", ".join(f"{k} ({theirs.get(k)!r} there, {ours[k]!r} here)" for k in differ)
+        )
     return model.train()
 
 
@@ -134,7 +147,11 @@ def run_stage1(
     heads = [source[:VALIDATION_FRAMES] for source in validation]
     callbacks = [StreamingValidation(heads, on="train", prefix="val", lengths=VALIDATION_LENGTHS)] if heads else []
     trainer = build_trainer(
-        config, out / "stage1", steps_per_epoch=config.optim.steps_per_epoch, callbacks=callbacks, **trainer_options(args)
+        config,
+        out / "stage1",
+        steps_per_epoch=config.optim.steps_per_epoch,
+        callbacks=callbacks,
+        **trainer_options(args),
     )
     resume_from = last_checkpoint(out / "stage1") if args.resume else None
     trainer.fit(system, datamodule=data, ckpt_path=resume_from, weights_only=True)
@@ -166,8 +183,15 @@ def run_feature_cache(
             bar.n = k
             bar.refresh()
 
-        extract(model.eval(), sequences, out / "cache", snippet_length=config.data.snippet_length, on_chunk=progress,
-                rank=rank, world_size=world_size)  # fmt: skip
+        extract(
+            model.eval(),
+            sequences,
+            out / "cache",
+            snippet_length=config.data.snippet_length,
+            on_chunk=progress,
+            rank=rank,
+            world_size=world_size,
+        )
     wait_for_all_ranks()
     return out / "cache"
 
@@ -188,7 +212,9 @@ def _stage1_key(config: ExperimentConfig) -> str:
     return json.dumps(d, sort_keys=True)
 
 
-def run_method(config: ExperimentConfig, data: ExperimentData, out: Path, args: RecipeArgs, runs: dict[str, Path]) -> Path:
+def run_method(
+    config: ExperimentConfig, data: ExperimentData, out: Path, args: RecipeArgs, runs: dict[str, Path]
+) -> Path:
     """Train one variant (stage 1, and the cache and stage 2 when it has them) into ``out``.
 
     ``runs`` maps what a stage depends on to a checkpoint already trained in this process, so

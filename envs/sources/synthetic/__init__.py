@@ -1,7 +1,7 @@
 """The built-in synthetic source: textured street scenes rendered along driving-like paths.
 
-Each seed is one sequence: a 10 Hz path (:mod:`envs.sources.synthetic_path`), the street along it
-(:mod:`envs.sources.synthetic_scene`) and a ray caster (:mod:`envs.sources.synthetic_render`).
+Each seed is one sequence: a 10 Hz path (:mod:`envs.sources.synthetic.path`), the street along it
+(:mod:`envs.sources.synthetic.scene`) and a ray caster (:mod:`envs.sources.synthetic.render`).
 Frames are rendered on demand at any resolution with KITTI-like intrinsics and come with exact
 poses and exact camera-z depth. The renderer is photometrically consistent: a surface point has
 the same colour in every frame, so warping frame t+1 into frame t with the true depth and pose
@@ -17,9 +17,9 @@ from typing import Any
 import numpy as np
 
 from envs.sources.base import Source
-from envs.sources.synthetic_path import DrivingPath, PathConfig
-from envs.sources.synthetic_render import Renderer
-from envs.sources.synthetic_scene import StreetScene
+from envs.sources.synthetic.path import DrivingPath, PathConfig
+from envs.sources.synthetic.render import Renderer
+from envs.sources.synthetic.scene import StreetScene
 
 __all__ = ["SyntheticSequence", "SyntheticSource", "SyntheticSplit", "kitti_like_intrinsics", "synthetic_split"]
 
@@ -51,7 +51,12 @@ class SyntheticSource(Source):
     """
 
     def __init__(
-        self, seed: int = 0, length: int = 200, height: int = 128, width: int = 416, *,
+        self,
+        seed: int = 0,
+        length: int = 200,
+        height: int = 128,
+        width: int = 416,
+        *,
         path_config: PathConfig = PathConfig(),
     ) -> None:
         if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:

@@ -1,4 +1,4 @@
-"""Ray casting of a :class:`~envs.sources.synthetic_scene.StreetScene`.
+"""Ray casting of a :class:`~envs.sources.synthetic.scene.StreetScene`.
 
 One ray per pixel centre, r(t) = c + t R K^-1 [u, v, 1]^T: the ray parameter t is the camera z of
 the point it reaches, so the depth map is the nearest hit's t, exactly. The nearest hit is the
@@ -12,8 +12,8 @@ minimum over
 Per frame, the boxes near the camera are projected and reduced to those that meet the image, with
 their tile ranges and slab bounds, in one compiled loop over a few hundred boxes; the per-pixel
 work (a few hundred operations on each of ~50k pixels) is three compiled passes over tile-major
-arrays: ground and backdrop, boxes, shading (:mod:`envs.sources.synthetic_kernels_cast`,
-:mod:`envs.sources.synthetic_kernels_shade`). Written as NumPy array operations, the same work
+arrays: ground and backdrop, boxes, shading (:mod:`envs.sources.synthetic.kernels_cast`,
+:mod:`envs.sources.synthetic.kernels_shade`). Written as NumPy array operations, the same work
 spent most of its time allocating and re-reading temporaries and ran about 2.5 times slower.
 The kernels are compiled on first use and cached on disk beside their modules (numba's
 ``cache=True``): the first process after an edit spends several seconds compiling, later ones
@@ -24,9 +24,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from envs.sources.synthetic_kernels_cast import LANES, TILE, cast_environment, merge_boxes, project_boxes
-from envs.sources.synthetic_scene import BOX_COLUMNS, StreetScene
-from envs.sources.synthetic_shade import Shader
+from envs.sources.synthetic.kernels_cast import LANES, TILE, cast_environment, merge_boxes, project_boxes
+from envs.sources.synthetic.scene import BOX_COLUMNS, StreetScene
+from envs.sources.synthetic.shade import Shader
 
 __all__ = ["Renderer"]
 
@@ -63,10 +63,11 @@ class Renderer:
         self.K = np.asarray(K, dtype=np.float64)
         self.tiles_y = -(-self.height // TILE)
         self.tiles_x = -(-self.width // TILE)
-        # Rays of the grid padded to whole tiles, tile-major (see synthetic_kernels_cast); the
+        # Rays of the grid padded to whole tiles, tile-major (see kernels_cast); the
         # padding is cast (tiles are culled whole) but never shaded.
-        ty, tx, ly, lx = np.meshgrid(np.arange(self.tiles_y), np.arange(self.tiles_x), np.arange(TILE),
-                                     np.arange(TILE), indexing="ij")
+        ty, tx, ly, lx = np.meshgrid(
+            np.arange(self.tiles_y), np.arange(self.tiles_x), np.arange(TILE), np.arange(TILE), indexing="ij"
+        )
         u = (tx * TILE + lx).reshape(-1).astype(np.float64)
         v = (ty * TILE + ly).reshape(-1).astype(np.float64)
         shape = (self.tiles_y * self.tiles_x, LANES)
@@ -89,14 +90,44 @@ class Renderer:
         f32 = np.float32
         ox = f32(centre[0] - scene.backdrop_centre[0])
         oz = f32(centre[2] - scene.backdrop_centre[1])
-        cast_environment(self.rays, rot.astype(f32), f32(scene.ground_y - centre[1]), ox, oz,
-                         f32(ox * ox + oz * oz - f32(scene.backdrop_radius**2)), self._d, self._t, self._surface)
-        merge_boxes(self._d, self._t, self._surface, np.ascontiguousarray(vis["e1"], f32), vis["slab_lo"],
-                    vis["slab_hi"], vis["zmin"], vis["tiles"], _PASSES, self.tiles_x)
+        cast_environment(
+            self.rays,
+            rot.astype(f32),
+            f32(scene.ground_y - centre[1]),
+            ox,
+            oz,
+            f32(ox * ox + oz * oz - f32(scene.backdrop_radius**2)),
+            self._d,
+            self._t,
+            self._surface,
+        )
+        merge_boxes(
+            self._d,
+            self._t,
+            self._surface,
+            np.ascontiguousarray(vis["e1"], f32),
+            vis["slab_lo"],
+            vis["slab_hi"],
+            vis["zmin"],
+            vis["tiles"],
+            _PASSES,
+            self.tiles_x,
+        )
         image = np.empty((self.height, self.width, 3), np.uint8)
         depth = np.empty((self.height, self.width), np.float32)
-        self.shader.shade(self._d, self._t, self._surface, Shader.surface_table(vis, centre), centre,
-                          scene.backdrop_centre, scene.backdrop_radius, self.tiles_x, TILE, image, depth)
+        self.shader.shade(
+            self._d,
+            self._t,
+            self._surface,
+            Shader.surface_table(vis, centre),
+            centre,
+            scene.backdrop_centre,
+            scene.backdrop_radius,
+            self.tiles_x,
+            TILE,
+            image,
+            depth,
+        )
         return image, depth
 
     def _visible_boxes(self, boxes: np.ndarray, rot: np.ndarray, centre: np.ndarray) -> dict[str, np.ndarray]:
@@ -109,7 +140,13 @@ class Renderer:
         o1, o2 = np.sum(rel * e1, 1), np.sum(rel * e2, 1)
         h1, h2 = boxes[:, _C["h1"]], boxes[:, _C["h2"]]
         return {
-            "boxes": boxes, "e1": e1, "e2": e2, "o1": o1, "o2": o2, "zmin": zmin[keep], "tiles": tiles[keep],
+            "boxes": boxes,
+            "e1": e1,
+            "e2": e2,
+            "o1": o1,
+            "o2": o2,
+            "zmin": zmin[keep],
+            "tiles": tiles[keep],
             # Slab bounds of the ray parameter numerators, camera at the origin: e1, e2, then y.
             "slab_lo": _nonzero(np.stack([-h1 - o1, -h2 - o2, boxes[:, _C["ytop"]] - centre[1]])),
             "slab_hi": _nonzero(np.stack([h1 - o1, h2 - o2, boxes[:, _C["ybot"]] - centre[1]])),

@@ -12,15 +12,15 @@ face's colour).
 
 Per frame, :meth:`Shader.surface_table` gathers what each surface needs (NumPy, a few hundred
 rows); the per-pixel work is one compiled kernel,
-:func:`~envs.sources.synthetic_kernels_shade.shade_pixels`.
+:func:`~envs.sources.synthetic.kernels_shade.shade_pixels`.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from envs.sources.synthetic_kernels_shade import TABLE_COLUMNS, shade_pixels
-from envs.sources.synthetic_scene import (
+from envs.sources.synthetic.kernels_shade import TABLE_COLUMNS, shade_pixels
+from envs.sources.synthetic.scene import (
     BACKDROP_COLOUR,
     BACKDROP_CONTRAST,
     BOX_COLUMNS,
@@ -41,8 +41,9 @@ FADE_START, FADE_END = 2.0, 4.0
 _C = {name: i for i, name in enumerate(BOX_COLUMNS)}
 # Columns of the per-surface table (see Shader.surface_table); the kernel defines the layout.
 _EX, _EZ, _OFF_U, _OFF_V, _M0, _M2, _RGB, _SHADE_MID, _SHADE_HALF, _CONTRAST = (
-    TABLE_COLUMNS.index(c) for c in ("ex", "ez", "off_u", "off_v", "m0", "m2", "r", "shade_mid", "shade_half",
-                                     "contrast"))
+    TABLE_COLUMNS.index(c)
+    for c in ("ex", "ez", "off_u", "off_v", "m0", "m2", "r", "shade_mid", "shade_half", "contrast")
+)
 _COLUMNS = len(TABLE_COLUMNS)
 
 
@@ -69,8 +70,12 @@ class Shader:
         self.fade_slope = (OCTAVE_WAVELENGTHS / (FADE_END - FADE_START)).astype(np.float32)
         # focal (px), texels per metre of tile A, texels of tile B per texel of A, fade offset.
         self.constants = np.array(
-            [min(K[0, 0], K[1, 1]), TILE_SIZE / TILE_PERIODS[0], TILE_PERIODS[0] / TILE_PERIODS[1],
-             FADE_START / (FADE_END - FADE_START)],
+            [
+                min(K[0, 0], K[1, 1]),
+                TILE_SIZE / TILE_PERIODS[0],
+                TILE_PERIODS[0] / TILE_PERIODS[1],
+                FADE_START / (FADE_END - FADE_START),
+            ],
             dtype=np.float32,
         )
 
@@ -116,9 +121,20 @@ class Shader:
         table[:, [_OFF_U, _OFF_V]] = np.mod(table[:, [_OFF_U, _OFF_V]], TILE_PERIODS[0])
         return table.astype(np.float32)
 
-    def shade(self, d: np.ndarray, t: np.ndarray, surface: np.ndarray, table: np.ndarray, centre: np.ndarray,
-              backdrop_centre: np.ndarray, backdrop_radius: float, tiles_x: int, side: int, image: np.ndarray,
-              depth: np.ndarray) -> None:
+    def shade(
+        self,
+        d: np.ndarray,
+        t: np.ndarray,
+        surface: np.ndarray,
+        table: np.ndarray,
+        centre: np.ndarray,
+        backdrop_centre: np.ndarray,
+        backdrop_radius: float,
+        tiles_x: int,
+        side: int,
+        image: np.ndarray,
+        depth: np.ndarray,
+    ) -> None:
         """RGB and depth of every pixel of the image.
 
         Args:
@@ -135,9 +151,30 @@ class Shader:
             depth: ``[H, W]`` float32 output camera-z depth (m).
         """
         backdrop = np.array(
-            [centre[0] - backdrop_centre[0], centre[2] - backdrop_centre[1], backdrop_radius, centre[1],
-             TILE_PERIODS[0]],
+            [
+                centre[0] - backdrop_centre[0],
+                centre[2] - backdrop_centre[1],
+                backdrop_radius,
+                centre[1],
+                TILE_PERIODS[0],
+            ],
             dtype=np.float32,
         )
-        shade_pixels(d, t, surface, table, self.ray_sq, self.min_cos, self.tile_a, self.tile_b, self.fade_slope,
-                     self.chroma, self.constants, backdrop, tiles_x, side, image, depth)
+        shade_pixels(
+            d,
+            t,
+            surface,
+            table,
+            self.ray_sq,
+            self.min_cos,
+            self.tile_a,
+            self.tile_b,
+            self.fade_slope,
+            self.chroma,
+            self.constants,
+            backdrop,
+            tiles_x,
+            side,
+            image,
+            depth,
+        )

@@ -1,11 +1,9 @@
-"""Configuration as frozen dataclasses: plain values only, so ``Cls(**dataclasses.asdict(cfg)) == cfg``.
+"""The configuration schema: frozen dataclasses of plain values, so ``Cls(**dataclasses.asdict(cfg)) == cfg``.
 
 An :class:`ExperimentConfig` gathers everything a run needs: the networks (:class:`ModelConfig`),
 the data (:class:`DataConfig`), the objective (:class:`LossConfig`), stage-1 optimisation
-(:class:`OptimConfig`) and stage 2 (:class:`Stage2Config`). :func:`experiment_preset` builds the
-paper's variants and ablations at a size; :func:`save_config` / :func:`load_config` write and read
-them as YAML or JSON, so that every run records the configuration it used. Those two and
-:func:`config_from_dict` live in :mod:`ltmvo.config_io` and are importable from here too.
+(:class:`OptimConfig`) and stage 2 (:class:`Stage2Config`). Each class checks its values on
+construction and raises :class:`ConfigError` naming the field.
 
 The networks a :class:`ModelConfig` describes are built where they live:
 :func:`ltmvo.nn.pose_net.build_pose_net` and :func:`ltmvo.nn.depth_net.build_depth_net`.
@@ -14,32 +12,20 @@ The networks a :class:`ModelConfig` describes are built where they live:
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass, field, replace
-from typing import TYPE_CHECKING, Any, Literal
+from dataclasses import dataclass, field
+from typing import Any, Literal
 
 from ltmvo.errors import LtmvoError
-
-if TYPE_CHECKING:
-    from ltmvo.config_io import config_from_dict, load_config, save_config
 
 __all__ = [
     "ConfigError",
     "ModelConfig",
     "SizePreset",
-    "SIZE_PRESETS",
-    "size_preset",
     "DataConfig",
     "LossConfig",
     "OptimConfig",
     "Stage2Config",
     "ExperimentConfig",
-    "VARIANTS",
-    "experiment_preset",
-    "DEVIATIONS",
-    "without_deviations",
-    "config_from_dict",
-    "save_config",
-    "load_config",
 ]
 
 Variant = Literal["baseline", "one_layer", "two_layer"]
@@ -117,8 +103,15 @@ class ModelConfig:
             raise ConfigError(f"pose_init: expected a file path (str) or None, got {self.pose_init!r}")
         for name in ("use_memory", "use_pose_features", "use_depth_features", "first_layer_skip"):
             _choice(name, getattr(self, name), (True, False))
-        for name in ("width", "memory_temperature", "memory_capacity", "reduce_channels", "hidden_channels",
-                     "second_hidden_channels", "fusion_channels"):  # fmt: skip
+        for name in (
+            "width",
+            "memory_temperature",
+            "memory_capacity",
+            "reduce_channels",
+            "hidden_channels",
+            "second_hidden_channels",
+            "fusion_channels",
+        ):
             _positive(name, getattr(self, name))
         if self.kernel_size < 1 or self.kernel_size % 2 == 0:
             raise ConfigError(f"kernel_size: expected an odd positive integer, got {self.kernel_size!r}")
@@ -155,26 +148,6 @@ class SizePreset:
             if not isinstance(value, int) or value < 32 or value % 32:
                 raise ConfigError(f"{name}: expected a positive multiple of 32, got {value!r}")
         _positive("width_multiplier", self.width_multiplier)
-
-
-SIZE_PRESETS: dict[str, SizePreset] = {
-    # the paper's KITTI setting: FlowNet-S and ResNet-18 at full width on 640 x 192
-    "paper": SizePreset(192, 640, 1.0),
-    # a full stage-1 training step on two 7-frame snippets in about 0.7 s on a 2-core CPU, of
-    # which the networks take under 0.1 s and L_full (full-resolution warps at 4 scales) the rest;
-    # bench/tiny_step.py measures both
-    "tiny": SizePreset(64, 128, 0.125),
-    # the smallest sizes the networks accept, for tests
-    "smoke": SizePreset(64, 64, 0.0625),
-}
-
-
-def size_preset(name: str) -> SizePreset:
-    """The :class:`SizePreset` called ``name`` (``"paper"``, ``"tiny"`` or ``"smoke"``)."""
-    try:
-        return SIZE_PRESETS[name]
-    except KeyError:
-        raise ConfigError(f"size preset: expected one of {sorted(SIZE_PRESETS)}, got {name!r}") from None
 
 
 def _non_negative(name: str, value: float) -> None:
@@ -221,7 +194,9 @@ class DataConfig:
         if not isinstance(self.source, str) or not self.source:
             raise ConfigError(f"source: expected a non-empty name, got {self.source!r}")
         if isinstance(self.snippet_length, bool) or not isinstance(self.snippet_length, int) or self.snippet_length < 3:
-            raise ConfigError(f"snippet_length: expected an integer >= 3 (L_A needs t-1, t, t+1), got {self.snippet_length!r}")
+            raise ConfigError(
+                f"snippet_length: expected an integer >= 3 (L_A needs t-1, t, t+1), got {self.snippet_length!r}"
+            )
         for name in ("stage2_snippets", "stride", "batch_size"):
             _positive_int(name, getattr(self, name))
         for name in ("height", "width"):
@@ -286,7 +261,11 @@ class LossConfig:
         if not self.max_depth > self.min_depth:
             raise ConfigError(f"max_depth: expected > min_depth = {self.min_depth!r}, got {self.max_depth!r}")
         _positive_int("scales", self.scales)
-        if isinstance(self.automask_from_step, bool) or not isinstance(self.automask_from_step, int) or self.automask_from_step < 0:
+        if (
+            isinstance(self.automask_from_step, bool)
+            or not isinstance(self.automask_from_step, int)
+            or self.automask_from_step < 0
+        ):
             raise ConfigError(f"automask_from_step: expected a non-negative integer, got {self.automask_from_step!r}")
 
 
@@ -393,8 +372,13 @@ class ExperimentConfig:
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
             raise ConfigError(f"name: expected a non-empty string, got {self.name!r}")
-        for name, cls in (("model", ModelConfig), ("data", DataConfig), ("loss", LossConfig),
-                          ("optim", OptimConfig), ("stage2", Stage2Config)):  # fmt: skip
+        for name, cls in (
+            ("model", ModelConfig),
+            ("data", DataConfig),
+            ("loss", LossConfig),
+            ("optim", OptimConfig),
+            ("stage2", Stage2Config),
+        ):
             if not isinstance(getattr(self, name), cls):
                 raise ConfigError(f"{name}: expected a {cls.__name__}, got {type(getattr(self, name)).__name__}")
         if self.stage2.snippets != self.data.stage2_snippets:
@@ -403,150 +387,10 @@ class ExperimentConfig:
                 f"{self.data.stage2_snippets}"
             )
         if self.stage2.enabled and self.model.variant != "two_layer":
-            raise ConfigError(f"stage2.enabled: stage 2 trains the second layer, which a {self.model.variant!r} model lacks")
+            raise ConfigError(
+                f"stage2.enabled: stage 2 trains the second layer, which a {self.model.variant!r} model lacks"
+            )
 
     def to_dict(self) -> dict[str, Any]:
         """Plain nested dict of builtins (what YAML, JSON and ``weights_only`` checkpoints hold)."""
         return dataclasses.asdict(self)
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> ExperimentConfig:
-        """Inverse of :meth:`to_dict`; see :func:`config_from_dict`."""
-        from ltmvo.config_io import config_from_dict  # lazily: config_io imports this module
-
-        return config_from_dict(data)
-
-
-_IO_NAMES = ("config_from_dict", "save_config", "load_config")
-
-
-def __getattr__(name: str) -> Any:
-    # the I/O functions are served from ltmvo.config_io on first use: importing it here at load time
-    # would be circular (it needs ExperimentConfig), whichever of the two modules is imported first
-    if name in _IO_NAMES:
-        from ltmvo import config_io
-
-        return getattr(config_io, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-# --- presets ----------------------------------------------------------------------------------
-
-VARIANTS: tuple[str, ...] = (
-    "baseline",
-    "one_layer",
-    "two_layer",
-    "two_stage",
-    "no_cycle",
-    "no_pose_features",
-    "no_depth_features",
-    "no_memory",
-    "stage2_49",
-    "stage2_73",
-    "stage2_97",
-    "l1",
-)
-
-# Optimisation per size. "paper" is the paper's schedule. The CPU sizes train far fewer epochs on
-# far fewer snippets, so they use a higher rate (and drop it late) to get somewhere within a CPU
-# budget of minutes; tests overfit one snippet at "smoke" in a few dozen steps.
-_SIZE_OPTIM: dict[str, tuple[OptimConfig, Stage2Config, int]] = {
-    "paper": (OptimConfig(), Stage2Config(), 2),
-    # about 30 minutes for the whole two-stage recipe on a 2-core CPU (README, RESULTS.md)
-    "tiny": (
-        OptimConfig(lr=5e-4, lr_drop_epoch=8, epochs=10, steps_per_epoch=150),
-        Stage2Config(lr=2e-4, lr_drop_epoch=8, epochs=10, steps_per_epoch=40),
-        2,
-    ),
-    # seconds: recipes end to end in tests
-    "smoke": (
-        OptimConfig(lr=1e-3, lr_drop_epoch=None, epochs=2, steps_per_epoch=3),
-        Stage2Config(snippets=2, lr=1e-3, lr_drop_epoch=None, epochs=1, steps_per_epoch=2),
-        1,
-    ),
-}
-
-
-# measured: with masking from step 0 the tiny pose net's translations pointed away from the true
-# motion after 300 steps (cosine -0.15 to -0.2, every setting tried); without it, cosine 0.999
-_AUTOMASK_FROM_STEP = {"paper": 0, "tiny": 300, "smoke": 0}
-
-# Frame step per size. At 64 x 128 a 10 Hz driving sequence turns by about 0.4 deg (0.5 px) per
-# frame; measured: the tiny pose net, even supervised with the true poses, did not learn the turns
-# or the speed from consecutive frames in 1500 steps (correlation about 0.1), and did from every
-# third frame within 800 (0.9). Every third frame moves about as many pixels at 64 x 128 as
-# consecutive frames do at the paper's 640 x 192.
-_STRIDE = {"paper": 1, "tiny": 3, "smoke": 1}
-
-
-# Deviations from the paper, as (section, field, the paper's value); the CPU presets may set them
-# (README and RESULTS.md list each one the default recipe uses, with its measured effect).
-DEVIATIONS: tuple[tuple[str, str, object], ...] = (
-    ("model", "first_layer_skip", False),
-    ("data", "stride", 1),
-    ("loss", "automask_from_step", 0),
-)
-
-
-def without_deviations(config: ExperimentConfig) -> ExperimentConfig:
-    """``config`` with every field of :data:`DEVIATIONS` at the paper's value."""
-    sections = {name: getattr(config, name) for name in {section for section, _, _ in DEVIATIONS}}
-    for section, name, paper in DEVIATIONS:
-        sections[section] = replace(sections[section], **{name: paper})
-    return replace(config, **sections)
-
-
-def experiment_preset(variant: str, size: str = "tiny") -> ExperimentConfig:
-    """The configuration of one of the paper's variants or ablations at a size preset.
-
-    Variants: ``"baseline"`` (pair pose net), ``"one_layer"``, ``"two_layer"`` (stage 1 only),
-    ``"two_stage"`` (the full method); the ablations are ``"two_stage"`` with one change:
-    ``"no_cycle"`` (w/o L_P), ``"no_pose_features"``, ``"no_depth_features"``, ``"no_memory"``,
-    ``"stage2_49"`` / ``"stage2_73"`` / ``"stage2_97"`` (stage-2 sequences of M = 8 / 12 / 16
-    snippets) and ``"l1"`` (rho with L1 instead of L2).
-
-    Sizes: ``"paper"`` (640 x 192, full width, the paper's schedule), ``"tiny"`` and ``"smoke"``
-    (CPU sizes: fewer epochs, higher learning rates; ``"tiny"`` takes every third frame, see
-    :attr:`DataConfig.stride`, starts auto-masking after 300 stage-1 steps, see
-    :attr:`LossConfig.automask_from_step`, and gives the recurrent nets' g1 the skip path of
-    :attr:`ModelConfig.first_layer_skip`; ``"smoke"`` also uses batch 1 and
-    M = 2 snippets unless the variant fixes M).
-
-    Example:
-        >>> cfg = experiment_preset("no_memory", "smoke")
-        >>> cfg.model.use_memory, cfg.stage2.enabled, cfg.data.height
-        (False, True, 64)
-    """
-    if variant not in VARIANTS:
-        raise ConfigError(f"variant: expected one of {list(VARIANTS)}, got {variant!r}")
-    sizes = size_preset(size)
-    optim, stage2, batch = _SIZE_OPTIM[size]
-    data = DataConfig(
-        height=sizes.height, width=sizes.width, batch_size=batch, stage2_snippets=stage2.snippets, stride=_STRIDE[size]
-    )
-    model = ModelConfig(variant="two_layer", width=sizes.width_multiplier, memory_capacity=data.snippet_length)
-    if size == "tiny" and variant != "baseline":  # the pair net has no first layer
-        model = replace(model, first_layer_skip=True)  # see ModelConfig.first_layer_skip
-    loss = LossConfig(automask_from_step=_AUTOMASK_FROM_STEP[size])
-    if variant in ("baseline", "one_layer"):
-        model = replace(model, variant=variant)
-        loss = replace(loss, use_abs_appearance=False, use_cycle=False)
-        stage2 = replace(stage2, enabled=False)
-    elif variant == "two_layer":
-        stage2 = replace(stage2, enabled=False)
-    elif variant == "no_cycle":
-        loss = replace(loss, use_cycle=False)
-    elif variant == "no_pose_features":
-        model = replace(model, use_pose_features=False)
-    elif variant == "no_depth_features":
-        model = replace(model, use_depth_features=False)
-    elif variant == "no_memory":
-        model = replace(model, use_memory=False)
-    elif variant.startswith("stage2_"):
-        frames = int(variant.removeprefix("stage2_"))
-        snippets = (frames - 1) // (data.snippet_length - 1)
-        data = replace(data, stage2_snippets=snippets)
-        stage2 = replace(stage2, snippets=snippets)
-    elif variant == "l1":
-        loss = replace(loss, norm="l1")
-    return ExperimentConfig(f"{variant}-{size}", model, data, loss, optim, stage2)

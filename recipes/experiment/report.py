@@ -30,7 +30,6 @@ import torch
 from tqdm.auto import tqdm
 
 from envs.evaluate import evaluate_agent
-from envs.experiment.distributed import is_global_zero, rank_and_world_size
 from envs.sources.base import Resized, Source
 from envs.sources.kitti import KittiRaw
 from envs.sources.tum import TumRgbd
@@ -54,6 +53,7 @@ from ltmvo.evaluation.trajectory import chain, write_trajectory
 from ltmvo.files import atomic_write
 from ltmvo.nn.depth_net import disp_to_depth
 from ltmvo.training.checkpoints import load_model
+from recipes.experiment.distributed import is_global_zero, rank_and_world_size
 
 __all__ = [
     "GEOMETRIC",
@@ -255,8 +255,12 @@ def depth_markdown(results: Sequence[SequenceResult]) -> str:
     if not rows:
         return ""
     header = "| Method | Sequence | Abs Rel | Sq Rel | RMSE | log RMSE | d<1.25 | d<1.25^2 | d<1.25^3 |"
-    lines = ["Single-view depth (per-image median scaling, depths clamped to [1e-3, 80] m):", "", header,
-             "|:---|:---|" + "---:|" * len(DEPTH_COLUMNS)]
+    lines = [
+        "Single-view depth (per-image median scaling, depths clamped to [1e-3, 80] m):",
+        "",
+        header,
+        "|:---|:---|" + "---:|" * len(DEPTH_COLUMNS),
+    ]
     for r in rows:
         cells = " | ".join(f"{r.metrics['depth'][k]:.3f}" for k in DEPTH_COLUMNS)
         lines.append(f"| {r.method} | {r.source.name} | {cells} |")
@@ -275,7 +279,9 @@ def _read_curves(log_dir: Path) -> dict[str, list[tuple[int, float]]]:
     return curves
 
 
-def plot_losses(out: Path, stages: Mapping[str, Path], smooth: Callable[[np.ndarray], np.ndarray] | None = None) -> Path:
+def plot_losses(
+    out: Path, stages: Mapping[str, Path], smooth: Callable[[np.ndarray], np.ndarray] | None = None
+) -> Path:
     """``DIR/plots/losses.png``: every logged training term of every stage against the step (rank 0 writes it)."""
     from matplotlib.figure import Figure
 
@@ -351,13 +357,26 @@ def seed_summary(path: Path, title: str, per_seed: Mapping[int, Sequence[Sequenc
         return ""
     keys = ("ate_m", "t_rel_percent", "r_rel_deg_per_m")
     sequences = sorted({r.source.name for results in per_seed.values() for r in results})
-    lines = [f"## {title}", "", f"Seeds: {', '.join(str(s) for s in per_seed)}.", "",
-             "| Sequence | RMSE (m) | Rel. trans. (%) | Rel. rot. (deg/m) |", "|:---|---:|---:|---:|"]
+    lines = [
+        f"## {title}",
+        "",
+        f"Seeds: {', '.join(str(s) for s in per_seed)}.",
+        "",
+        "| Sequence | RMSE (m) | Rel. trans. (%) | Rel. rot. (deg/m) |",
+        "|:---|---:|---:|---:|",
+    ]
     for name in sequences:
         cells = []
         for key in keys:
-            values = np.array([r.metrics.get(key, math.nan) for results in per_seed.values()
-                               for r in results if r.source.name == name], dtype=float)
+            values = np.array(
+                [
+                    r.metrics.get(key, math.nan)
+                    for results in per_seed.values()
+                    for r in results
+                    if r.source.name == name
+                ],
+                dtype=float,
+            )
             cells.append(f"{np.nanmean(values):.4g} ± {np.nanstd(values):.2g}" if np.isfinite(values).any() else "–")
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     text = "\n".join(lines) + "\n"

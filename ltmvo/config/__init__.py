@@ -1,0 +1,47 @@
+"""Configuration: the schema (:mod:`~ltmvo.config.schema`), the presets
+(:mod:`~ltmvo.config.presets`) and reading and writing config files (:mod:`~ltmvo.config.io`).
+
+Every run records the :class:`ExperimentConfig` it used (``config.yaml``), and
+:func:`load_config` reads it back; :func:`experiment_preset` builds the paper's variants and
+ablations at a size.
+"""
+
+from ltmvo.config.io import config_from_dict, load_config, save_config
+from ltmvo.config.presets import (
+    DEVIATIONS,
+    SIZE_PRESETS,
+    VARIANTS,
+    experiment_preset,
+    size_preset,
+    without_deviations,
+)
+from ltmvo.config.schema import (
+    ConfigError,
+    DataConfig,
+    ExperimentConfig,
+    LossConfig,
+    ModelConfig,
+    OptimConfig,
+    SizePreset,
+    Stage2Config,
+)
+
+__all__ = [
+    "ConfigError",
+    "ModelConfig",
+    "SizePreset",
+    "SIZE_PRESETS",
+    "size_preset",
+    "DataConfig",
+    "LossConfig",
+    "OptimConfig",
+    "Stage2Config",
+    "ExperimentConfig",
+    "VARIANTS",
+    "experiment_preset",
+    "DEVIATIONS",
+    "without_deviations",
+    "config_from_dict",
+    "save_config",
+    "load_config",
+]
