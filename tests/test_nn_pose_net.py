@@ -31,6 +31,7 @@ VARIANTS = {
     "no_pose_features": ModelConfig(width=WIDTH, use_pose_features=False),
     "no_depth_features": ModelConfig(width=WIDTH, use_depth_features=False),
     "query_current": ModelConfig(width=WIDTH, memory_query="current_first_layer"),
+    "residual": ModelConfig(width=WIDTH, second_layer_residual=True),
 }
 
 
@@ -125,7 +126,8 @@ def test_reanchor_keeps_recurrent_state_and_starts_from_the_last_frame(nets):
             _, state = net.step(frames[:, t], state, depth[:, t])
         moved = net.reanchor(state)
         assert moved.t == 0 and torch.equal(moved.anchor, frames[:, 3]) and torch.equal(moved.anchor_depth, depth[:, 3])
-        assert moved.first is state.first and moved.second is state.second
+        assert moved.first is state.first
+        assert moved.second.lstm is state.second.lstm and moved.second.memory is state.second.memory
         out, after = net.step(frames[:, 4], moved, depth[:, 4])
         assert after.t == 1 and len(after.second.memory) == 4
         # T^_{0->1} of the new snippet differs from what the old anchor would give
@@ -360,3 +362,38 @@ def test_the_first_layers_skip_path_feeds_g1_the_reduced_feature_beside_the_cell
     torch.testing.assert_close(plain_a, plain_b)  # g1 of the paper sees nothing of the input
     assert (skip_a - skip_b).abs().max() > 1e-4  # the skip path still carries the motion feature
     assert state[0].shape == (2, 4, 2, 3)  # the recurrent state is the cell's alone
+
+
+def test_a_residual_second_layer_corrects_the_first_layers_chained_poses():
+    from ltmvo.geometry import se3
+
+    torch.manual_seed(0)
+    net = build_pose_net(ModelConfig(width=WIDTH, second_layer_residual=True))
+    frames, depth = _inputs(2, 5)
+    with torch.no_grad():
+        net.second.head.fc.weight.zero_()
+        net.second.head.fc.bias.zero_()  # no correction: T^_{0->t} is the chained first layer
+        out = net(frames, depth)
+        chained, poses = torch.eye(4).expand(2, 4, 4), []
+        for t in range(4):
+            chained = out["rel"][:, t] @ chained
+            poses.append(chained)
+        torch.testing.assert_close(out["abs"], torch.stack(poses, 1), atol=1e-5, rtol=0)
+        torch.testing.assert_close(out["abs_vec"], se3.to_vec(out["abs"]), atol=1e-6, rtol=0)
+        net.second.head.fc.bias.fill_(1.0)  # a correction moves T^_{0->t} away from the chain
+        assert not torch.allclose(net(frames, depth)["abs"], out["abs"], atol=1e-4)
+        # a new window (reanchor) restarts the chain: its first pose is the correction times T^_{t-1->t}
+        state = net.init_state(frames[:, 0], depth[:, 0])
+        for t in range(1, 3):
+            _, state = net.step(frames[:, t], state, depth[:, t])
+        step, _ = net.step(frames[:, 3], net.reanchor(state), depth[:, 3])
+        correction = se3.from_vec(torch.full((2, 6), 0.01))
+        torch.testing.assert_close(step["abs"], correction @ step["rel"], atol=1e-5, rtol=0)
+
+
+def test_a_residual_second_layer_needs_the_first_layers_poses():
+    layer = build_pose_net(ModelConfig(width=WIDTH, second_layer_residual=True)).second
+    frames, depth = _inputs(1, 3)
+    inputs = SecondLayerInputs(torch.zeros(1, 2, 16, 1, 1), torch.zeros(1, 2, 64, 1, 1), depth[:, 0], depth[:, 1:])
+    with pytest.raises(ValueError, match="first_rel_vec"):
+        layer.forward_sequence(inputs)

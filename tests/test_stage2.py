@@ -64,6 +64,19 @@ def _batch(cache_root, starts, length):
 def test_second_layer_on_cached_inputs_equals_streaming_with_reanchoring(model, frames, cache_root, start):
     """The cache + second_layer_poses reproduce RecurrentPoseNet.step, re-anchored every N-1 frames,
     with the first layer carried from frame 0 and the second layer fresh at the window start."""
+    _check_cached_equals_streaming(model, frames, cache_root, start)
+
+
+def test_a_residual_second_layer_on_cached_inputs_equals_streaming(config, frames, tmp_path):
+    torch.manual_seed(1)
+    residual = VOModel.from_config(replace(config.model, second_layer_residual=True)).eval()
+    images, K = frames
+    extract(residual, [CacheSequence("seq", images, K)], tmp_path, chunk_size=12)
+    assert FeatureCache(tmp_path).load_window("seq", 6, N).first_rel_vec.shape == (N, 6)
+    _check_cached_equals_streaming(residual, frames, tmp_path, 6)
+
+
+def _check_cached_equals_streaming(model, frames, cache_root, start):
     images, _ = frames
     length = 3 * (N - 1) + 1
     x = torch.from_numpy(np.stack(images)).permute(0, 3, 1, 2).float() / 255.0

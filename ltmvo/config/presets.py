@@ -92,6 +92,7 @@ _STRIDE = {"paper": 1, "tiny": 3, "smoke": 1}
 # (README and RESULTS.md list each one the default recipe uses, with its measured effect).
 DEVIATIONS: tuple[tuple[str, str, object], ...] = (
     ("model", "first_layer_skip", False),
+    ("model", "second_layer_residual", False),
     ("data", "stride", 1),
     ("loss", "automask_from_step", 0),
 )
@@ -136,6 +137,8 @@ def experiment_preset(variant: str, size: str = "tiny") -> ExperimentConfig:
     model = ModelConfig(variant="two_layer", width=sizes.width_multiplier, memory_capacity=data.snippet_length)
     if size == "tiny" and variant != "baseline":  # the pair net has no first layer
         model = replace(model, first_layer_skip=True)  # see ModelConfig.first_layer_skip
+    if size == "tiny" and variant not in ("baseline", "one_layer"):  # a second layer
+        model = replace(model, second_layer_residual=True)  # see ModelConfig.second_layer_residual
     loss = LossConfig(automask_from_step=_AUTOMASK_FROM_STEP[size])
     if variant in ("baseline", "one_layer"):
         model = replace(model, variant=variant)

@@ -71,6 +71,10 @@ class ModelConfig:
             motion reaches g1 while the cell's gates are still untrained. The paper's g1 reads GAP(O_t)
             alone (False); trained from scratch at 64 x 128, that head stays at a constant motion for
             over 3000 steps (RESULTS.md, "Diagnosis").
+        second_layer_residual: a deviation from the paper: g2's 6-vector corrects the first layer's
+            poses chained over the window, T^_{0->t} = exp(g2) T^_{t-1->t} ... T^_{0->1}, so that the
+            second layer starts from the first layer's estimate and learns what long-term context
+            adds. The paper's g2 regresses T^_{0->t} itself (False).
         depth_layers: ResNet depth of the depth encoder (18 or 34).
         pose_init: path of a FlowNet-S checkpoint (FlowNetPytorch's FlyingChairs weights or this
             project's procedural pretraining, :mod:`ltmvo.pretraining`) loaded into PEnc before
@@ -92,6 +96,7 @@ class ModelConfig:
     fusion_channels: int = 256
     kernel_size: int = 3
     first_layer_skip: bool = False
+    second_layer_residual: bool = False
     depth_layers: int = 18
     pose_init: str | None = None
 
@@ -101,7 +106,13 @@ class ModelConfig:
         _choice("depth_layers", self.depth_layers, (18, 34))
         if self.pose_init is not None and (not isinstance(self.pose_init, str) or not self.pose_init):
             raise ConfigError(f"pose_init: expected a file path (str) or None, got {self.pose_init!r}")
-        for name in ("use_memory", "use_pose_features", "use_depth_features", "first_layer_skip"):
+        for name in (
+            "use_memory",
+            "use_pose_features",
+            "use_depth_features",
+            "first_layer_skip",
+            "second_layer_residual",
+        ):
             _choice(name, getattr(self, name), (True, False))
         for name in (
             "width",

@@ -177,6 +177,7 @@ class RecurrentPoseNet(nn.Module):
         fusion_channels: output of layer 2's fusion conv.
         kernel_size: ConvLSTM kernels.
         first_layer_skip: g1 also reads the reduced PEnc feature (see :class:`FirstLayer`).
+        second_layer_residual: g2 corrects the first layer's chained poses (see :class:`SecondLayer`).
     """
 
     def __init__(
@@ -197,6 +198,7 @@ class RecurrentPoseNet(nn.Module):
         fusion_channels: int = 256,
         kernel_size: int = 3,
         first_layer_skip: bool = False,
+        second_layer_residual: bool = False,
     ) -> None:
         super().__init__()
         if layers not in (1, 2):
@@ -226,6 +228,7 @@ class RecurrentPoseNet(nn.Module):
                 memory_query=memory_query,
                 memory_capacity=memory_capacity,
                 memory_temperature=memory_temperature,
+                residual=second_layer_residual,
             )
         # every convolution as the encoder's (see flownet_init_); the linear pose heads keep PyTorch's
         flownet_init_(self.first)
@@ -293,7 +296,8 @@ class RecurrentPoseNet(nn.Module):
                 raise ValueError("depth_features: required by this pose net (use_depth_features=True), got None")
             check_shape(depth_features, [b, n, self.second.depth_channels, "hd", "wd"], "depth_features")
             anchor_depth, current_depth = depth_features[:, 0], depth_features[:, 1:]
-        return rel_vec, SecondLayerInputs(hidden, pose, anchor_depth, current_depth)
+        first_rel = rel_vec if self.second.residual else None
+        return rel_vec, SecondLayerInputs(hidden, pose, anchor_depth, current_depth, first_rel)
 
     def init_state(self, frame: torch.Tensor, depth_feature: torch.Tensor | None = None) -> RecurrentState:
         """Start streaming with ``frame`` (``[B, 3, H, W]``) as I_0; ``depth_feature``: DEnc(I_0)."""
@@ -348,6 +352,7 @@ class RecurrentPoseNet(nn.Module):
                 pose_feature=abs_feat,
                 depth_anchor=state.anchor_depth,
                 depth_current=depth_feature,
+                first_rel_vec=rel_vec if self.second.residual else None,
             )
             out = {"rel_vec": rel_vec, "abs_vec": abs_vec}
             if matrices:
@@ -362,7 +367,8 @@ class RecurrentPoseNet(nn.Module):
     def reanchor(self, state: RecurrentState) -> RecurrentState:
         """Make the last frame seen the new I_0 (the next snippet shares it), keeping recurrent states
         and memory, as stage 2 chains snippets."""
-        return replace(state, t=0, anchor=state.previous, anchor_depth=state.previous_depth)
+        second = None if state.second is None else SecondLayer.reanchored(state.second)
+        return replace(state, t=0, anchor=state.previous, anchor_depth=state.previous_depth, second=second)
 
     def _need_depth(self, depth_feature: torch.Tensor | None) -> None:
         if self.uses_depth and depth_feature is None:
@@ -389,4 +395,5 @@ def build_pose_net(cfg: ModelConfig) -> PairPoseNet | RecurrentPoseNet:
         fusion_channels=cfg.fusion_channels,
         kernel_size=cfg.kernel_size,
         first_layer_skip=cfg.first_layer_skip,
+        second_layer_residual=cfg.second_layer_residual,
     )

@@ -13,7 +13,7 @@ output is a 6-vector (axis-angle, translation) scaled by 0.01, turned into a 4x4
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Literal
 
 import torch
@@ -106,20 +106,29 @@ class SecondLayerInputs:
         depth_anchor: DEnc(I_0), ``[B, Cd, hd, wd]`` (any grid; average-pooled to h x w); None if
             unused.
         depth_current: DEnc(I_t), ``[B, T, Cd, hd, wd]``; None if unused.
+        first_rel_vec: the first layer's 6-vectors of T^_{t-1->t}, ``[B, T, 6]``; read only by a
+            residual second layer (None otherwise).
     """
 
     first_hidden: torch.Tensor
     pose_features: torch.Tensor | None = None
     depth_anchor: torch.Tensor | None = None
     depth_current: torch.Tensor | None = None
+    first_rel_vec: torch.Tensor | None = None
 
 
 @dataclass(frozen=True)
 class SecondLayerState:
-    """Carried second-layer state: ConvLSTM ``(h, c)`` (None before the first step) and the memory."""
+    """Carried second-layer state: ConvLSTM ``(h, c)`` (None before the first step) and the memory.
+
+    ``chain`` is the first layer's poses chained since the window's anchor, T^_{0->t} ``[B, 4, 4]``
+    (None at the anchor), which a residual second layer corrects; a new window starts it afresh
+    (:meth:`SecondLayer.reanchored`).
+    """
 
     lstm: LSTMState | None
     memory: MemoryBuffer
+    chain: torch.Tensor | None = None
 
 
 class SecondLayer(nn.Module):
@@ -140,6 +149,9 @@ class SecondLayer(nn.Module):
             gives uniform weights) or ``"current_first_layer"`` (q = H_t).
         memory_capacity: slots kept (the snippet length).
         memory_temperature: softmax temperature of the readout.
+        residual: g2's output corrects the first layer's poses chained over the window,
+            T^_{0->t} = exp(g2) T^_{t-1->t} ... T^_{0->1} (a deviation from the paper,
+            :attr:`ltmvo.config.ModelConfig.second_layer_residual`), instead of being T^_{0->t}.
     """
 
     def __init__(
@@ -157,8 +169,10 @@ class SecondLayer(nn.Module):
         memory_query: MemoryQuery = "prev_second_layer",
         memory_capacity: int = 7,
         memory_temperature: float = 1.0,
+        residual: bool = False,
     ) -> None:
         super().__init__()
+        self.residual = residual
         if memory_query not in ("prev_second_layer", "current_first_layer"):
             raise ValueError(
                 f"memory_query: expected 'prev_second_layer' or 'current_first_layer', got {memory_query!r}"
@@ -192,6 +206,11 @@ class SecondLayer(nn.Module):
         """Zero recurrent state and an empty memory."""
         return SecondLayerState(None, MemoryBuffer(self.memory_capacity))
 
+    @staticmethod
+    def reanchored(state: SecondLayerState) -> SecondLayerState:
+        """``state`` for a new window: recurrent state and memory kept, the chain restarted."""
+        return replace(state, chain=None)
+
     def step(
         self,
         first_hidden: torch.Tensor,
@@ -200,6 +219,7 @@ class SecondLayer(nn.Module):
         pose_feature: torch.Tensor | None = None,
         depth_anchor: torch.Tensor | None = None,
         depth_current: torch.Tensor | None = None,
+        first_rel_vec: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor | None, SecondLayerState]:
         """One frame t (inputs as one time slice of :class:`SecondLayerInputs`).
 
@@ -209,11 +229,28 @@ class SecondLayer(nn.Module):
             pose_feature: PEnc(I_0, I_t), ``[B, Cp, h, w]`` (required iff ``use_pose_features``).
             depth_anchor: DEnc(I_0), ``[B, Cd, hd, wd]`` (required iff ``use_depth_features``).
             depth_current: DEnc(I_t), ``[B, Cd, hd, wd]`` (required iff ``use_depth_features``).
+            first_rel_vec: the first layer's 6-vector of T^_{t-1->t}, ``[B, 6]`` (required iff
+                ``residual``).
 
         Returns:
             ``(vec, weights, state)``: the 6-vector of T^_{0->t} ``[B, 6]``, the memory weights over
             the slots, oldest first, ``[B, S]`` (None without memory), and the new state.
         """
+        vec, weights, state = self._step(first_hidden, state, pose_feature, depth_anchor, depth_current, first_rel_vec)
+        if self.residual:
+            vec = se3.to_vec(se3.from_vec(vec) @ state.chain)
+        return vec, weights, state
+
+    def _step(
+        self,
+        first_hidden: torch.Tensor,
+        state: SecondLayerState,
+        pose_feature: torch.Tensor | None,
+        depth_anchor: torch.Tensor | None,
+        depth_current: torch.Tensor | None,
+        first_rel_vec: torch.Tensor | None,
+    ) -> tuple[torch.Tensor, torch.Tensor | None, SecondLayerState]:
+        # g2's raw 6-vector (the correction, for a residual layer), weights, and the new state
         check_shape(first_hidden, ["B", self.first_hidden_channels, "h", "w"], "first_hidden")
         parts = []
         if self.use_pose_features:
@@ -233,7 +270,14 @@ class SecondLayer(nn.Module):
         else:
             readout = first_hidden
         out, lstm = self.lstm(self.fuse(torch.cat([*parts, readout], dim=1)), state.lstm)
-        return self.head(out), weights, SecondLayerState(lstm, memory)
+        chain = None
+        if self.residual:
+            if first_rel_vec is None:
+                raise ValueError("first_rel_vec: required by a residual second layer, got None")
+            check_shape(first_rel_vec, [first_hidden.shape[0], 6], "first_rel_vec")
+            chain = se3.from_vec(first_rel_vec)
+            chain = chain if state.chain is None else chain @ state.chain
+        return self.head(out), weights, SecondLayerState(lstm, memory, chain)
 
     def forward_sequence(
         self, inputs: SecondLayerInputs, state: SecondLayerState | None = None
@@ -246,20 +290,29 @@ class SecondLayer(nn.Module):
             with memory.
         """
         check_shape(inputs.first_hidden, ["B", "T", self.first_hidden_channels, "h", "w"], "first_hidden")
-        state = self.init_state() if state is None else state
-        vecs, weights = [], []
+        state = self.init_state() if state is None else self.reanchored(state)
+        if self.residual and inputs.first_rel_vec is None:
+            raise ValueError("first_rel_vec: required by a residual second layer, got None")
+        vecs, chains, weights = [], [], []
         for t in range(inputs.first_hidden.shape[1]):
-            vec, w, state = self.step(
+            vec, w, state = self._step(
                 inputs.first_hidden[:, t],
                 state,
-                pose_feature=None if inputs.pose_features is None else inputs.pose_features[:, t],
-                depth_anchor=inputs.depth_anchor,
-                depth_current=None if inputs.depth_current is None else inputs.depth_current[:, t],
+                None if inputs.pose_features is None else inputs.pose_features[:, t],
+                inputs.depth_anchor,
+                None if inputs.depth_current is None else inputs.depth_current[:, t],
+                None if inputs.first_rel_vec is None else inputs.first_rel_vec[:, t],
             )
             vecs.append(vec)
+            chains.append(state.chain)
             if w is not None:
                 weights.append(F.pad(w, (0, self.memory_capacity - w.shape[1])))
-        out = pose_outputs(torch.stack(vecs, 1), "abs")
+        if self.residual:
+            # the corrected poses as matrices: L_{A,abs} and L_P read these, not a log map of them
+            poses = se3.from_vec(torch.stack(vecs, 1)) @ torch.stack(chains, 1)
+            out = {"abs": poses, "abs_vec": se3.to_vec(poses)}
+        else:
+            out = pose_outputs(torch.stack(vecs, 1), "abs")
         if weights:
             out["memory_weights"] = torch.stack(weights, 1)
         return out, state

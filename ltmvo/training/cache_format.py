@@ -17,6 +17,8 @@ array              dtype      per-frame shape       content
 ``depth_features`` float32    ``[Cd, H/32, W/32]``  DEnc(I_t) (only if the second layer fuses depth)
 ``first_hidden``   float32    ``[C1, h, w]``        H_t after frame t; row 0 is the zero initial state
 ``pose_features``  float32    ``[Cp, h, w]``        PEnc(I_{a(t)}, I_t) (only if fused); row 0 zeros
+``first_rel_vec``  float32    ``[6]``               the first layer's T^_{t-1->t} as a 6-vector (only
+                                                    for a residual second layer); row 0 zeros
 =================  =========  ====================  ===================================================
 
 (h x w: PEnc's grid, H/64 x W/64 rounded up.) Each chunk also stores ``first_cell``, the first

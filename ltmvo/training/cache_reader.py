@@ -44,6 +44,7 @@ class CachedWindow:
         first_hidden: ``[L, C1, h, w]`` H_t (row 0, the state at s, is not read by the second layer).
         pose_features: ``[L, Cp, h, w]`` PEnc(I_{a(t)}, I_t) (row 0 unused), or None.
         depth_features: ``[L, Cd, hd, wd]`` DEnc(I_t), or None.
+        first_rel_vec: ``[L, 6]`` the first layer's 6-vector of T^_{t-1->t} (row 0 unused), or None.
         K: ``[3, 3]`` float32 intrinsics.
     """
 
@@ -53,6 +54,7 @@ class CachedWindow:
     pose_features: torch.Tensor | None
     depth_features: torch.Tensor | None
     K: torch.Tensor
+    first_rel_vec: torch.Tensor | None = None
 
     def as_dict(self) -> dict[str, torch.Tensor]:
         """The tensors by field name, without the absent ones (collatable by a DataLoader)."""
@@ -184,6 +186,7 @@ class FeatureCache:
             pose_features=read("pose_features", rows) if "pose_features" in arrays else None,
             depth_features=read("depth_features", rows) if "depth_features" in arrays else None,
             K=torch.tensor(manifest["K"], dtype=torch.float32),
+            first_rel_vec=read("first_rel_vec", rows) if "first_rel_vec" in arrays else None,
         )
 
     def verify_all(self) -> None:

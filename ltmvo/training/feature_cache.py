@@ -169,6 +169,8 @@ def _array_specs(model: VOModel, height: int, width: int, device: torch.device) 
         specs["depth_features"] = ("float32", list(feats[-1].shape[1:]))
     if pose_net.second.use_pose_features:  # type: ignore[union-attr]
         specs["pose_features"] = ("float32", list(pose.shape[1:]))
+    if pose_net.second.residual:  # type: ignore[union-attr]
+        specs["first_rel_vec"] = ("float32", [6])
     return {k: {"dtype": d, "shape": s} for k, (d, s) in specs.items()}
 
 
@@ -248,11 +250,12 @@ def _compute_chunk(
 
     hidden = torch.zeros(stop - start, *arrays["first_hidden"]["shape"], device=device)
     cell = torch.zeros_like(hidden[0])
+    rel = torch.zeros(stop - start, 6, device=device)
     if feats:
         feat = torch.cat(feats)
         for i, t in enumerate(steps):
-            _, state = pose_net.first.step(feat[i : i + 1], state)
-            hidden[t - start], cell = state[0][0], state[1][0]
+            rel_vec, state = pose_net.first.step(feat[i : i + 1], state)
+            hidden[t - start], cell, rel[t - start] = state[0][0], state[1][0], rel_vec[0]
     if use_pose:
         pose = torch.zeros(stop - start, *arrays["pose_features"]["shape"], device=device)
         if feats:
@@ -268,6 +271,8 @@ def _compute_chunk(
         out["depth_features"] = torch.cat(dfeat).cpu().numpy()
     if use_pose:
         out["pose_features"] = pose.cpu().numpy()
+    if "first_rel_vec" in arrays:
+        out["first_rel_vec"] = rel.cpu().numpy()
     return out
 
 

@@ -78,8 +78,9 @@ def second_layer_poses(
         second: the second layer.
         window: a batch of :class:`~ltmvo.training.feature_cache.CachedWindow` dicts:
             ``"first_hidden"`` ``[B, L, C1, h, w]``, ``"pose_features"`` ``[B, L, Cp, h, w]`` and
-            ``"depth_features"`` ``[B, L, Cd, hd, wd]`` (the latter two when the layer fuses them);
-            L = M(N-1)+1, row j is the window's frame j.
+            ``"depth_features"`` ``[B, L, Cd, hd, wd]`` (the latter two when the layer fuses them)
+            and ``"first_rel_vec"`` ``[B, L, 6]`` (for a residual layer); L = M(N-1)+1, row j is the
+            window's frame j.
         snippet_length: N.
         truncate_every: detach the recurrent state (ConvLSTM and memory) after every this many
             snippets; None keeps the whole chain.
@@ -97,11 +98,15 @@ def second_layer_poses(
         raise ValueError(f"truncate_every: expected >= 1 or None, got {truncate_every}")
     pose = window.get("pose_features") if second.use_pose_features else None
     depth = window.get("depth_features") if second.use_depth_features else None
+    first_rel = window.get("first_rel_vec") if second.residual else None
+    if second.residual and first_rel is None:
+        raise ValueError("window['first_rel_vec']: required by a residual second layer (a cache extracted for it)")
     snippets = (length - 1) // step
     state = second.init_state()
     vecs = []
     for m in range(snippets):
         a = m * step
+        state = second.reanchored(state)  # each snippet's poses start from its own anchor
         for t in range(a + 1, a + step + 1):
             vec, _, state = second.step(
                 hidden[:, t],
@@ -109,6 +114,7 @@ def second_layer_poses(
                 pose_feature=None if pose is None else pose[:, t],
                 depth_anchor=None if depth is None else depth[:, a],
                 depth_current=None if depth is None else depth[:, t],
+                first_rel_vec=None if first_rel is None else first_rel[:, t],
             )
             vecs.append(vec)
         if truncate_every is not None and (m + 1) % truncate_every == 0:
