@@ -21,6 +21,18 @@ class DataError(LtmvoError, ValueError):
     """A file or an array holds something malformed (the message names file and line)."""
 
 
+class ArgumentError(LtmvoError, ValueError):
+    """An argument is outside what the function accepts (the message names the argument)."""
+
+
+class MissingFileError(LtmvoError, FileNotFoundError):
+    """A file that is needed does not exist (the message names it)."""
+
+
+class CheckpointError(LtmvoError):
+    """A checkpoint or weight file cannot be read safely, or does not hold what ltmvo needs."""
+
+
 def check_shape(tensor: torch.Tensor, shape: Sequence[int | str], name: str) -> None:
     """Raise :class:`ShapeError` unless ``tensor`` matches ``shape``.
 

@@ -153,7 +153,7 @@ def test_malformed_calibration_line_names_file_and_line(tmp_path: Path) -> None:
     with pytest.raises(DataError, match=r"calib\.txt: no 'P2:' row"):
         KittiOdometry(root, "00", camera=2)
     calib.write_text("P0 1 2 3\n")
-    with pytest.raises(DataError, match=r"calib\.txt:1: expected 'name: numbers'"):
+    with pytest.raises(DataError, match=r"calib\.txt:1: expected 'key: numbers'"):
         KittiOdometry(root, "00", camera=0)
 
 

@@ -160,8 +160,12 @@ def test_read_calib_file_parses_numbers_and_skips_calib_time(tmp_path: Path) -> 
     ("text", "message"),
     [
         ("R: 1 0 0\nP_rect_02 1 2 3\n", r"bad\.txt:2: expected 'key: numbers'"),
-        ("calib_time: x\n\nK_00: 1 2 oops\n", r"bad\.txt:3: K_00: could not convert"),
-        ("T: 1 2 3\nT: 4 5 6\n", r"bad\.txt:2: key 'T' appears twice"),
+        ("calib_time: x\n\nK_00: 1 2 oops\n", r"bad\.txt:3: K_00: not a list of numbers: '1 2 oops'"),
+        ("T: 1 2 3\nT: 4 5 6\n", r"bad\.txt:2: key 'T' appears twice, on lines 1 and 2"),
+        ("T: 1 2 3\nR: 1\n\nT: 1 2 3\n", r"bad\.txt:4: key 'T' appears twice, on lines 1 and 4"),
+        ("calib_time: a\ncalib_time: b\n", r"bad\.txt:2: key 'calib_time' appears twice, on lines 1 and 2"),
+        ("T: 1 nan 3\n", r"bad\.txt:1: T: NaN or infinite value"),
+        ("T: 1 2 inf\n", r"bad\.txt:1: T: NaN or infinite value"),
         ("T:\n", r"bad\.txt:1: key 'T' has no numbers"),
     ],
 )

@@ -18,7 +18,7 @@ import cv2
 import numpy as np
 import torch
 
-from ltmvo.errors import DataError, ShapeError
+from ltmvo.errors import ArgumentError, DataError, ShapeError
 from ltmvo.geometry.camera import scale_intrinsics
 
 __all__ = ["Frame", "Resized", "Source", "Strided"]
@@ -87,7 +87,7 @@ class Source(abc.ABC):
                 raise DataError(f"{name}: non-finite ground-truth pose")
         height, width = (int(v) for v in image_size)
         if height < 1 or width < 1:
-            raise ValueError(f"{name}: image_size must be positive, got {image_size!r}")
+            raise ArgumentError(f"{name}: image_size must be positive, got {image_size!r}")
         self.name = name
         self._K = K
         self._timestamps = stamps
@@ -218,10 +218,10 @@ class Strided(Source):
         self, source: Source, stride: int, *, start: int = 0, stop: int | None = None, name: str | None = None
     ) -> None:
         if isinstance(stride, bool) or not isinstance(stride, (int, np.integer)) or stride < 1:
-            raise ValueError(f"stride: expected a positive integer, got {stride!r}")
+            raise ArgumentError(f"stride: expected a positive integer, got {stride!r}")
         stop = len(source) if stop is None else min(int(stop), len(source))
         if not 0 <= start < stop:
-            raise ValueError(f"start, stop: expected 0 <= start < stop <= {len(source)}, got {start}, {stop}")
+            raise ArgumentError(f"start, stop: expected 0 <= start < stop <= {len(source)}, got {start}, {stop}")
         self.source = source
         self.frames = np.arange(int(start), stop, int(stride))
         poses = source.poses
@@ -265,7 +265,7 @@ class Resized(Source):
     def __init__(self, source: Source, height: int, width: int) -> None:
         height, width = int(height), int(width)
         if height < 1 or width < 1:
-            raise ValueError(f"height, width: expected a positive size, got {height}x{width}")
+            raise ArgumentError(f"height, width: expected a positive size, got {height}x{width}")
         self.source = source
         src_h, src_w = source.image_size
         self.scale = (width / src_w, height / src_h)

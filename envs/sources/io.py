@@ -1,14 +1,18 @@
-"""Reading images and small text files with errors that name the file and the line."""
+"""Reading images and small text files with errors that name the file and the line.
+
+:func:`read_lines` (text files) is :func:`ltmvo.textfiles.read_lines`, shared with the evaluation
+readers.
+"""
 
 from __future__ import annotations
 
-from collections.abc import Iterator
 from pathlib import Path
 
 import cv2
 import numpy as np
 
 from ltmvo.errors import DataError
+from ltmvo.textfiles import read_lines
 
 __all__ = ["decode_image", "read_image", "read_image_resized", "read_lines", "require_dir", "require_file", "to_rgb"]
 
@@ -30,16 +34,6 @@ def require_file(path: Path, what: str) -> Path:
     if not path.is_file():
         raise DataError(f"{path}: {what} not found (no such file)")
     return path
-
-
-def read_lines(path: Path, comment: str | None = None) -> Iterator[tuple[int, str]]:
-    """Non-empty lines of a text file as (1-based line number, stripped text), comments removed."""
-    with open(path, encoding="utf-8") as handle:
-        for number, line in enumerate(handle, start=1):
-            text = line.split(comment, 1)[0] if comment else line
-            text = text.strip()
-            if text:
-                yield number, text
 
 
 def read_image(path: str | Path) -> np.ndarray:
@@ -90,7 +84,10 @@ def decode_image(path: str | Path) -> np.ndarray:
     path = Path(path)
     if not path.is_file():
         raise DataError(f"{path}: image file not found")
-    data = np.fromfile(path, dtype=np.uint8)
+    try:
+        data = np.fromfile(path, dtype=np.uint8)
+    except OSError as error:
+        raise DataError(f"{path}: cannot read the image file ({error.strerror or error})") from None
     if data.size == 0:
         raise DataError(f"{path}: the image file is empty")
     head, tail = data[:8].tobytes(), data[-16:].tobytes()
@@ -98,7 +95,10 @@ def decode_image(path: str | Path) -> np.ndarray:
         raise DataError(f"{path}: truncated PNG (the file ends before its IEND chunk)")
     if head.startswith(_JPEG_SIGNATURE) and _JPEG_END not in tail:
         raise DataError(f"{path}: truncated JPEG (no end-of-image marker)")
-    image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
+    try:
+        image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
+    except cv2.error as error:  # e.g. a header whose size exceeds OpenCV's pixel limit
+        raise DataError(f"{path}: cannot decode the image ({str(error).strip().splitlines()[-1]})") from None
     if image is None:
         raise DataError(f"{path}: cannot decode the image (corrupt file or unsupported format)")
     if image.dtype != np.uint8:

@@ -17,9 +17,9 @@ import numpy as np
 
 from envs.sources.base import Source
 from envs.sources.io import read_image, read_image_resized, read_lines, require_dir, require_file
-from ltmvo.errors import DataError
+from ltmvo.errors import ArgumentError, DataError
 from ltmvo.evaluation.trajectory import read_trajectory
-from ltmvo.evaluation.velodyne import project_velodyne, read_velodyne_bin, velo_to_image
+from ltmvo.evaluation.velodyne import project_velodyne, read_calib_rows, read_velodyne_bin, velo_to_image
 
 __all__ = ["KittiOdometry", "KittiRaw", "oxts_to_poses", "read_calib"]
 
@@ -30,25 +30,37 @@ EARTH_RADIUS = 6378137.0
 def read_calib(path: Path) -> dict[str, tuple[np.ndarray, int]]:
     """A KITTI calibration file (``key: numbers`` a line) -> ``{key: (values, 1-based line)}``.
 
-    Lines whose values are not numbers are an error, except ``calib_time`` (a date).
+    Lines whose values are not finite numbers are an error, except ``calib_time`` (a date), and so
+    is a key on two lines (:func:`ltmvo.evaluation.velodyne.read_calib_rows`).
     """
     require_file(path, "calibration file")
-    entries: dict[str, tuple[np.ndarray, int]] = {}
-    for number, text in read_lines(path):
-        key, sep, rest = text.partition(":")
-        if not sep or not key.strip():
-            raise DataError(f"{path}:{number}: expected 'name: numbers', got {text!r}")
-        key = key.strip()
-        if key == "calib_time":
-            continue
-        try:
-            values = np.array([float(v) for v in rest.split()], dtype=np.float64)
-        except ValueError:
-            raise DataError(f"{path}:{number}: {key}: not a list of numbers: {rest.strip()!r}") from None
-        if values.size == 0 or not np.isfinite(values).all():
-            raise DataError(f"{path}:{number}: {key}: expected finite numbers, got {rest.strip()!r}")
-        entries[key] = (values, number)
-    return entries
+    return read_calib_rows(path)
+
+
+def _camera(camera: object) -> int:
+    """``camera`` as 0-3, else an :class:`ArgumentError` naming the argument."""
+    if isinstance(camera, bool) or not isinstance(camera, (int, np.integer)) or not 0 <= camera <= 3:
+        raise ArgumentError(f"camera: expected 0, 1, 2 or 3, got {camera!r}")
+    return int(camera)
+
+
+def _drive(drive: object) -> int:
+    """A KITTI raw drive number (``1`` or ``"0001"``), else an :class:`ArgumentError`."""
+    text = str(drive).strip()
+    if isinstance(drive, bool) or not text.isdigit() or int(text) > 9999:
+        raise ArgumentError(f"drive: expected a drive number 0-9999 (e.g. 1 or '0001'), got {drive!r}")
+    return int(text)
+
+
+def _check_increasing(stamps: np.ndarray, lines: list[int], path: Path) -> None:
+    """Strictly increasing timestamps of the used frames, else an error naming both lines."""
+    bad = np.flatnonzero(np.diff(stamps) <= 0)
+    if bad.size:
+        earlier, later = lines[bad[0]], lines[bad[0] + 1]
+        raise DataError(
+            f"{path}:{later}: timestamps must increase, {float(stamps[bad[0] + 1])!r} (line {later}) "
+            f"follows {float(stamps[bad[0]])!r} (line {earlier})"
+        )
 
 
 def _calib_matrix(calib: dict[str, tuple[np.ndarray, int]], key: str, shape: tuple[int, int], path: Path) -> np.ndarray:
@@ -115,11 +127,16 @@ class KittiOdometry(_ImageFiles):
         root: the dataset folder (holding ``sequences/`` and maybe ``poses/``).
         sequence: e.g. ``"06"`` or ``6``.
         camera: 0-3.
+
+    Raises:
+        ArgumentError: ``camera`` is not 0-3 (before any file is read).
+        DataError: a missing folder or file, or a malformed one: a binary or non-UTF-8 text file, a
+            calibration key on two lines, a timestamp that is not a finite number or does not
+            increase (file and 1-based lines named).
     """
 
     def __init__(self, root: str | Path, sequence: str | int, camera: int = 2) -> None:
-        if camera not in (0, 1, 2, 3):
-            raise ValueError(f"camera: expected 0, 1, 2 or 3, got {camera!r}")
+        camera = _camera(camera)
         root = require_dir(Path(root), "KITTI odometry root")
         seq = f"{sequence:02d}" if isinstance(sequence, (int, np.integer)) else str(sequence)
         seq_dir = require_dir(root / "sequences" / seq, f"sequence {seq}")
@@ -139,16 +156,13 @@ class KittiOdometry(_ImageFiles):
                 times.append(float(text))
             except ValueError:
                 raise DataError(f"{times_path}:{number}: expected one number (seconds), got {text!r}") from None
+            if not np.isfinite(times[-1]):
+                raise DataError(f"{times_path}:{number}: expected a finite time in seconds, got {text!r}")
             lines.append(number)
         if len(times) <= numbers.max():
             raise DataError(f"{times_path}: {len(times)} timestamps, but the images go up to frame {numbers.max()}")
         stamps = np.array(times)[numbers]
-        bad = np.flatnonzero(np.diff(stamps) <= 0)
-        if bad.size:
-            raise DataError(
-                f"{times_path}:{lines[numbers[bad[0] + 1]]}: timestamps must increase, "
-                f"{stamps[bad[0] + 1]!r} follows {stamps[bad[0]]!r}"
-            )
+        _check_increasing(stamps, [lines[i] for i in numbers], times_path)
 
         poses = None
         pose_path = root / "poses" / f"{seq}.txt"
@@ -170,7 +184,10 @@ def _parse_stamp(text: str, path: Path, line: int) -> tuple[int, float]:
     try:
         day, clock = text.split()
         hours, minutes, seconds = clock.split(":")
-        return _dt.date.fromisoformat(day).toordinal(), int(hours) * 3600 + int(minutes) * 60 + float(seconds)
+        seconds_of_day = int(hours) * 3600 + int(minutes) * 60 + float(seconds)
+        if not np.isfinite(seconds_of_day):
+            raise ValueError(seconds)
+        return _dt.date.fromisoformat(day).toordinal(), seconds_of_day
     except ValueError:
         example = "2011-09-26 13:02:25.964389445"
         raise DataError(f"{path}:{line}: expected a timestamp like '{example}', got {text!r}") from None
@@ -264,14 +281,18 @@ class KittiRaw(_ImageFiles):
         date: e.g. ``"2011_09_26"``.
         drive: e.g. ``1`` or ``"0001"``.
         camera: 0-3 (0, 1 grey; 2, 3 colour).
+
+    Raises:
+        ArgumentError: ``camera`` is not 0-3 or ``drive`` not a drive number (before any file is read).
+        DataError: a missing folder or file, or a malformed one (as :class:`KittiOdometry`).
     """
 
     def __init__(self, root: str | Path, date: str, drive: int | str, camera: int = 2) -> None:
-        if camera not in (0, 1, 2, 3):
-            raise ValueError(f"camera: expected 0, 1, 2 or 3, got {camera!r}")
+        camera = _camera(camera)
         root = require_dir(Path(root), "KITTI raw root")
         date_dir = require_dir(root / date, f"date folder {date}")
-        drive_name = f"{date}_drive_{int(drive):04d}_sync"
+        drive = _drive(drive)
+        drive_name = f"{date}_drive_{drive:04d}_sync"
         drive_dir = require_dir(date_dir / drive_name, f"drive folder {drive_name}")
         cam_dir = require_dir(drive_dir / f"image_{camera:02d}", f"image folder of camera {camera}")
         self.files, numbers = _numbered_images(require_dir(cam_dir / "data", "image data folder"))
@@ -283,9 +304,7 @@ class KittiRaw(_ImageFiles):
                 f"{stamp_path}: {stamps_all.size} timestamps, but the images go up to frame {numbers.max()}"
             )
         stamps = stamps_all[numbers]
-        bad = np.flatnonzero(np.diff(stamps) <= 0)
-        if bad.size:
-            raise DataError(f"{stamp_path}:{lines[numbers[bad[0] + 1]]}: timestamps must increase")
+        _check_increasing(stamps, [lines[i] for i in numbers], stamp_path)
 
         cam_path = date_dir / "calib_cam_to_cam.txt"
         calib = read_calib(cam_path)
@@ -329,7 +348,7 @@ class KittiRaw(_ImageFiles):
             cams = oxts_to_poses(np.array(packets)) @ np.linalg.inv(imu_to_cam)
             poses = np.linalg.inv(cams[0]) @ cams
         super().__init__(
-            name=f"kitti-raw-{date}-{int(drive):04d}-cam{camera}",
+            name=f"kitti-raw-{date}-{drive:04d}-cam{camera}",
             K=K,
             timestamps=stamps,
             poses=poses,

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -10,7 +12,7 @@ import numpy as np
 
 from envs.sources.base import Source
 from envs.sources.io import read_image, read_lines, require_dir, require_file
-from ltmvo.errors import DataError
+from ltmvo.errors import ArgumentError, DataError
 from ltmvo.evaluation.trajectory import associate, read_trajectory
 
 __all__ = ["TUM_CAMERAS", "TumRgbd"]
@@ -63,36 +65,16 @@ class TumRgbd(Source):
         undistort: bool = True,
         max_diff: float = 0.02,
     ) -> None:
+        if isinstance(max_diff, bool) or not isinstance(max_diff, (int, float)) or not 0 < max_diff < math.inf:
+            raise ArgumentError(f"max_diff: expected a positive number of seconds, got {max_diff!r}")
         root = require_dir(Path(root), "TUM RGB-D sequence folder")
         rgb_path = require_file(root / "rgb.txt", "rgb.txt")
-        stamps_list, files = [], []
-        for number, text in read_lines(rgb_path, comment="#"):
-            fields = text.split()
-            if len(fields) != 2:
-                raise DataError(f"{rgb_path}:{number}: expected 'timestamp filename', got {text!r}")
-            try:
-                stamp = float(fields[0])
-            except ValueError:
-                raise DataError(f"{rgb_path}:{number}: not a timestamp: {fields[0]!r}") from None
-            if stamps_list and stamp <= stamps_list[-1]:
-                raise DataError(f"{rgb_path}:{number}: timestamps must increase, {stamp!r} follows {stamps_list[-1]!r}")
-            image = root / fields[1]
-            if not image.is_file():
-                raise DataError(f"{rgb_path}:{number}: image {image} not found")
-            stamps_list.append(stamp)
-            files.append(image)
-        if not files:
-            raise DataError(f"{rgb_path}: no images listed")
-        stamps = np.array(stamps_list)
+        files, stamps = _read_rgb_list(root, rgb_path)
 
         poses = None
         gt_path = root / "groundtruth.txt"
         if gt_path.is_file():
-            gt_poses, gt_stamps = read_trajectory(gt_path, "tum")
-            bad = np.flatnonzero(np.diff(gt_stamps) <= 0)
-            if bad.size:
-                line = [n for n, _ in read_lines(gt_path, comment="#")][bad[0] + 1]
-                raise DataError(f"{gt_path}:{line}: timestamps must increase")
+            gt_poses, gt_stamps = _read_groundtruth(gt_path)
             idx_gt, idx_rgb = associate(gt_stamps, stamps, max_diff=max_diff)
             if idx_rgb.size == 0:
                 raise DataError(f"{gt_path}: no ground-truth pose within {max_diff} s of any image of {rgb_path}")
@@ -128,3 +110,78 @@ class TumRgbd(Source):
 
     def _describe(self, index: int) -> str:
         return str(self.files[index])
+
+
+def _read_rgb_list(root: Path, path: Path) -> tuple[list[Path], np.ndarray]:
+    """The images and timestamps of ``rgb.txt`` (``timestamp filename`` a line, ``#`` comments).
+
+    Timestamps must increase strictly and no image may be listed twice; a line repeated exactly
+    is dropped with a warning. Errors name the file and the lines.
+    """
+    stamps: list[float] = []
+    files: list[Path] = []
+    lines: list[int] = []
+    listed: dict[str, int] = {}
+    for number, text in read_lines(path, comment="#"):
+        fields = text.split()
+        if len(fields) != 2:
+            raise DataError(f"{path}:{number}: expected 'timestamp filename', got {text!r}")
+        try:
+            stamp = float(fields[0])
+        except ValueError:
+            raise DataError(f"{path}:{number}: not a timestamp: {fields[0]!r}") from None
+        if not np.isfinite(stamp):
+            raise DataError(f"{path}:{number}: expected a finite timestamp, got {fields[0]!r}")
+        if stamps and stamp == stamps[-1] and root / fields[1] == files[-1]:
+            warnings.warn(f"{path}:{number}: repeats line {lines[-1]} exactly; the repetition is dropped", stacklevel=3)
+            continue
+        if stamps and stamp == stamps[-1]:
+            raise DataError(
+                f"{path}:{number}: timestamp {fields[0]} is also on line {lines[-1]}, with another image "
+                f"({files[-1].name} there, {fields[1]} here)"
+            )
+        if stamps and stamp < stamps[-1]:
+            raise DataError(f"{path}:{number}: timestamps must increase, {stamp!r} follows {stamps[-1]!r}")
+        if fields[1] in listed:
+            raise DataError(f"{path}:{number}: image {fields[1]} is also listed on line {listed[fields[1]]}")
+        image = root / fields[1]
+        if not image.is_file():
+            raise DataError(f"{path}:{number}: image {image} not found")
+        listed[fields[1]] = number
+        stamps.append(stamp)
+        files.append(image)
+        lines.append(number)
+    if not files:
+        raise DataError(f"{path}: no images listed")
+    return files, np.array(stamps)
+
+
+def _read_groundtruth(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """Poses ``[M, 4, 4]`` and strictly increasing stamps ``[M]`` of a TUM ``groundtruth.txt``.
+
+    The trajectory reader handles a repeated timestamp (a contradiction is an error naming both
+    lines, a repeat of the same pose is dropped with a warning); stamps out of order are an error
+    naming both lines.
+    """
+    poses, stamps = read_trajectory(path, "tum")
+    bad = np.flatnonzero(np.diff(stamps) <= 0)
+    if not bad.size:
+        return poses, stamps
+    # Find the lines again (only now: the reader does not return them): the first line of each
+    # stamp, as the reader keeps it, and the first one earlier than its predecessor.
+    seen: set[float] = set()
+    previous: tuple[float, int] | None = None
+    for number, text in read_lines(path, comment="#"):
+        stamp = float(text.replace(",", " ").split()[0])  # the reader has parsed every line
+        if stamp in seen:
+            continue
+        seen.add(stamp)
+        if previous is not None and stamp < previous[0]:
+            raise DataError(
+                f"{path}:{number}: timestamps must increase, {stamp!r} (line {number}) "
+                f"follows {previous[0]!r} (line {previous[1]})"
+            )
+        previous = (stamp, number)
+    raise DataError(
+        f"{path}: timestamps must increase, {float(stamps[bad[0] + 1])!r} follows {float(stamps[bad[0]])!r}"
+    )

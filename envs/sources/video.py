@@ -11,9 +11,17 @@ import numpy as np
 
 from envs.sources.base import Source
 from envs.sources.io import require_file, to_rgb
-from ltmvo.errors import DataError
+from ltmvo.errors import ArgumentError, DataError
 
 __all__ = ["VideoFile"]
+
+
+def _field_of_view(fov_deg: object) -> float:
+    """``fov_deg`` as a float in (0, 180) degrees, else an :class:`ArgumentError` naming it."""
+    value = float(fov_deg) if isinstance(fov_deg, (int, float, np.integer, np.floating)) else math.nan
+    if isinstance(fov_deg, bool) or not 0.0 < value < 180.0:
+        raise ArgumentError(f"fov_deg: expected a horizontal field of view in (0, 180) degrees, got {fov_deg!r}")
+    return value
 
 
 class VideoFile(Source):
@@ -29,16 +37,22 @@ class VideoFile(Source):
         path: the video file.
         K: ``[3, 3]`` intrinsics in pixels of the video's frames.
         fov_deg: horizontal field of view in degrees, instead of ``K`` (square pixels, principal
-            point at the centre).
+            point at the centre); checked before the file is opened.
+
+    Raises:
+        ArgumentError: neither or both of ``K`` and ``fov_deg``, or ``fov_deg`` outside (0, 180).
+        DataError: a missing file or one OpenCV cannot open or decode.
     """
 
     def __init__(self, path: str | Path, K: np.ndarray | None = None, fov_deg: float | None = None) -> None:
-        self.path = require_file(Path(path), "video file")
         if (K is None) == (fov_deg is None):
-            raise ValueError(
+            raise ArgumentError(
                 "VideoFile needs the camera intrinsics: pass exactly one of K (3x3, in pixels of the frames) "
                 "or fov_deg (horizontal field of view)"
             )
+        if fov_deg is not None:
+            fov_deg = _field_of_view(fov_deg)
+        self.path = require_file(Path(path), "video file")
         cap = self._open()
         fps = cap.get(cv2.CAP_PROP_FPS)
         width, height = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
@@ -53,9 +67,7 @@ class VideoFile(Source):
             rate = fps if fps and fps > 0 else 30.0
             stamps = np.arange(stamps.size) / rate
         if K is None:
-            if not 0.0 < float(fov_deg) < 180.0:
-                raise ValueError(f"fov_deg: expected a field of view in (0, 180) degrees, got {fov_deg!r}")
-            f = 0.5 * width / math.tan(math.radians(float(fov_deg)) / 2.0)
+            f = 0.5 * width / math.tan(math.radians(fov_deg) / 2.0)
             K = np.array([[f, 0.0, 0.5 * (width - 1)], [0.0, f, 0.5 * (height - 1)], [0.0, 0.0, 1.0]])
         self._cap: cv2.VideoCapture | None = None
         self._next = 0

@@ -24,11 +24,13 @@ from pathlib import Path
 
 import numpy as np
 
-from ltmvo.errors import DataError, ShapeError
+from ltmvo.errors import DataError, MissingFileError, ShapeError
+from ltmvo.textfiles import read_lines
 
 __all__ = [
     "project_velodyne",
     "read_calib_file",
+    "read_calib_rows",
     "read_velodyne_bin",
     "velo_to_image",
     "velodyne_depth_map",
@@ -72,9 +74,8 @@ def read_calib_file(path: str | Path) -> dict[str, np.ndarray]:
         key -> 1-D float64 array of the numbers in file order (reshape as needed, e.g. ``R`` to 3x3).
 
     Raises:
-        FileNotFoundError: no such file.
-        DataError: a line without ``key:``, a repeated key, a key without numbers or a value that
-            is not a number; the message names the file and the 1-based line.
+        MissingFileError: no such file (a ``FileNotFoundError`` too).
+        DataError: as :func:`read_calib_rows`.
 
     Example:
         >>> import tempfile, os
@@ -84,31 +85,47 @@ def read_calib_file(path: str | Path) -> dict[str, np.ndarray]:
         ...     read_calib_file(p)["T"]
         array([1., 2., 3.])
     """
+    return {key: values for key, (values, _) in read_calib_rows(path).items()}
+
+
+def read_calib_rows(path: str | Path) -> dict[str, tuple[np.ndarray, int]]:
+    """:func:`read_calib_file` with the 1-based line of every entry: ``{key: (values, line)}``.
+
+    A repeated key is an error rather than last-one-wins: a second ``P0:`` row (an identity
+    pasted below the real one) would otherwise replace the calibration without a word.
+
+    Raises:
+        MissingFileError: no such file (a ``FileNotFoundError`` too).
+        DataError: a binary or non-UTF-8 file, a line without ``key:``, a key on two lines (both
+            named), a key without numbers, a value that is not a finite number; the message names
+            the file and the 1-based line.
+    """
     path = Path(path)
-    data: dict[str, np.ndarray] = {}
-    seen: set[str] = set()
-    with path.open() as f:
-        for lineno, line in enumerate(f, start=1):
-            line = line.strip()
-            if not line:
-                continue
-            key, sep, value = line.partition(":")
-            key = key.strip()
-            if not sep or not key or " " in key:
-                raise DataError(f"{path}:{lineno}: expected 'key: numbers', got {line[:60]!r}")
-            if key in seen:
-                raise DataError(f"{path}:{lineno}: key {key!r} appears twice")
-            seen.add(key)
-            if key in _TEXT_KEYS:
-                continue
-            fields = value.split()
-            if not fields:
-                raise DataError(f"{path}:{lineno}: key {key!r} has no numbers")
-            try:
-                data[key] = np.array([float(x) for x in fields], dtype=np.float64)
-            except ValueError as err:
-                raise DataError(f"{path}:{lineno}: {key}: {err}") from None
-    return data
+    if not path.is_file():
+        raise MissingFileError(f"{path}: calibration file not found")
+    rows: dict[str, tuple[np.ndarray, int]] = {}
+    first_line: dict[str, int] = {}
+    for lineno, line in read_lines(path):
+        key, sep, value = line.partition(":")
+        key = key.strip()
+        if not sep or not key or " " in key:
+            raise DataError(f"{path}:{lineno}: expected 'key: numbers', got {line[:60]!r}")
+        if key in first_line:
+            raise DataError(f"{path}:{lineno}: key {key!r} appears twice, on lines {first_line[key]} and {lineno}")
+        first_line[key] = lineno
+        if key in _TEXT_KEYS:
+            continue
+        fields = value.split()
+        if not fields:
+            raise DataError(f"{path}:{lineno}: key {key!r} has no numbers")
+        try:
+            numbers = np.array([float(x) for x in fields], dtype=np.float64)
+        except ValueError:
+            raise DataError(f"{path}:{lineno}: {key}: not a list of numbers: {value.strip()[:60]!r}") from None
+        if not np.isfinite(numbers).all():
+            raise DataError(f"{path}:{lineno}: {key}: NaN or infinite value in {value.strip()[:60]!r}")
+        rows[key] = (numbers, lineno)
+    return rows
 
 
 def _entry(calib: dict[str, np.ndarray], key: str, size: int, path: Path) -> np.ndarray:
@@ -132,7 +149,7 @@ def velo_to_image(calib_dir: str | Path, camera: int = 2) -> tuple[np.ndarray, t
         4x4), and the rectified image shape (H, W) from ``S_rect_0k``.
 
     Raises:
-        FileNotFoundError: a calibration file is missing.
+        MissingFileError: a calibration file is missing (a ``FileNotFoundError`` too).
         DataError: a bad camera index or a missing or malformed entry.
     """
     if camera not in (0, 1, 2, 3):
