@@ -22,14 +22,22 @@ settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "default"))
 torch.set_num_threads(min(2, torch.get_num_threads()))
 
 PROJECT_ROOT = Path(__file__).resolve().parents[1]
-SHARED_DATA = PROJECT_ROOT.parent / "shared" / "data"
+#: The real test data (a KITTI odometry clip, KITTI and TUM trajectory files): ``$LTMVO_TEST_DATA``,
+#: else ``../shared/data`` beside the repository.
+SHARED_DATA = Path(os.environ.get("LTMVO_TEST_DATA") or PROJECT_ROOT.parent / "shared" / "data")
 
 
 @pytest.fixture(scope="session")
 def shared_data() -> Path:
-    """``../shared/data`` (real KITTI clip and trajectory files); read only, never copied."""
+    """The real test data folder, read only, never copied.
+
+    Without it, the tests that read it are skipped outside CI and fail under ``CI=true``.
+    """
     if not SHARED_DATA.is_dir():
-        pytest.fail(f"real test data not found at {SHARED_DATA}")
+        message = f"real test data not found at {SHARED_DATA} (set LTMVO_TEST_DATA to point elsewhere)"
+        if os.environ.get("CI", "").lower() in ("1", "true", "yes"):
+            pytest.fail(message)
+        pytest.skip(message)
     return SHARED_DATA
 
 
