@@ -16,27 +16,43 @@ dicts of tensors:
 Augmentation (Monodepth2's, each with probability 1/2, one draw for the whole snippet): a colour
 jitter of the network inputs (brightness, contrast, saturation factors in [0.8, 1.2], hue shift
 in [-0.1, 0.1] of a turn, applied in a random order as torchvision's ``ColorJitter`` does), and a
-horizontal flip of all frames, with K and the poses mirrored to match. Draws use torch's global
-generator, which ``DataLoader`` seeds per worker and epoch (and ``pytorch_lightning.seed_everything``
-makes reproducible).
+horizontal flip of all frames, with K and the poses mirrored to match.
+
+Randomness: an item asked for as ``dataset[(index, seed)]`` draws its augmentation from a generator
+of its own seeded with ``seed``, and :class:`SeededSampler` (which the data module's training
+loader uses) yields such pairs with the seed derived from (run seed, epoch, index), after a
+shuffle seeded from (run seed, epoch). So the data of a step depends on nothing but the run's seed
+and the step, and a run resumed from a checkpoint sees the batches an uninterrupted one sees,
+whatever the number of workers. ``dataset[index]`` (a plain index) draws from torch's global
+generator instead.
 """
 
 from __future__ import annotations
 
+import hashlib
 import math
-from collections.abc import Sequence
+import os
+from collections.abc import Iterator, Sequence
 from typing import Any
 
 import numpy as np
 import pytorch_lightning as pl
 import torch
 from kornia.enhance import adjust_hue
-from torch.utils.data import DataLoader, Dataset
+from torch.utils.data import DataLoader, Dataset, DistributedSampler
 
 from envs.sources.base import Source
 from envs.vo_sequence import VOSequenceEnv
 
-__all__ = ["LongSequenceDataset", "SnippetDataModule", "SnippetDataset", "color_jitter", "flip_snippet"]
+__all__ = [
+    "LongSequenceDataset",
+    "SeededSampler",
+    "SnippetDataModule",
+    "SnippetDataset",
+    "color_jitter",
+    "derived_seed",
+    "flip_snippet",
+]
 
 _MIRROR = torch.diag(torch.tensor([-1.0, 1.0, 1.0, 1.0]))
 
@@ -101,6 +117,35 @@ def flip_snippet(frames: torch.Tensor, K: torch.Tensor, poses: torch.Tensor) -> 
     return frames.flip(-1), mirror_px @ K @ flip3, mirror @ poses @ mirror
 
 
+def derived_seed(*parts: int) -> int:
+    """A 63-bit seed determined by ``parts`` alone (e.g. run seed, epoch, index), for a ``torch.Generator``."""
+    digest = hashlib.sha256(":".join(str(int(p)) for p in parts).encode()).digest()
+    return int.from_bytes(digest[:8], "little") >> 1
+
+
+class SeededSampler(DistributedSampler):
+    """Shuffled ``(index, item_seed)`` pairs, both functions of (seed, epoch) only.
+
+    A ``DistributedSampler`` (so Lightning keeps it under DDP instead of replacing it), shuffled with
+    ``seed + epoch`` as torch's is; ``set_epoch`` is called by Lightning before every epoch.
+
+    Args:
+        dataset: the dataset (its length).
+        seed: the run's seed.
+        num_replicas, rank: the DDP split (1 and 0 on one device).
+        shuffle: permute the indices every epoch.
+    """
+
+    def __init__(
+        self, dataset: Dataset, seed: int, *, num_replicas: int = 1, rank: int = 0, shuffle: bool = True
+    ) -> None:
+        super().__init__(dataset, num_replicas=num_replicas, rank=rank, shuffle=shuffle, seed=seed)
+
+    def __iter__(self) -> Iterator[tuple[int, int]]:  # type: ignore[override]
+        for index in super().__iter__():
+            yield index, derived_seed(self.seed, self.epoch, index)
+
+
 class SnippetDataset(Dataset):
     """Every window of ``snippet_length`` consecutive frames of the given sources.
 
@@ -111,6 +156,8 @@ class SnippetDataset(Dataset):
             sources' own size (then all sources must share it).
         step: frames between the starts of consecutive windows.
         augment: Monodepth2's colour jitter and flip (see the module docstring).
+
+    Items: ``dataset[index]`` or ``dataset[(index, seed)]`` (the augmentation drawn from ``seed``).
     """
 
     def __init__(
@@ -153,7 +200,8 @@ class SnippetDataset(Dataset):
             self._envs[k] = VOSequenceEnv(self.sources[k], self.height, self.width)
         return self._envs[k]
 
-    def __getitem__(self, index: int) -> dict[str, Any]:
+    def __getitem__(self, key: int | tuple[int, int]) -> dict[str, Any]:
+        index, seed = key if isinstance(key, tuple) else (key, None)
         k, start = self.windows[index]
         env = self._env(k)
         obs, info = env.reset(options={"start": start, "length": self.snippet_length})
@@ -177,14 +225,15 @@ class SnippetDataset(Dataset):
         flipped = False
         inputs = frames
         if self.augment:
-            if torch.rand(()) < 0.5:
+            gen = None if seed is None else torch.Generator().manual_seed(seed)
+            if torch.rand((), generator=gen) < 0.5:
                 frames, K_t, relative = flip_snippet(frames, K_t, relative)
                 flipped = True
             inputs = frames
-            if torch.rand(()) < 0.5:
-                factors = 0.8 + 0.4 * torch.rand(3)
-                hue = float(0.2 * torch.rand(()) - 0.1)
-                order = torch.randperm(4).tolist()
+            if torch.rand((), generator=gen) < 0.5:
+                factors = 0.8 + 0.4 * torch.rand(3, generator=gen)
+                hue = float(0.2 * torch.rand((), generator=gen) - 0.1)
+                order = torch.randperm(4, generator=gen).tolist()
                 inputs = color_jitter(frames, *factors.tolist(), hue, order)
         return {
             "frames": frames,
@@ -252,6 +301,9 @@ class SnippetDataModule(pl.LightningDataModule):
         num_workers: DataLoader worker processes.
         augment: augment the training items.
         step: frames between window starts (default 1 for snippets, N - 1 for long sequences).
+        seed: the seed of the training order and augmentation (:class:`SeededSampler`); None: the
+            seed of ``pytorch_lightning.seed_everything`` (which ``build_trainer`` calls with
+            ``config.optim.seed``), else 0.
     """
 
     def __init__(
@@ -267,8 +319,10 @@ class SnippetDataModule(pl.LightningDataModule):
         num_workers: int = 0,
         augment: bool = True,
         step: int | None = None,
+        seed: int | None = None,
     ) -> None:
         super().__init__()
+        self.seed = seed
         self.train_sources, self.val_sources = list(train_sources), list(val_sources)
         self.snippet_length, self.num_snippets = snippet_length, num_snippets
         self.height, self.width = height, width
@@ -295,13 +349,19 @@ class SnippetDataModule(pl.LightningDataModule):
     def train_dataloader(self) -> DataLoader:
         if self.train_set is None:
             raise RuntimeError("SnippetDataModule: no training sources (or setup() not called)")
+        seed = self.seed if self.seed is not None else int(os.environ.get("PL_GLOBAL_SEED", 0))
+        split = {}
+        if torch.distributed.is_available() and torch.distributed.is_initialized():
+            split = {"num_replicas": torch.distributed.get_world_size(), "rank": torch.distributed.get_rank()}
         return DataLoader(
             self.train_set,
             batch_size=self.batch_size,
-            shuffle=True,
+            sampler=SeededSampler(self.train_set, seed, **split),
             num_workers=self.num_workers,
             drop_last=len(self.train_set) >= self.batch_size,
             persistent_workers=self.num_workers > 0,
+            # workers' seeds from the run's seed, not from the global generator (items do not use them)
+            generator=torch.Generator().manual_seed(seed),
         )
 
     def val_dataloader(self) -> DataLoader | list:

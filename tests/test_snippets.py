@@ -9,7 +9,14 @@ import pytest
 import torch
 from test_sources_video import write_video
 
-from envs.snippets import LongSequenceDataset, SnippetDataModule, SnippetDataset, color_jitter, flip_snippet
+from envs.snippets import (
+    LongSequenceDataset,
+    SeededSampler,
+    SnippetDataModule,
+    SnippetDataset,
+    color_jitter,
+    flip_snippet,
+)
 from envs.sources import Resized, SyntheticSource, VideoFile
 from ltmvo.geometry import camera, se3
 
@@ -108,6 +115,32 @@ def test_augmentation_changes_inputs_not_loss_frames(source: SyntheticSource) ->
     torch.testing.assert_close(data[0]["frames_aug"], items[0]["frames_aug"])
 
 
+def test_seeded_items_and_order_depend_on_seed_and_epoch_only(source: SyntheticSource) -> None:
+    data = SnippetDataset([source], 4, augment=True)
+    sampler = SeededSampler(data, seed=5)
+
+    def epoch(e: int) -> list[tuple[int, int]]:
+        sampler.set_epoch(e)
+        torch.manual_seed(e + 100)  # the global generator's state must not matter
+        return list(sampler)
+
+    first = epoch(0)
+    assert sorted(i for i, _ in first) == list(range(len(data)))
+    assert epoch(0) == first and epoch(1) != first and [i for i, _ in epoch(1)] != [i for i, _ in first]
+    assert list(SeededSampler(data, seed=6)) != first
+    items = [data[key] for key in first[:8]]
+    torch.manual_seed(123)
+    again = [data[key] for key in first[:8]]
+    for a, b in zip(items, again):
+        assert bool(a["flipped"]) == bool(b["flipped"]) and torch.equal(a["frames_aug"], b["frames_aug"])
+    flipped = {bool(it["flipped"]) for it in items}
+    jittered = {not torch.equal(it["frames"], it["frames_aug"]) for it in items}
+    assert flipped == {True, False} and jittered == {True, False}  # the seeds do vary the draws
+    halves = [SeededSampler(data, seed=5, num_replicas=2, rank=r) for r in (0, 1)]
+    split = [[i for i, _ in half] for half in halves]  # DistributedSampler's split, padded to equal halves
+    assert len(split[0]) == len(split[1]) and set(split[0]) | set(split[1]) == set(range(len(data)))
+
+
 def test_long_sequences_of_snippets_sharing_end_frames() -> None:
     src = SyntheticSource(seed=1, length=120, height=12, width=40)
     data = LongSequenceDataset([src], num_snippets=16, snippet_length=7)
@@ -121,7 +154,9 @@ def test_data_module_builds_loaders(source: SyntheticSource) -> None:
     other = SyntheticSource(seed=7, length=20, height=24, width=72)
     module = SnippetDataModule([source], [other], snippet_length=5, batch_size=2, step=4)
     module.setup("fit")
-    batch = next(iter(module.train_dataloader()))
+    loader = module.train_dataloader()
+    assert isinstance(loader.sampler, SeededSampler) and loader.sampler.seed == 0
+    batch = next(iter(loader))
     assert batch["frames"].shape == (2, 5, 3, 24, 72) and batch["K"].shape == (2, 3, 3)
     assert batch["poses"].shape == (2, 5, 4, 4) and batch["has_pose"].all()
     val = module.val_dataloader()

@@ -3,24 +3,28 @@
 A run directory ``out_dir`` gets:
 
 - ``config.yaml``: the :class:`~ltmvo.config.ExperimentConfig` of the run;
-- ``checkpoints/``: Lightning checkpoints after every epoch and ``last.ckpt``; resume an
-  interrupted run with ``trainer.fit(system, ..., ckpt_path=out_dir / "checkpoints" / "last.ckpt",
-  weights_only=True)`` (ltmvo's systems keep their hyper-parameters plain, so this loads safely);
-  :func:`ltmvo.training.checkpoints.load_model` reads the same files;
-- ``logs/version_<k>/metrics.csv`` (and ``hparams.yaml``): every logged term.
+- ``checkpoints/``: Lightning checkpoints after every epoch and ``last.ckpt``, each written
+  atomically; ``last.ckpt`` is overwritten, never versioned (``last-v1.ckpt``), so it is always this
+  run's newest (:func:`last_checkpoint`). Resume an interrupted run with ``trainer.fit(system, ...,
+  ckpt_path=last_checkpoint(out_dir), weights_only=True)`` (ltmvo's systems keep their
+  hyper-parameters plain, so this loads safely); :func:`ltmvo.training.checkpoints.load_model` reads
+  the same files;
+- ``logs/version_<k>/metrics.csv`` (and ``hparams.yaml``): every logged term, written atomically; a
+  resumed run continues its version without the rows past the checkpoint
+  (:mod:`ltmvo.training.run_log`).
 
 Seeding: :func:`build_trainer` calls ``pl.seed_everything(config.optim.seed, workers=True)``, so
 call it before building the model to make the initialisation reproducible, and
 :class:`ReseedEachStep` seeds Python, NumPy and torch again before every training step from
 (seed, rank, global step). Random draws inside a step (auto-masking's tie-breaking noise) then
 depend only on those, not on what ran before (Lightning checkpoints do not store the generators'
-state), so on the CPU a run resumed from ``last.ckpt`` ends bit-identical to an uninterrupted one
-when the data does not depend on the global generators. Data order and augmentation are the
-data's business: Lightning creates a resumed run's first iterator, and draws from the global
-generator for it, at another point than an uninterrupted run, so a ``shuffle=True`` loader or
-augmentation from the global generators repeats only when seeded from the seed and the epoch
-(and the sample index) in the sampler or dataset. On GPUs, bilinear sampling's backward uses
-atomic additions, so runs agree only to rounding.
+state). Data order and augmentation must not draw from the global generators either: Lightning
+creates a resumed run's first iterator, and fetches its first batch, at another point than an
+uninterrupted run. They are seeded from the seed, the epoch (which Lightning passes to the
+sampler's ``set_epoch``) and the item, as ``envs.snippets.SeededSampler`` does. Then, on the CPU, a
+run resumed from :func:`last_checkpoint` ends bit-identical to an uninterrupted one, weights and
+logged losses alike. On GPUs, bilinear sampling's backward uses atomic additions, so runs agree
+only to rounding.
 
 Multi-device: ``accelerator``, ``devices`` and ``strategy`` go to Lightning as they are (e.g.
 ``devices=2, strategy="ddp"``; on CPUs DDP uses the gloo backend). ``"ddp"`` launches the calling
@@ -34,6 +38,7 @@ from __future__ import annotations
 import hashlib
 import os
 import random
+import re
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
@@ -42,12 +47,17 @@ import numpy as np
 import pytorch_lightning as pl
 import torch
 from pytorch_lightning.callbacks import Callback, ModelCheckpoint, TQDMProgressBar
-from pytorch_lightning.loggers import CSVLogger, Logger
+from pytorch_lightning.loggers import Logger
+from pytorch_lightning.plugins.io import TorchCheckpointIO
 from pytorch_lightning.utilities.rank_zero import rank_zero_only
 
 from ltmvo.config import ExperimentConfig, save_config
+from ltmvo.files import atomic_write
+from ltmvo.training.run_log import ContinueLog, RunLog
 
-__all__ = ["ReseedEachStep", "build_trainer", "checkpoint_dir", "last_checkpoint"]
+__all__ = ["AtomicCheckpointIO", "ReseedEachStep", "build_trainer", "checkpoint_dir", "last_checkpoint"]
+
+_EPOCH_CHECKPOINT = re.compile(r"^epoch=(\d+)-step=(\d+)\.ckpt$")
 
 
 class ReseedEachStep(Callback):
@@ -73,15 +83,41 @@ class ReseedEachStep(Callback):
         torch.manual_seed(value)
 
 
+class AtomicCheckpointIO(TorchCheckpointIO):
+    """Lightning's checkpoint files written through :func:`ltmvo.files.atomic_write`.
+
+    A kill while ``last.ckpt`` is written leaves the previous ``last.ckpt``, never a truncated one.
+    """
+
+    def save_checkpoint(self, checkpoint: dict[str, Any], path: Any, storage_options: Any | None = None) -> None:
+        if storage_options is not None:
+            raise TypeError(f"storage_options: not supported by {type(self).__name__}, got {storage_options!r}")
+        atomic_write(path, lambda handle: torch.save(checkpoint, handle))
+
+
 def checkpoint_dir(out_dir: str | os.PathLike[str]) -> Path:
     """Where :func:`build_trainer`'s ``ModelCheckpoint`` writes: ``out_dir / "checkpoints"``."""
     return Path(out_dir) / "checkpoints"
 
 
 def last_checkpoint(out_dir: str | os.PathLike[str]) -> Path | None:
-    """``out_dir/checkpoints/last.ckpt`` if it exists (the file to resume from), else None."""
-    path = checkpoint_dir(out_dir) / "last.ckpt"
-    return path if path.is_file() else None
+    """The run's newest checkpoint, the file to resume from; None if it has none.
+
+    ``out_dir/checkpoints/last.ckpt`` (which :func:`build_trainer`'s callback overwrites after every
+    epoch), else the epoch checkpoint ``epoch=E-step=S.ckpt`` of the largest step. Versioned copies
+    such as ``last-v1.ckpt`` are not this run's and are never returned.
+    """
+    folder = checkpoint_dir(out_dir)
+    last = folder / "last.ckpt"
+    if last.is_file():
+        return last
+    steps = {}
+    if folder.is_dir():
+        for path in folder.iterdir():
+            match = _EPOCH_CHECKPOINT.match(path.name)
+            if match and path.is_file():
+                steps[path] = (int(match[2]), int(match[1]))
+    return max(steps, key=steps.__getitem__) if steps else None
 
 
 def build_trainer(
@@ -112,7 +148,8 @@ def build_trainer(
             ``config.optim.steps_per_epoch``, stage 2 ``config.stage2.steps_per_epoch``).
         callbacks: more callbacks (streaming validation, ...), after the checkpointing one.
         quiet: no progress bar and no model summary (tests, CI).
-        logger: True: a ``CSVLogger`` into ``out_dir/logs``; False: none; or Lightning loggers.
+        logger: True: a :class:`~ltmvo.training.run_log.RunLog` (CSV) into ``out_dir/logs``; False:
+            none; or Lightning loggers.
 
     Returns:
         the ``Trainer``; ``trainer.checkpoint_callback.dirpath`` is ``out_dir/checkpoints``.
@@ -121,12 +158,15 @@ def build_trainer(
     pl.seed_everything(config.optim.seed, workers=True, verbose=False)
     if rank_zero_only.rank == 0:  # DDP relaunches this script once per device: write once
         save_config(out_dir / "config.yaml", config)
-    checkpointing = ModelCheckpoint(dirpath=checkpoint_dir(out_dir), filename="{epoch}-{step}", save_last=True)
-    all_callbacks: list[Callback] = [checkpointing, ReseedEachStep(config.optim.seed), *callbacks]
+    # one run per folder: overwrite last.ckpt rather than write last-v1.ckpt beside another run's
+    checkpointing = ModelCheckpoint(
+        dirpath=checkpoint_dir(out_dir), filename="{epoch}-{step}", save_last=True, enable_version_counter=False
+    )
+    all_callbacks: list[Callback] = [checkpointing, ReseedEachStep(config.optim.seed), ContinueLog(), *callbacks]
     if not quiet:
         all_callbacks.append(TQDMProgressBar())
     if logger is True:
-        logger = CSVLogger(save_dir=out_dir, name="logs")
+        logger = RunLog(out_dir, name="logs")
     return pl.Trainer(
         accelerator=accelerator,
         devices=devices,
@@ -136,6 +176,7 @@ def build_trainer(
         limit_train_batches=1.0 if steps_per_epoch is None else steps_per_epoch,
         callbacks=all_callbacks,
         logger=logger,
+        plugins=[AtomicCheckpointIO()],
         default_root_dir=out_dir,
         enable_progress_bar=not quiet,
         enable_model_summary=not quiet,
