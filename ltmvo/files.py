@@ -1,20 +1,86 @@
-"""Atomic file writes: readers never see a half-written file, a failed write keeps the old one."""
+"""Atomic file writes: readers never see a half-written file, a failed write keeps the old one.
+
+:func:`atomic_write` writes into ``.<name>.<pid>.<random>.ltmvo-tmp`` beside the target (mode
+0600) and renames it. A process killed during a write leaves that file behind; the first write of a
+later process into the same folder removes such orphans (:func:`remove_orphans`): temporary files
+older than the current process whose writer is no longer running.
+"""
 
 from __future__ import annotations
 
 import os
+import re
 import tempfile
+import threading
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import BinaryIO
 
-__all__ = ["atomic_write"]
+__all__ = ["TEMP_SUFFIX", "atomic_write", "remove_orphans"]
+
+TEMP_SUFFIX = ".ltmvo-tmp"
+_TEMP_NAME = re.compile(r"^\.(?P<target>.+)\.(?P<pid>\d+)\.[A-Za-z0-9_]+" + re.escape(TEMP_SUFFIX) + "$")
+# when this process started, near enough: every file an earlier process left is older
+_STARTED = time.time()
+_scanned: set[Path] = set()
+_scanned_lock = threading.Lock()
 
 
 def _umask() -> int:
     mask = os.umask(0)
     os.umask(mask)
     return mask
+
+
+def _running(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's process
+        return True
+    return True
+
+
+def remove_orphans(folder: str | os.PathLike) -> list[Path]:
+    """Delete the temporary files that interrupted :func:`atomic_write` calls left in ``folder``.
+
+    A file counts as an orphan when its name is the writer's (``.<name>.<pid>.<random>.ltmvo-tmp``),
+    it is older than the current process, and process ``pid`` no longer runs on this machine; a
+    concurrent writer's file is left alone.
+
+    Returns:
+        the files removed (none when ``folder`` does not exist).
+    """
+    removed = []
+    try:
+        entries = list(os.scandir(folder))
+    except (FileNotFoundError, NotADirectoryError):
+        return removed
+    for entry in entries:
+        match = _TEMP_NAME.match(entry.name)
+        if match is None or not entry.is_file(follow_symlinks=False):
+            continue
+        try:
+            if entry.stat(follow_symlinks=False).st_mtime >= _STARTED or _running(int(match["pid"])):
+                continue
+            os.unlink(entry.path)
+        except FileNotFoundError:  # another process removed it first
+            continue
+        removed.append(Path(entry.path))
+    return removed
+
+
+def _remove_orphans_once(folder: Path) -> None:
+    key = folder.resolve()
+    with _scanned_lock:
+        if key in _scanned:
+            return
+        _scanned.add(key)
+    remove_orphans(folder)
 
 
 def atomic_write(path: str | os.PathLike, data: str | bytes | Callable[[BinaryIO], None]) -> Path:
@@ -27,11 +93,13 @@ def atomic_write(path: str | os.PathLike, data: str | bytes | Callable[[BinaryIO
 
     Returns:
         ``path``. The file gets the usual permissions (0666 less the umask), not the temporary
-        file's private 0600.
+        file's private 0600. The first write into a folder in a process also removes the orphaned
+        temporary files of earlier processes there (:func:`remove_orphans`).
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    _remove_orphans_once(path.parent)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.{os.getpid()}.", suffix=TEMP_SUFFIX)
     try:
         with os.fdopen(fd, "wb") as handle:
             if callable(data):
