@@ -147,7 +147,7 @@ def test_missing_truncated_and_mismatched_files(tmp_path, model):
     path = save_checkpoint(tmp_path / "m.pt", model, CONFIG, stage=1)
     truncated = tmp_path / "cut.pt"
     truncated.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
-    with pytest.raises(CheckpointError, match="cut.pt: not a readable torch checkpoint"):
+    with pytest.raises(CheckpointError, match=r"cut\.pt: a truncated or corrupt PyTorch checkpoint \(RuntimeError: "):
         load_checkpoint(truncated)
     # weights of another model under this config: load_model says they do not fit
     wider = replace(CONFIG, model=replace(CONFIG.model, hidden_channels=32, second_hidden_channels=32))

@@ -67,9 +67,10 @@ def load_pose_init(model: VOModel, path: str | PathLike[str]) -> dict[str, Any]:
         the checkpoint's metadata (:func:`checkpoint_metadata`).
 
     Raises:
-        FileNotFoundError: no such file.
-        WeightsError: an unreadable or unsafe file, or one whose network is not the model's width
-            (the message names the file and both widths).
+        MissingFileError: no such file (a ``FileNotFoundError`` too).
+        WeightsError: an unreadable or unsafe file, one that is no PyTorch checkpoint, weights
+            holding NaN or inf, or a network that is not the model's width (the message names the
+            file and both widths).
     """
     encoder = model.pose_net.encoder
     data = read_weights(path)

@@ -5,9 +5,11 @@ A checkpoint is a plain dict saved with :func:`torch.save`::
     {"format": "ltmvo", "version": 1, "stage": 1 | 2, "config": ExperimentConfig.to_dict(),
      "state_dict": VOModel.state_dict(), "extra": {...}}
 
-Loading always goes through ``torch.load(..., weights_only=True)``, whose unpickler only rebuilds
-tensors and builtin containers: a file whose pickle would call any other function (``os.system``,
-a class's ``__reduce__``) is refused with :class:`CheckpointError` before anything runs.
+Loading always goes through :func:`ltmvo.nn.weights.read_weights` (``torch.load(...,
+weights_only=True)``), whose unpickler only rebuilds tensors and builtin containers: a file whose
+pickle would call any other function (``os.system``, a class's ``__reduce__``) is refused with
+:class:`CheckpointError` before anything runs, and so is a file that is no PyTorch checkpoint
+(text, an image) or whose weights hold NaN or inf (a diverged run), naming the first such tensor.
 
 :func:`load_checkpoint` also reads the ``.ckpt`` files Lightning writes for ltmvo's training systems
 (``ModelCheckpoint``'s ``last.ckpt`` and friends): their ``"state_dict"`` holds the
@@ -20,7 +22,6 @@ from __future__ import annotations
 
 import hashlib
 import os
-import pickle
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -29,9 +30,10 @@ from typing import Any
 import torch
 
 from ltmvo.config import ConfigError, ExperimentConfig, config_from_dict
-from ltmvo.errors import LtmvoError
+from ltmvo.errors import CheckpointError
 from ltmvo.files import atomic_write
 from ltmvo.nn.vo_model import VOModel
+from ltmvo.nn.weights import check_finite, read_weights
 
 __all__ = [
     "CheckpointError",
@@ -48,10 +50,6 @@ VERSION = 1
 #: top-level key of a Lightning checkpoint in which ltmvo's systems record their stage (1 or 2)
 LIGHTNING_STAGE_KEY = "ltmvo_stage"
 _MODEL_PREFIX = "model."
-
-
-class CheckpointError(LtmvoError):
-    """A checkpoint cannot be written or read safely, or does not hold what ltmvo needs."""
 
 
 @dataclass(frozen=True)
@@ -137,18 +135,7 @@ def save_checkpoint(
 def _safe_load(path: Path) -> Any:
     if not path.is_file():
         raise CheckpointError(f"{path}: no such checkpoint file")
-    try:
-        return torch.load(path, map_location="cpu", weights_only=True)
-    except pickle.UnpicklingError as error:
-        # the weights-only unpickler met a global other than tensors and builtin containers
-        first = str(error).strip().splitlines()
-        detail = next((line for line in first if "GLOBAL" in line or "Unsupported" in line), first[0] if first else "")
-        raise CheckpointError(
-            f"{path}: refused: the file's pickle references code that weights_only loading does not "
-            f"allow, so it is not loaded ({detail.strip()})"
-        ) from None
-    except (RuntimeError, EOFError, OSError, ValueError) as error:
-        raise CheckpointError(f"{path}: not a readable torch checkpoint ({error})") from None
+    return read_weights(path)  # its WeightsError is a CheckpointError
 
 
 def _config(path: Path, data: Any) -> ExperimentConfig:
@@ -166,6 +153,12 @@ def _tensors(path: Path, state: Any, where: str) -> dict[str, torch.Tensor]:
     return dict(state)
 
 
+def _weights(path: Path, state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """The model's weights, refused when any holds NaN or inf (evaluation would die far later)."""
+    check_finite(state, path)
+    return state
+
+
 def load_checkpoint(path: str | os.PathLike[str]) -> LoadedCheckpoint:
     """Read a checkpoint written by :func:`save_checkpoint` or by Lightning for an ltmvo system.
 
@@ -176,8 +169,10 @@ def load_checkpoint(path: str | os.PathLike[str]) -> LoadedCheckpoint:
         :class:`LoadedCheckpoint` with CPU tensors.
 
     Raises:
-        CheckpointError: a missing or corrupt file, one whose pickle would run code (refused
-            before anything runs), or one that lacks the config or the model's weights.
+        CheckpointError: a missing or corrupt file, one that is no PyTorch checkpoint (text, an
+            image), one whose pickle would run code (refused before anything runs), one that lacks
+            the config or the model's weights, or weights holding NaN or inf (the first such
+            tensor is named).
     """
     path = Path(path)
     data = _safe_load(path)
@@ -196,7 +191,7 @@ def load_checkpoint(path: str | os.PathLike[str]) -> LoadedCheckpoint:
             raise CheckpointError(f"{path}: extra: expected a dict, got {type(extra).__name__}")
         return LoadedCheckpoint(
             _config(path, data.get("config")),
-            _tensors(path, data.get("state_dict"), "state_dict"),
+            _weights(path, _tensors(path, data.get("state_dict"), "state_dict")),
             stage,
             dict(extra),
             path,
@@ -215,7 +210,7 @@ def load_checkpoint(path: str | os.PathLike[str]) -> LoadedCheckpoint:
         if stage not in (1, 2):
             raise CheckpointError(f"{path}: {LIGHTNING_STAGE_KEY}: expected 1 or 2, got {stage!r}")
         extra = {k: data[k] for k in ("epoch", "global_step") if k in data}
-        return LoadedCheckpoint(_config(path, hparams["config"]), weights, stage, extra, path)
+        return LoadedCheckpoint(_config(path, hparams["config"]), _weights(path, weights), stage, extra, path)
     raise CheckpointError(f"{path}: neither an ltmvo checkpoint nor a Lightning checkpoint of an ltmvo system")
 
 
