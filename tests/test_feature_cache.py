@@ -21,6 +21,7 @@ from ltmvo.training.feature_cache import (
     WindowDataset,
     anchor_index,
     extract,
+    verify_cache,
 )
 
 FRAMES = 25
@@ -186,6 +187,69 @@ def test_a_corrupt_chunk_is_detected_and_extract_repairs_it(model, sequence, cac
     FeatureCache(root).verify_all()
     assert torch.equal(
         FeatureCache(root).load_window(sequence.name, 0, FRAMES).first_hidden,
+        FeatureCache(cache_root).load_window(sequence.name, 0, FRAMES).first_hidden,
+    )
+
+
+def _copy(cache_root, tmp_path):
+    root = tmp_path / "cache"
+    shutil.copytree(cache_root, root)
+    return root
+
+
+def _extract_counting(model, sequence, root) -> list[int]:
+    redone = []
+    extract(model, [sequence], root, chunk_size=CHUNK, on_chunk=lambda n, k, total: redone.append(k))
+    return redone
+
+
+def test_extract_rewrites_a_manifest_that_disagrees_with_the_chunk_records(model, sequence, cache_root, tmp_path):
+    root = _copy(cache_root, tmp_path)
+    path = root / sequence.name / "manifest.json"
+    original = json.loads(path.read_text())
+    edited = json.loads(path.read_text())
+    edited["chunks"][1]["files"]["first_hidden"]["sha256"] = "0" * 64
+    path.write_text(json.dumps(edited))
+    with pytest.raises(CacheError, match=r"c00001\.json: chunk record disagrees with manifest\.json.*run extract"):
+        verify_cache(root)
+    assert _extract_counting(model, sequence, root) == []  # the chunks are sound: only the manifest is redone
+    assert json.loads(path.read_text()) == original
+    verify_cache(root)
+
+    del edited["chunks"][3]  # a manifest that lost a chunk
+    path.write_text(json.dumps(edited))
+    with pytest.raises(CacheError, match="do not cover frames"):
+        verify_cache(root)
+    assert _extract_counting(model, sequence, root) == [] and json.loads(path.read_text()) == original
+    written = path.stat().st_mtime_ns
+    assert _extract_counting(model, sequence, root) == [] and path.stat().st_mtime_ns == written  # agrees: kept
+
+
+@pytest.mark.parametrize("damage", ["manifest", "record", "first_cell"])
+def test_extract_re_creates_whatever_verification_reports(model, sequence, cache_root, tmp_path, damage):
+    root = _copy(cache_root, tmp_path)
+    seq_dir = root / sequence.name
+    original = json.loads((seq_dir / "manifest.json").read_text())
+    if damage == "manifest":  # unreadable: re-created from the chunk records, nothing recomputed
+        (seq_dir / "manifest.json").write_text('{"chunks": [')
+        with pytest.raises(CacheError, match=r"manifest\.json: unreadable"):
+            verify_cache(root)
+        expected = []
+    elif damage == "record":
+        (seq_dir / "c00002.json").unlink()
+        with pytest.raises(CacheError, match=r"c00002\.json: chunk record missing"):
+            verify_cache(root)
+        expected = [2]
+    else:  # not an array stage 2 reads, but what a resumed extraction continues from
+        (seq_dir / "c00000.first_cell.npy").write_bytes(b"\x93NUMPY garbage")
+        with pytest.raises(CacheError, match=r"c00000\.first_cell\.npy: corrupt chunk"):
+            verify_cache(root)
+        expected = [0]
+    assert _extract_counting(model, sequence, root) == expected
+    assert json.loads((seq_dir / "manifest.json").read_text()) == original
+    cache = verify_cache(root)
+    assert torch.equal(
+        cache.load_window(sequence.name, 0, FRAMES).first_hidden,
         FeatureCache(cache_root).load_window(sequence.name, 0, FRAMES).first_hidden,
     )
 

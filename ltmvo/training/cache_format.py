@@ -59,6 +59,8 @@ __all__ = [
     "IDENTITY_KEYS",
     "SECOND_LAYER_PREFIX",
     "CacheError",
+    "chunk_file",
+    "chunk_record_file",
     "differences",
     "frozen_state_dict_hash",
     "read_json",
@@ -92,6 +94,16 @@ def frozen_state_dict_hash(model: VOModel) -> str:
     """:func:`state_dict_hash` of everything but the second layer (what stage 2 must not change)."""
     sd = model.state_dict()
     return state_dict_hash({k: v for k, v in sd.items() if not k.startswith(SECOND_LAYER_PREFIX)})
+
+
+def chunk_file(seq_dir: Path, k: int, array: str) -> Path:
+    """``seq_dir/c<k>.<array>.npy``: array ``array`` of chunk ``k``."""
+    return seq_dir / f"c{k:05d}.{array}.npy"
+
+
+def chunk_record_file(seq_dir: Path, k: int) -> Path:
+    """``seq_dir/c<k>.json``: chunk ``k``'s own record (its files' sha256s; its presence marks it complete)."""
+    return seq_dir / f"c{k:05d}.json"
 
 
 def sha256_file(path: Path) -> str:

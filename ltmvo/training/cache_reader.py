@@ -25,13 +25,14 @@ from ltmvo.training.cache_format import (
     CACHE_FORMAT,
     CACHE_VERSION,
     CacheError,
+    chunk_record_file,
     differences,
     frozen_state_dict_hash,
     read_json,
     sha256_file,
 )
 
-__all__ = ["CachedWindow", "FeatureCache", "WindowDataset"]
+__all__ = ["CachedWindow", "FeatureCache", "WindowDataset", "verify_cache"]
 
 
 @dataclass(frozen=True)
@@ -190,14 +191,32 @@ class FeatureCache:
         )
 
     def verify_all(self) -> None:
-        """Check every chunk file of every sequence against its sha256 (reads the whole cache once).
+        """Check every sequence's manifest against its chunks' own records and every chunk file
+        against its sha256 (reads the whole cache once).
 
         Raises:
-            CacheError: naming the first corrupt or missing file.
+            CacheError: naming the first file that is missing, corrupt or disagrees with the
+                manifest; :func:`~ltmvo.training.feature_cache.extract` re-creates it.
         """
         for sequence, manifest in self._manifests.items():
-            for chunk in manifest["chunks"]:
-                for name in manifest["arrays"]:
+            seq_dir = self.root / sequence
+            chunks = manifest.get("chunks")
+            bounds = [(c.get("start"), c.get("stop")) for c in chunks] if isinstance(chunks, list) else []
+            starts = [0] + [stop for _, stop in bounds[:-1]]
+            if not bounds or [start for start, _ in bounds] != starts or bounds[-1][1] != manifest["num_frames"]:
+                raise CacheError(
+                    f"{seq_dir / 'manifest.json'}: its chunks do not cover frames 0 .. {manifest['num_frames'] - 1}; "
+                    "run extract to re-create it"
+                )
+            for k, chunk in enumerate(chunks):
+                record_path = chunk_record_file(seq_dir, k)
+                record = read_json(record_path) if record_path.is_file() else None
+                if record != chunk:
+                    what = "missing" if record is None else "disagrees with manifest.json"
+                    raise CacheError(f"{record_path}: chunk record {what}; run extract to re-create it")
+                if not set(manifest["arrays"]) <= set(chunk["files"]):
+                    raise CacheError(f"{record_path}: lacks arrays of the manifest; run extract to re-create it")
+                for name in chunk["files"]:
                     self._open(sequence, chunk, name, force=True)
 
     @property
@@ -240,6 +259,23 @@ class FeatureCache:
             mine = rows[(rows >= chunk["start"]) & (rows < chunk["stop"])]
             parts.append(np.asarray(self._open(sequence, chunk, name)[mine - chunk["start"]]))
         return np.concatenate(parts)
+
+
+def verify_cache(cache: FeatureCache | str | os.PathLike[str]) -> FeatureCache:
+    """Verify a whole cache once (:meth:`FeatureCache.verify_all`), e.g. before stage 2 resumes on it.
+
+    Args:
+        cache: a :class:`FeatureCache` (its sequences are checked) or a cache directory.
+
+    Returns:
+        the cache, every file of which has been checked (later reads do not hash them again).
+
+    Raises:
+        CacheError: naming the first file that is missing, corrupt or disagrees with its manifest.
+    """
+    cache = cache if isinstance(cache, FeatureCache) else FeatureCache(cache)
+    cache.verify_all()
+    return cache
 
 
 class WindowDataset(torch.utils.data.Dataset):

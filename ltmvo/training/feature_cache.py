@@ -33,6 +33,7 @@ import numpy as np
 import torch
 
 from ltmvo.errors import DataError
+from ltmvo.files import atomic_write
 from ltmvo.nn.pose_net import RecurrentPoseNet
 from ltmvo.nn.vo_model import VOModel
 from ltmvo.training.cache_format import (
@@ -40,12 +41,14 @@ from ltmvo.training.cache_format import (
     CACHE_VERSION,
     IDENTITY_KEYS,
     CacheError,
+    chunk_file,
+    chunk_record_file,
     differences,
     frozen_state_dict_hash,
     read_json,
     sha256_file,
 )
-from ltmvo.training.cache_reader import CachedWindow, FeatureCache, WindowDataset
+from ltmvo.training.cache_reader import CachedWindow, FeatureCache, WindowDataset, verify_cache
 from ltmvo.training.checkpoints import state_dict_hash
 
 __all__ = [
@@ -57,6 +60,7 @@ __all__ = [
     "anchor_index",
     "extract",
     "frozen_state_dict_hash",
+    "verify_cache",
 ]
 
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
@@ -106,17 +110,8 @@ def anchor_index(t: int, snippet_length: int) -> int:
 # ----------------------------------------------------------------------------------------------- files
 
 
-def _write_atomic(path: Path, data: bytes) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
 def _write_json(path: Path, value: Mapping[str, Any]) -> None:
-    _write_atomic(path, json.dumps(value, indent=1, sort_keys=True).encode())
+    atomic_write(path, json.dumps(value, indent=1, sort_keys=True))
 
 
 def _save_npy(path: Path, array: np.ndarray) -> str:
@@ -124,7 +119,7 @@ def _save_npy(path: Path, array: np.ndarray) -> str:
     buf = io.BytesIO()
     np.save(buf, np.ascontiguousarray(array), allow_pickle=False)
     data = buf.getvalue()
-    _write_atomic(path, data)
+    atomic_write(path, data)
     return hashlib.sha256(data).hexdigest()
 
 
@@ -174,13 +169,21 @@ def _array_specs(model: VOModel, height: int, width: int, device: torch.device) 
     return {k: {"dtype": d, "shape": s} for k, (d, s) in specs.items()}
 
 
-def _chunk_path(seq_dir: Path, k: int, array: str) -> Path:
-    return seq_dir / f"c{k:05d}.{array}.npy"
+def _readable(path: Path) -> dict[str, Any] | None:
+    """The JSON object in ``path``; None if the file is missing or damaged (it is then re-created)."""
+    try:
+        return read_json(path) if path.is_file() else None
+    except CacheError:
+        return None
+
+
+def _valid_chunk_size(value: Any, snippet_length: int) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and value >= max(1, snippet_length - 1)
 
 
 def _valid_record(seq_dir: Path, k: int, start: int, stop: int, arrays: Iterable[str]) -> dict[str, Any] | None:
     """The chunk's record if it is complete and every file's sha256 matches, else None."""
-    path = seq_dir / f"c{k:05d}.json"
+    path = chunk_record_file(seq_dir, k)
     if not path.is_file():
         return None
     try:
@@ -220,9 +223,9 @@ def _compute_chunk(
         # the previous chunk (already on disk) supplies I_{t-1}, the anchor image and the first
         # layer's state, so a resumed extraction continues exactly where the interrupted one was
         low = anchor_index(start, n_snip)
-        prev_images = np.load(_chunk_path(seq_dir, k - 1, "images"), mmap_mode="r")
-        prev_hidden = np.load(_chunk_path(seq_dir, k - 1, "first_hidden"), mmap_mode="r")
-        prev_cell = np.load(_chunk_path(seq_dir, k - 1, "first_cell"))
+        prev_images = np.load(chunk_file(seq_dir, k - 1, "images"), mmap_mode="r")
+        prev_hidden = np.load(chunk_file(seq_dir, k - 1, "first_hidden"), mmap_mode="r")
+        prev_cell = np.load(chunk_file(seq_dir, k - 1, "first_cell"))
         prev_start = start - prev_images.shape[0]
         own = np.concatenate([prev_images[low - prev_start :], own])
         state = (
@@ -279,7 +282,7 @@ def _compute_chunk(
 def _write_chunk(seq_dir: Path, k: int, start: int, stop: int, arrays: Mapping[str, np.ndarray]) -> dict[str, Any]:
     files = {}
     for name, value in arrays.items():
-        path = _chunk_path(seq_dir, k, name)
+        path = chunk_file(seq_dir, k, name)
         files[name] = {
             "file": path.name,
             "sha256": _save_npy(path, value),
@@ -287,7 +290,7 @@ def _write_chunk(seq_dir: Path, k: int, start: int, stop: int, arrays: Mapping[s
             "dtype": str(value.dtype),
         }
     record = {"index": k, "start": start, "stop": stop, "files": files}
-    _write_json(seq_dir / f"c{k:05d}.json", record)
+    _write_json(chunk_record_file(seq_dir, k), record)
     return record
 
 
@@ -327,10 +330,12 @@ def _extract_one(
         "chunk_size": chunk_size,
     }
     seq_dir = root / seq.name
-    for existing, keys in ((seq_dir / "manifest.json", IDENTITY_KEYS), (seq_dir / "progress.json", header)):
-        if not existing.is_file():
+    manifest_path, progress_path = seq_dir / "manifest.json", seq_dir / "progress.json"
+    manifest, progress = _readable(manifest_path), _readable(progress_path)
+    for existing, found, keys in ((manifest_path, manifest, IDENTITY_KEYS), (progress_path, progress, header)):
+        if found is None:
             continue
-        diff = differences(header, read_json(existing), keys)
+        diff = differences(header, found, keys)
         if diff and not overwrite:
             raise CacheError(
                 f"{existing}: the cache was made with other settings ({'; '.join(diff)}); remove {seq_dir} "
@@ -338,27 +343,32 @@ def _extract_one(
             )
         if diff:
             shutil.rmtree(seq_dir)
+            manifest = progress = None
         break
-    seq_dir.mkdir(parents=True, exist_ok=True)
-    manifest_path = seq_dir / "manifest.json"
-    if manifest_path.is_file():
-        header["chunk_size"] = read_json(manifest_path)["chunk_size"]  # a complete cache keeps its layout
     else:
-        _write_json(seq_dir / "progress.json", header)
+        if seq_dir.is_dir():  # chunks of unknown identity (no readable manifest or progress): redo all
+            shutil.rmtree(seq_dir)
+    seq_dir.mkdir(parents=True, exist_ok=True)
+    if manifest is not None and _valid_chunk_size(manifest.get("chunk_size"), snippet_length):
+        header["chunk_size"] = manifest["chunk_size"]  # a complete cache keeps its layout
+    if progress is None:
+        _write_json(progress_path, header)
     size = header["chunk_size"]
     bounds = [(c, min(c + size, n)) for c in range(0, n, size)]
-    records, changed = [], not manifest_path.is_file()
+    records = []
     for k, (start, stop) in enumerate(bounds):
         record = _valid_record(seq_dir, k, start, stop, header["arrays"])
         if record is None:
-            changed = True
             arrays = _compute_chunk(model, seq, seq_dir, header, k, start, stop, batch_size, device)
             record = _write_chunk(seq_dir, k, start, stop, arrays)
             if on_chunk is not None:
                 on_chunk(seq.name, k, len(bounds))
         records.append(record)
-    if changed:
-        _write_json(manifest_path, {**header, "chunks": records})
+    # the chunks' own records, checked against their files, are the truth: a manifest that disagrees
+    # with them (another sha256, a chunk missing, a field edited) is written again
+    expected = json.loads(json.dumps({**header, "chunks": records}))  # as JSON reads it back
+    if manifest != expected:
+        _write_json(manifest_path, expected)
     return seq_dir
 
 
