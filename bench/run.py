@@ -14,6 +14,8 @@ Benchmarks (in this order, since later ones divide by figures of earlier ones):
 - ``training``: the stage-1 step at the tiny preset and at the paper's size (batch 1), and with
   ``--against REV`` its speed-up over commit REV's step, timed interleaved on the same batch and
   weights (``bench/training.py``).
+- ``cache_verify``: verifying a whole stage-2 feature cache once (manifests, chunk records, every
+  file's sha256) against extracting it (``bench/cache_verify.py``).
 
 A ratio is a quotient of two figures measured in the same process, close together in time, so load
 from other processes on a shared machine touches both; absolute figures are only meaningful with
@@ -48,7 +50,7 @@ import torch  # noqa: E402
 from bench import common  # noqa: E402
 from bench.common import ROOT, Options, Section  # noqa: E402
 
-BENCHMARKS = ("streaming", "memory", "efficiency", "data", "training")
+BENCHMARKS = ("streaming", "memory", "efficiency", "data", "training", "cache_verify")
 
 
 def _module(name: str):  # noqa: ANN202
@@ -60,6 +62,8 @@ def _module(name: str):  # noqa: ANN202
         from bench import efficiency as module
     elif name == "training":
         from bench import training as module
+    elif name == "cache_verify":
+        from bench import cache_verify as module
     else:
         from bench import data as module
     return module
