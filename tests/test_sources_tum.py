@@ -102,7 +102,7 @@ def test_bad_input_names_file_and_line(tmp_path: Path) -> None:
     rgb = folder / "rgb.txt"
     lines = rgb.read_text().splitlines()
     rgb.write_text("\n".join(lines[:4] + [lines[5], lines[4]] + lines[6:]) + "\n")
-    with pytest.raises(DataError, match=r"rgb\.txt:6: timestamps must increase"):
+    with pytest.raises(DataError, match=r"rgb\.txt:6: timestamps must increase, \S+ \(line 6\) follows \S+ \(line 5\)"):
         TumRgbd(folder)
     rgb.write_text("\n".join(lines[:4] + ["1305031102.2 rgb/missing.png"] + lines[5:]) + "\n")
     with pytest.raises(DataError, match=r"rgb\.txt:5: image .*missing\.png not found"):

@@ -141,7 +141,10 @@ def _read_rgb_list(root: Path, path: Path) -> tuple[list[Path], np.ndarray]:
                 f"({files[-1].name} there, {fields[1]} here)"
             )
         if stamps and stamp < stamps[-1]:
-            raise DataError(f"{path}:{number}: timestamps must increase, {stamp!r} follows {stamps[-1]!r}")
+            raise DataError(
+                f"{path}:{number}: timestamps must increase, {stamp!r} (line {number}) "
+                f"follows {stamps[-1]!r} (line {lines[-1]})"
+            )
         if fields[1] in listed:
             raise DataError(f"{path}:{number}: image {fields[1]} is also listed on line {listed[fields[1]]}")
         image = root / fields[1]
