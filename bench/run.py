@@ -11,6 +11,8 @@ Benchmarks (in this order, since later ones divide by figures of earlier ones):
   and the settings tried (channels_last, inference mode, threads, torch.compile).
 - ``data``: frames/s of KITTI decoding + resizing and of synthetic rendering against what a training
   step consumes.
+- ``export``: the exported streaming step (``python -m ltmvo.export``) on onnxruntime and as
+  TorchScript against the eager step, at the tiny preset (``bench/export.py``).
 - ``training``: the stage-1 step at the tiny preset and at the paper's size (batch 1), and with
   ``--against REV`` its speed-up over commit REV's step, timed interleaved on the same batch and
   weights (``bench/training.py``).
@@ -50,7 +52,7 @@ import torch  # noqa: E402
 from bench import common  # noqa: E402
 from bench.common import ROOT, Options, Section  # noqa: E402
 
-BENCHMARKS = ("streaming", "memory", "efficiency", "data", "training", "cache_verify")
+BENCHMARKS = ("streaming", "memory", "efficiency", "data", "export", "training", "cache_verify")
 
 
 def _module(name: str):  # noqa: ANN202
@@ -62,6 +64,8 @@ def _module(name: str):  # noqa: ANN202
         from bench import efficiency as module
     elif name == "training":
         from bench import training as module
+    elif name == "export":
+        from bench import export as module
     elif name == "cache_verify":
         from bench import cache_verify as module
     else:
