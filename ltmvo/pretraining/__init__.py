@@ -8,10 +8,18 @@ a VO model's pose encoder (:func:`~ltmvo.pretraining.checkpoint.load_pose_init`)
 
 from ltmvo.pretraining.checkpoint import checkpoint_metadata, load_pose_init, save_pretrained
 from ltmvo.pretraining.flying_shapes import GENERATOR_VERSION, FlowPair, FlyingShapes
-from ltmvo.pretraining.train import PretrainResult, cached_pretrained_encoder, held_out_epe, pretrain_flownet
+from ltmvo.pretraining.train import (
+    PROCEDURAL,
+    PretrainResult,
+    cached_pretrained_encoder,
+    held_out_epe,
+    pretrain_flownet,
+    resolve_pose_init,
+)
 
 __all__ = [
     "GENERATOR_VERSION",
+    "PROCEDURAL",
     "FlowPair",
     "FlyingShapes",
     "PretrainResult",
@@ -20,5 +28,6 @@ __all__ = [
     "held_out_epe",
     "load_pose_init",
     "pretrain_flownet",
+    "resolve_pose_init",
     "save_pretrained",
 ]

@@ -31,7 +31,7 @@ from typing import Any
 import torch
 from tqdm.auto import tqdm
 
-from ltmvo.config import size_preset
+from ltmvo.config import SIZE_PRESETS, ConfigError, ModelConfig, size_preset
 from ltmvo.losses.flow import end_point_error, multiscale_epe
 from ltmvo.nn.flownet_decoder import FlowNetS, upsample_flow
 from ltmvo.pretraining.checkpoint import save_pretrained
@@ -49,6 +49,8 @@ __all__ = [
     "held_out_epe",
     "pretrained_metadata",
     "cached_pretrained_encoder",
+    "PROCEDURAL",
+    "resolve_pose_init",
 ]
 
 DEFAULT_LR = 2e-3
@@ -238,3 +240,32 @@ def cached_pretrained_encoder(
     )
     metadata = pretrained_metadata(preset, result, steps=steps, seed=seed, lr=lr, batch=batch)
     return save_pretrained(path, result.model, metadata)
+
+
+#: The value of :attr:`ltmvo.config.ModelConfig.pose_init` that names this module's pretraining.
+PROCEDURAL = "procedural"
+
+
+def resolve_pose_init(
+    model: ModelConfig, height: int, width: int, *, cache_dir: str | PathLike[str] | None = None, progress: bool = True
+) -> str | None:
+    """The checkpoint file that :attr:`ModelConfig.pose_init` names, pretraining it if need be.
+
+    ``"procedural"`` is this module's pretraining at the size preset of ``(height, width,
+    model.width)``, trained once by :func:`cached_pretrained_encoder` and reused after; any other
+    value is a file path, returned as is; None stays None. ``cache_dir``: as for
+    :func:`cached_pretrained_encoder`.
+
+    Raises:
+        ConfigError: ``"procedural"`` at a size that is no preset's.
+    """
+    if model.pose_init != PROCEDURAL:
+        return model.pose_init
+    for name, size in SIZE_PRESETS.items():
+        if (size.height, size.width, size.width_multiplier) == (height, width, model.width):
+            return str(cached_pretrained_encoder(name, cache_dir=cache_dir, progress=progress))
+    raise ConfigError(
+        f"model.pose_init: {PROCEDURAL!r} pretrains at a size preset's image size and width "
+        f"({', '.join(f'{n}: {s.height}x{s.width}, width {s.width_multiplier}' for n, s in SIZE_PRESETS.items())}), "
+        f"got {height}x{width}, width {model.width}"
+    )
