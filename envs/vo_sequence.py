@@ -16,8 +16,9 @@ from envs.sources.base import Resized, Source
 from envs.sources.synthetic import SyntheticSource
 from ltmvo.errors import DataError
 from ltmvo.evaluation.metrics import ate, kitti_relative_errors, trajectory_distances
-from ltmvo.evaluation.trajectory import chain, rigid_inverse
+from ltmvo.evaluation.trajectory import chain
 from ltmvo.geometry import se3, se3_numpy
+from ltmvo.geometry.se3_numpy import rigid_inverse
 
 __all__ = ["VOSequenceEnv"]
 

@@ -13,7 +13,7 @@ from ltmvo.agent import StreamingVO
 from ltmvo.config import ModelConfig, experiment_preset
 from ltmvo.errors import LtmvoError, ShapeError
 from ltmvo.geometry import se3
-from ltmvo.nn.pose_net import SecondLayerInputs
+from ltmvo.nn.recurrent_layers import SecondLayerInputs
 from ltmvo.nn.vo_model import VOModel
 
 WIDTH = 0.0625  # the "smoke" preset: 64 x 64 images

@@ -20,8 +20,8 @@ from test_sources_video import write_video
 import envs
 from envs import ENV_ID, VOSequenceEnv
 from envs.sources import KittiOdometry, KittiRaw, Source, SyntheticSource, TumRgbd, VideoFile
-from ltmvo.evaluation.trajectory import rigid_inverse
 from ltmvo.geometry import se3
+from ltmvo.geometry.se3_numpy import rigid_inverse
 
 
 def _source(kind: str, tmp_path: Path, shared_data: Path) -> Source:

@@ -14,8 +14,9 @@ from hypothesis.extra.numpy import arrays
 
 from envs import VOSequenceEnv
 from envs.sources import SyntheticSource
-from ltmvo.evaluation.trajectory import chain, rigid_inverse
+from ltmvo.evaluation.trajectory import chain
 from ltmvo.geometry import se3
+from ltmvo.geometry.se3_numpy import rigid_inverse
 
 N_FRAMES = 40
 FLOATS = st.floats(-3.0, 3.0, width=32)  # inside the action space (|r| <= pi)

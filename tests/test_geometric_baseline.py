@@ -10,7 +10,8 @@ from scipy.spatial.transform import Rotation
 from ltmvo.errors import DataError, ShapeError
 from ltmvo.evaluation.geometric_baseline import GeometricVO, geometric_vo, pose_from_correspondences
 from ltmvo.evaluation.metrics import ate
-from ltmvo.evaluation.trajectory import chain, read_trajectory, relative_poses, rigid_inverse
+from ltmvo.evaluation.trajectory import chain, read_trajectory, relative_poses
+from ltmvo.geometry.se3_numpy import rigid_inverse
 
 K_SYNTH = np.array([[500.0, 0.0, 320.0], [0.0, 500.0, 240.0], [0.0, 0.0, 1.0]])
 

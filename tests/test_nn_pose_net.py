@@ -12,13 +12,8 @@ from ltmvo.errors import ShapeError
 from ltmvo.geometry import se3
 from ltmvo.nn.depth_net import DepthNet
 from ltmvo.nn.memory import memory_readout
-from ltmvo.nn.pose_net import (
-    PairPoseNet,
-    RecurrentPoseNet,
-    SecondLayer,
-    SecondLayerInputs,
-    build_pose_net,
-)
+from ltmvo.nn.pose_net import PairPoseNet, RecurrentPoseNet, build_pose_net
+from ltmvo.nn.recurrent_layers import SecondLayer, SecondLayerInputs
 
 WIDTH = 0.0625  # the "smoke" size: PEnc 64 channels, hidden 16
 H, W = 64, 64

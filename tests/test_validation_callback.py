@@ -15,8 +15,9 @@ from envs.sources.synthetic import SyntheticSource
 from envs.validation import StreamingValidation
 from ltmvo.agent import StreamingVO
 from ltmvo.config import experiment_preset
-from ltmvo.evaluation.trajectory import chain, rigid_inverse
+from ltmvo.evaluation.trajectory import chain
 from ltmvo.geometry import se3
+from ltmvo.geometry.se3_numpy import rigid_inverse
 from ltmvo.nn.vo_model import VOModel
 
 LENGTHS = (2.0, 4.0)  # metres: the 12-frame clips cover 6-10 m, shorter than any KITTI length

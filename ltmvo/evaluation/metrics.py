@@ -30,7 +30,8 @@ import numpy as np
 from evo.core.geometry import GeometryException, umeyama_alignment
 
 from ltmvo.errors import DataError, ShapeError
-from ltmvo.evaluation.trajectory import associate, check_poses, rigid_inverse
+from ltmvo.evaluation.trajectory import associate, check_poses
+from ltmvo.geometry.se3_numpy import rigid_inverse
 
 Align = Literal["none", "se3", "scale", "sim3"]
 ALIGN_MODES: tuple[str, ...] = ("none", "se3", "scale", "sim3")

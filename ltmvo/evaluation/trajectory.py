@@ -24,7 +24,7 @@ from scipy.spatial.transform import Rotation
 
 from ltmvo.errors import DataError, ShapeError, check_shape
 from ltmvo.files import atomic_write
-from ltmvo.geometry.se3_numpy import rigid_inverse  # also exported from here, where evaluation code imports it
+from ltmvo.geometry.se3_numpy import rigid_inverse
 
 TrajectoryFormat = Literal["kitti", "tum"]
 
@@ -37,13 +37,11 @@ __all__ = [
     "ROTATION_TOLERANCE",
     "TrajectoryFormat",
     "associate",
-    "atomic_write",
     "chain",
     "check_poses",
     "from_evo",
     "read_trajectory",
     "relative_poses",
-    "rigid_inverse",
     "to_evo",
     "write_trajectory",
 ]

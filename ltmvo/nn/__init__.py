@@ -7,15 +7,8 @@ from ltmvo.nn.depth_net import DepthDecoder, DepthNet, build_depth_net, disp_to_
 from ltmvo.nn.flownet import FlowNetSEncoder, load_flownet_weights
 from ltmvo.nn.flownet_decoder import FlowNetS, FlowNetSDecoder, load_flownets_weights
 from ltmvo.nn.memory import MemoryBuffer, memory_readout
-from ltmvo.nn.pose_net import (
-    FirstLayer,
-    PairPoseNet,
-    RecurrentPoseNet,
-    SecondLayer,
-    SecondLayerInputs,
-    SecondLayerState,
-    build_pose_net,
-)
+from ltmvo.nn.pose_net import PairPoseNet, RecurrentPoseNet, build_pose_net
+from ltmvo.nn.recurrent_layers import FirstLayer, SecondLayer, SecondLayerInputs, SecondLayerState
 from ltmvo.nn.resnet import ResNetEncoder, load_torchvision_weights
 from ltmvo.nn.weights import WeightsError
 

@@ -37,7 +37,6 @@ from ltmvo.nn.recurrent_layers import (
     POSE_SCALE,
     FirstLayer,
     MemoryQuery,
-    PoseHead,  # noqa: F401  (re-exported: the layers moved to recurrent_layers)
     SecondLayer,
     SecondLayerInputs,
     SecondLayerState,
@@ -51,10 +50,6 @@ if TYPE_CHECKING:
 __all__ = [
     "PairPoseNet",
     "RecurrentPoseNet",
-    "FirstLayer",
-    "SecondLayer",
-    "SecondLayerInputs",
-    "SecondLayerState",
     "RecurrentState",
     "PairState",
     "build_pose_net",

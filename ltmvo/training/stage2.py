@@ -46,7 +46,7 @@ from ltmvo.errors import ShapeError, check_shape
 from ltmvo.geometry import se3
 from ltmvo.losses.objectives import long_term_frame_loss
 from ltmvo.nn.memory import MemoryBuffer
-from ltmvo.nn.pose_net import SecondLayer, SecondLayerState
+from ltmvo.nn.recurrent_layers import SecondLayer, SecondLayerState
 from ltmvo.nn.vo_model import VOModel
 from ltmvo.training.checkpoints import LIGHTNING_STAGE_KEY, load_model, save_checkpoint, state_dict_hash
 from ltmvo.training.feature_cache import FeatureCache, WindowDataset
