@@ -27,6 +27,8 @@ from ltmvo.training.checkpoints import save_checkpoint
 # the smoke preset's three variants, and the two-layer net with the residual second layer of the
 # tiny preset (one more state tensor, reset at each re-anchoring)
 VARIANTS = ("baseline", "one_layer", "two_layer", "two_layer_residual")
+# the second layer's ablations: steps without the anchor frame, without DEnc, without the memory
+ABLATIONS = ("no_pose_features", "no_depth_features", "no_memory")
 FRAMES = 20
 TOLERANCE = 1e-4
 # a random net's 6-vectors are of order 1e-5 .. 1e-3, not far above the tolerance; the pose heads are
@@ -134,7 +136,7 @@ def test_onnx_graph_takes_and_returns_the_state_explicitly(checkpoints, tmp_path
     assert shapes["frame"] == [1, 3, 64, 64] and shapes["memory_mask"] == [1, capacity]
 
 
-@pytest.mark.parametrize("variant", VARIANTS)
+@pytest.mark.parametrize("variant", [*VARIANTS, *ABLATIONS])
 def test_eager_runner_matches_streaming_vo_on_observations_of_another_size(variant):
     model, config = _model(variant)
     agent = StreamingVO.from_model_and_config(model, config)
