@@ -239,8 +239,7 @@ def write_report(out: Path, results: Sequence[SequenceResult], *, primary: str) 
         write_results_markdown(out / "results.md", rows)
         depth = depth_markdown(results)
         if depth:
-            with (out / "results.md").open("a") as handle:
-                handle.write("\n" + depth)
+            atomic_write(out / "results.md", (out / "results.md").read_text(encoding="utf-8") + "\n" + depth)
     else:
         atomic_write(out / "results.md", "No test sequence has ground truth: trajectories only.\n")
     return metrics
@@ -302,7 +301,7 @@ def plot_losses(
         ax.legend(fontsize=8)
     fig.tight_layout()
     (out / "plots").mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
+    atomic_write(path, lambda handle: fig.savefig(handle, format="png"))
     return path
 
 
