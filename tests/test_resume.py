@@ -46,9 +46,14 @@ def config() -> ExperimentConfig:
     return replace(cfg, data=replace(cfg.data, snippet_length=3))
 
 
-def _fit(config, source, out: Path, *, kill_at: int | None = None, resume: bool = False) -> VOModel:
+def _fit(
+    config, source, out: Path, *, kill_at: int | None = None, max_steps: int = -1, resume: bool = False
+) -> VOModel:
     callbacks = [] if kill_at is None else [KillAt(kill_at)]
-    trainer = build_trainer(config, out, steps_per_epoch=config.optim.steps_per_epoch, quiet=True, callbacks=callbacks)
+    per_epoch = config.optim.steps_per_epoch
+    trainer = build_trainer(
+        config, out, steps_per_epoch=per_epoch, max_steps=max_steps, quiet=True, callbacks=callbacks
+    )
     torch.manual_seed(config.optim.seed)
     model = VOModel.from_config(config.model)
     data = SnippetDataModule(
@@ -64,15 +69,20 @@ def _train_rows(out: Path) -> list[dict[str, str]]:
     return [row for row in read_rows(path) if row.get("train/total")]
 
 
-def test_a_killed_and_resumed_run_ends_as_an_uninterrupted_one(tmp_path, source, config):
+@pytest.mark.parametrize("how", ["killed at step 4", "stopped after step 3"])
+def test_a_resumed_run_ends_as_an_uninterrupted_one(tmp_path, source, config, how):
     steps = config.optim.epochs * config.optim.steps_per_epoch
     straight = _fit(config, source, tmp_path / "straight")
 
-    with pytest.raises(Killed):
-        _fit(config, source, tmp_path / "split", kill_at=4)  # the last checkpoint is after step 3
+    if how.startswith("killed"):
+        with pytest.raises(Killed):
+            _fit(config, source, tmp_path / "split", kill_at=4)  # the last checkpoint is after step 3
+        logged = ["0", "1", "2", "3"]  # step 3 ran past the checkpoint, and its row is on disk
+    else:
+        _fit(config, source, tmp_path / "split", max_steps=3)
+        logged = ["0", "1", "2"]
     assert load_checkpoint(last_checkpoint(tmp_path / "split")).state_dict  # an ltmvo-readable checkpoint
-    interrupted = _train_rows(tmp_path / "split")
-    assert [row["step"] for row in interrupted] == ["0", "1", "2", "3"]  # step 3 ran past the checkpoint
+    assert [row["step"] for row in _train_rows(tmp_path / "split")] == logged
     resumed = _fit(config, source, tmp_path / "split", resume=True)
 
     a, b = straight.state_dict(), resumed.state_dict()

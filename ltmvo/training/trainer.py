@@ -15,16 +15,18 @@ A run directory ``out_dir`` gets:
 
 Seeding: :func:`build_trainer` calls ``pl.seed_everything(config.optim.seed, workers=True)``, so
 call it before building the model to make the initialisation reproducible, and
-:class:`ReseedEachStep` seeds Python, NumPy and torch again before every training step from
-(seed, rank, global step). Random draws inside a step (auto-masking's tie-breaking noise) then
-depend only on those, not on what ran before (Lightning checkpoints do not store the generators'
-state). Data order and augmentation must not draw from the global generators either: Lightning
-creates a resumed run's first iterator, and fetches its first batch, at another point than an
-uninterrupted run. They are seeded from the seed, the epoch (which Lightning passes to the
-sampler's ``set_epoch``) and the item, as ``envs.snippets.SeededSampler`` does. Then, on the CPU, a
-run resumed from :func:`last_checkpoint` ends bit-identical to an uninterrupted one, weights and
-logged losses alike. On GPUs, bilinear sampling's backward uses atomic additions, so runs agree
-only to rounding.
+:class:`ReseedEachStep` seeds Python, NumPy and torch again before every training step from (seed,
+rank, global step). Random draws inside a step (auto-masking's tie-breaking noise) then depend only
+on those, not on what ran before (Lightning checkpoints do not store the generators' state). Data
+order and augmentation must not draw from the global generators either: Lightning creates a resumed
+run's first iterator, and fetches its first batch, at another point than an uninterrupted run. They
+are seeded from the seed, the epoch (which Lightning passes to the sampler's ``set_epoch``) and the
+item, as ``envs.snippets.SeededSampler`` does. Then, on the CPU, a run resumed from
+:func:`last_checkpoint` ends bit-identical to an uninterrupted one, weights and logged losses alike.
+Checkpoints are taken at the end of each epoch, so a killed run resumes from an epoch boundary;
+``max_steps`` inside an epoch ends that epoch for Lightning (a run resumed from there starts the
+next epoch), so stop at a multiple of ``steps_per_epoch`` to continue later. On GPUs, bilinear
+sampling's backward uses atomic additions, so runs agree only to rounding.
 
 Multi-device: ``accelerator``, ``devices`` and ``strategy`` go to Lightning as they are (e.g.
 ``devices=2, strategy="ddp"``; on CPUs DDP uses the gloo backend). ``"ddp"`` launches the calling
