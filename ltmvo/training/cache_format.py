@@ -57,6 +57,7 @@ __all__ = [
     "CACHE_FORMAT",
     "CACHE_VERSION",
     "IDENTITY_KEYS",
+    "OPTIONAL_ARRAYS",
     "SECOND_LAYER_PREFIX",
     "CacheError",
     "chunk_file",
@@ -70,6 +71,14 @@ __all__ = [
 CACHE_FORMAT = "ltmvo-feature-cache"
 CACHE_VERSION = 1
 SECOND_LAYER_PREFIX = "pose_net.second."
+#: The per-frame float32 arrays only some second layers read (the table above), each with the
+#: ``SecondLayer`` attribute that asks for it: extraction stores, and the reader returns as the
+#: :class:`~ltmvo.training.cache_reader.CachedWindow` field of the same name, those of this list.
+OPTIONAL_ARRAYS = {
+    "depth_features": "use_depth_features",
+    "pose_features": "use_pose_features",
+    "first_rel_vec": "residual",
+}
 # what must agree between a cache and the model / settings that use it
 IDENTITY_KEYS = (
     "format",

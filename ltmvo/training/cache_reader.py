@@ -24,6 +24,7 @@ from ltmvo.nn.vo_model import VOModel
 from ltmvo.training.cache_format import (
     CACHE_FORMAT,
     CACHE_VERSION,
+    OPTIONAL_ARRAYS,
     CacheError,
     chunk_record_file,
     differences,
@@ -184,10 +185,8 @@ class FeatureCache:
             images=images,
             anchor_disps=disps,
             first_hidden=read("first_hidden", rows),
-            pose_features=read("pose_features", rows) if "pose_features" in arrays else None,
-            depth_features=read("depth_features", rows) if "depth_features" in arrays else None,
             K=torch.tensor(manifest["K"], dtype=torch.float32),
-            first_rel_vec=read("first_rel_vec", rows) if "first_rel_vec" in arrays else None,
+            **{name: read(name, rows) if name in arrays else None for name in OPTIONAL_ARRAYS},
         )
 
     def verify_all(self) -> None:

@@ -40,6 +40,7 @@ from ltmvo.training.cache_format import (
     CACHE_FORMAT,
     CACHE_VERSION,
     IDENTITY_KEYS,
+    OPTIONAL_ARRAYS,
     CacheError,
     chunk_file,
     chunk_record_file,
@@ -160,12 +161,10 @@ def _array_specs(model: VOModel, height: int, width: int, device: torch.device) 
         "disparity": ("float16", [1, height, width]),
         "first_hidden": ("float32", list(h.shape[1:])),
     }
-    if pose_net.second.use_depth_features:  # type: ignore[union-attr]
-        specs["depth_features"] = ("float32", list(feats[-1].shape[1:]))
-    if pose_net.second.use_pose_features:  # type: ignore[union-attr]
-        specs["pose_features"] = ("float32", list(pose.shape[1:]))
-    if pose_net.second.residual:  # type: ignore[union-attr]
-        specs["first_rel_vec"] = ("float32", [6])
+    optional = {"depth_features": feats[-1].shape[1:], "pose_features": pose.shape[1:], "first_rel_vec": [6]}
+    for name, wanted in OPTIONAL_ARRAYS.items():
+        if getattr(pose_net.second, wanted):
+            specs[name] = ("float32", list(optional[name]))
     return {k: {"dtype": d, "shape": s} for k, (d, s) in specs.items()}
 
 
@@ -270,12 +269,12 @@ def _compute_chunk(
         "first_hidden": hidden.cpu().numpy(),
         "first_cell": cell.cpu().numpy(),
     }
-    if "depth_features" in arrays:
-        out["depth_features"] = torch.cat(dfeat).cpu().numpy()
-    if use_pose:
-        out["pose_features"] = pose.cpu().numpy()
-    if "first_rel_vec" in arrays:
-        out["first_rel_vec"] = rel.cpu().numpy()
+    optional = {
+        "depth_features": lambda: torch.cat(dfeat),
+        "pose_features": lambda: pose,
+        "first_rel_vec": lambda: rel,
+    }
+    out.update({name: optional[name]().cpu().numpy() for name in OPTIONAL_ARRAYS if name in arrays})
     return out
 
 
