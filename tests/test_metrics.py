@@ -269,7 +269,8 @@ def test_snippet_ate_needs_n_poses():
 @pytest.mark.parametrize(("align", "correct_scale"), [("sim3", True), ("se3", False)])
 def test_tum_ate_fr2_desk_equals_evo(shared_data, align, correct_scale):
     folder = shared_data / "trajectories"
-    gt, gt_stamps = read_trajectory(folder / "fr2_desk_groundtruth.txt", "tum")
+    with pytest.warns(UserWarning, match="repeats"):  # one instant sampled twice, read once
+        gt, gt_stamps = read_trajectory(folder / "fr2_desk_groundtruth.txt", "tum")
     est, est_stamps = read_trajectory(folder / "fr2_desk_ORB_kf_mono.txt", "tum")
     ref = file_interface.read_tum_trajectory_file(str(folder / "fr2_desk_groundtruth.txt"))
     traj = file_interface.read_tum_trajectory_file(str(folder / "fr2_desk_ORB_kf_mono.txt"))

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -21,6 +22,7 @@ from ltmvo.evaluation.trajectory import (
     associate,
     chain,
     check_poses,
+    detect_format,
     from_evo,
     read_trajectory,
     relative_poses,
@@ -151,11 +153,18 @@ def test_read_real_kitti_matches_evo(shared_data):
 
 def test_read_real_tum_matches_evo(shared_data):
     path = shared_data / "trajectories" / "fr2_desk_groundtruth.txt"
-    poses, stamps = read_trajectory(path, "tum")
+    # The file holds one timestamp twice (lines 10862 and 10863, poses 1.2 mm and 0.6 deg apart):
+    # one instant sampled twice, read as one pose (the first), with a warning that names both lines.
+    with pytest.warns(UserWarning, match="line 10863 repeats line 10862"):
+        poses, stamps = read_trajectory(path, "tum")
     evo_traj = file_interface.read_tum_trajectory_file(str(path))
-    assert poses.shape == (evo_traj.num_poses, 4, 4)
-    np.testing.assert_array_equal(stamps, evo_traj.timestamps)
-    np.testing.assert_allclose(poses, np.array(evo_traj.poses_se3), atol=1e-9)
+    keep = np.ones(evo_traj.num_poses, dtype=bool)
+    repeated = np.flatnonzero(np.diff(evo_traj.timestamps) == 0)
+    assert repeated.size == 1
+    keep[repeated + 1] = False  # evo keeps both; the second one is dropped here
+    assert poses.shape == (evo_traj.num_poses - 1, 4, 4)
+    np.testing.assert_array_equal(stamps, evo_traj.timestamps[keep])
+    np.testing.assert_allclose(poses, np.array(evo_traj.poses_se3)[keep], atol=1e-9)
 
 
 @given(seed=st.integers(0, 2**31 - 1), n=st.integers(1, 20))
@@ -229,6 +238,79 @@ def test_malformed_lines_name_file_and_line(tmp_path, fmt, lines, bad_line, patt
     assert f"{path}:{bad_line}:" in str(info.value)
 
 
+TUM_LINE = "1.0 0 0 0 0 0 0 1"
+
+
+@pytest.mark.parametrize(
+    ("fmt", "line", "hint"),
+    [("kitti", TUM_LINE, "looks like a TUM file .*--format tum"), ("tum", KITTI_LINE, "looks like a KITTI file")],
+)
+def test_the_other_formats_file_gets_a_hint(tmp_path, fmt, line, hint):
+    path = tmp_path / "other.txt"
+    path.write_text(line + "\n")
+    with pytest.raises(DataError, match=hint) as info:
+        read_trajectory(path, fmt)
+    assert f"{path}:1:" in str(info.value)
+
+
+def test_detect_format(tmp_path, shared_data):
+    folder = shared_data / "trajectories"
+    assert detect_format(folder / "KITTI_00_ORB.txt") == "kitti"
+    assert detect_format(folder / "fr2_desk_ORB_kf_mono.txt") == "tum"
+    path = tmp_path / "t.txt"
+    path.write_text("# timestamp tx ty tz qx qy qz qw\n" + TUM_LINE + "\n")
+    assert detect_format(path) == "tum"
+    path.write_text("\n1 2 3\n")
+    with pytest.raises(DataError, match=f"{path}:2: 3 numbers; expected 12 .*or 8"):
+        detect_format(path)
+
+
+def test_repeated_timestamp_with_another_pose_is_an_error_naming_both_lines(tmp_path):
+    path = tmp_path / "dup.txt"
+    path.write_text("# header\n1.0 0 0 0 0 0 0 1\n2.0 1 0 0 0 0 0 1\n1.0 5 0 0 0 0 0 1\n")
+    with pytest.raises(DataError, match="lines 2 and 4 have the same timestamp 1.0 but different poses") as info:
+        read_trajectory(path, "tum")
+    assert str(path) in str(info.value)
+    path.write_text("1.0 0 0 0 0 0 0 1\n1.0 0 0 0 0.2 0 0 1\n")  # same position, 23 deg apart
+    with pytest.raises(DataError, match="lines 1 and 2"):
+        read_trajectory(path, "tum")
+
+
+def test_exact_duplicate_lines_are_dropped_with_a_warning(tmp_path):
+    path = tmp_path / "dup.txt"
+    path.write_text("1.0 0 0 0 0 0 0 1\n2.0 1 0 0 0 0 0 1\n2.0 1 0 0 0 0 0 1\n3.0 2 0 0 0 0 0 1\n")
+    with pytest.warns(UserWarning, match=f"{path}: dropped 1 line.*line 3 repeats line 2 \\(the same pose\\)"):
+        poses, stamps = read_trajectory(path, "tum")
+    np.testing.assert_array_equal(stamps, [1.0, 2.0, 3.0])
+    np.testing.assert_array_equal(poses[:, 0, 3], [0.0, 1.0, 2.0])
+
+
+@pytest.mark.parametrize(
+    ("content", "pattern"),
+    [
+        (b"\x89PNG\r\n\x1a\n\x00\x00\x00\rIHDR", "binary file"),
+        ("1.0 0 0 0 0 0 0 1 # caf\u00e9\n".encode("latin-1"), "not UTF-8"),
+        (b"1" * 70000, "longer than"),
+    ],
+)
+@pytest.mark.parametrize("fmt", ["kitti", "tum"])
+def test_files_that_are_not_text_are_one_clear_error(tmp_path, content, pattern, fmt):
+    path = tmp_path / "traj.txt"
+    path.write_bytes(content)
+    for read in (lambda: read_trajectory(path, fmt), lambda: detect_format(path)):
+        with pytest.raises(DataError, match=pattern) as info:
+            read()
+        assert str(info.value).startswith(f"{path}:1:")
+
+
+@pytest.mark.skipif(not os.path.exists("/dev/zero"), reason="needs /dev/zero")
+def test_an_endless_line_is_refused_quickly():
+    start = time.perf_counter()
+    with pytest.raises(DataError, match="/dev/zero:1:"):
+        read_trajectory("/dev/zero", "kitti")
+    assert time.perf_counter() - start < 2.0
+
+
 def test_empty_file_is_an_error(tmp_path):
     path = tmp_path / "empty.txt"
     path.write_text("# only a comment\n\n")
@@ -271,7 +353,8 @@ def test_evo_round_trip():
 
 def test_associate_real_fr2_desk_matches_tum_and_evo(shared_data):
     folder = shared_data / "trajectories"
-    _, gt_stamps = read_trajectory(folder / "fr2_desk_groundtruth.txt", "tum")
+    with pytest.warns(UserWarning, match="repeats"):
+        _, gt_stamps = read_trajectory(folder / "fr2_desk_groundtruth.txt", "tum")
     _, est_stamps = read_trajectory(folder / "fr2_desk_ORB_kf_mono.txt", "tum")
     idx_gt, idx_est = associate(gt_stamps, est_stamps, max_diff=0.02)
     assert list(zip(idx_gt.tolist(), idx_est.tolist())) == reference_associate(gt_stamps, est_stamps, 0.02, 0.0)
@@ -296,6 +379,49 @@ def test_associate_matches_the_tum_definition(a, b, max_diff, offset):
     assert len(set(idx_a.tolist())) == idx_a.size and len(set(idx_b.tolist())) == idx_b.size
 
 
+def _evo_pairs(a, b, max_diff, offset):
+    """The poses evo's associate_trajectories keeps, as (stamp of a, stamp of b) in its order."""
+    traj_a = PoseTrajectory3D(poses_se3=[np.eye(4)] * len(a), timestamps=np.array(a, dtype=np.float64))
+    traj_b = PoseTrajectory3D(poses_se3=[np.eye(4)] * len(b), timestamps=np.array(b, dtype=np.float64))
+    synced_a, synced_b = sync.associate_trajectories(traj_a, traj_b, max_diff=max_diff, offset_2=offset)
+    return list(zip(synced_a.timestamps.tolist(), synced_b.timestamps.tolist()))
+
+
+def test_associate_evo_is_evos_associate_trajectories_on_fr2_desk(shared_data):
+    folder = shared_data / "trajectories"
+    ref = file_interface.read_tum_trajectory_file(str(folder / "fr2_desk_groundtruth.txt"))
+    est = file_interface.read_tum_trajectory_file(str(folder / "fr2_desk_ORB_kf_mono.txt"))
+    ref_sync, est_sync = sync.associate_trajectories(ref, est)  # evo's default tolerance, 0.01 s
+    with pytest.warns(UserWarning, match="repeats"):
+        gt, gt_stamps = read_trajectory(folder / "fr2_desk_groundtruth.txt", "tum")
+    poses, stamps = read_trajectory(folder / "fr2_desk_ORB_kf_mono.txt", "tum")
+    idx_gt, idx_est = associate(gt_stamps, stamps, method="evo")
+    assert idx_gt.size == ref_sync.num_poses == 118
+    np.testing.assert_array_equal(gt_stamps[idx_gt], ref_sync.timestamps)
+    np.testing.assert_array_equal(stamps[idx_est], est_sync.timestamps)
+    np.testing.assert_allclose(gt[idx_gt], np.array(ref_sync.poses_se3), atol=1e-12)
+    np.testing.assert_allclose(poses[idx_est], np.array(est_sync.poses_se3), atol=1e-12)
+    # The TUM rule at its own default tolerance (0.02 s) gives 122 pairs on the same files.
+    assert associate(gt_stamps, stamps)[0].size == 122
+    assert associate(gt_stamps, stamps, 0.01)[0].size == 118
+
+
+@given(
+    a=st.lists(st.floats(0, 10, allow_nan=False), min_size=1, max_size=25, unique=True).map(sorted),
+    b=st.lists(st.floats(0, 10, allow_nan=False), min_size=1, max_size=25, unique=True).map(sorted),
+    max_diff=st.floats(0.01, 1.0),
+    offset=st.floats(-0.5, 0.5),
+)
+def test_associate_evo_matches_evo_on_any_stamps(a, b, max_diff, offset):
+    a_arr, b_arr = np.array(a), np.array(b)
+    try:
+        expected = _evo_pairs(a, b, max_diff, offset)
+    except sync.SyncException:  # evo refuses to find nothing; ltmvo returns no pairs
+        expected = []
+    idx_a, idx_b = associate(a_arr, b_arr, max_diff, offset, method="evo")
+    assert list(zip(a_arr[idx_a].tolist(), b_arr[idx_b].tolist())) == expected
+
+
 def test_associate_is_one_to_one_where_nearest_neighbour_is_not():
     # Both estimate stamps are within max_diff of gt stamp 1.0 only. TUM's matching is one-to-one:
     # the closer one gets it and the other stays unmatched; evo's nearest neighbour uses 1.0 twice.
@@ -304,5 +430,8 @@ def test_associate_is_one_to_one_where_nearest_neighbour_is_not():
     assert idx_a.tolist() == [0] and idx_b.tolist() == [0]
     evo_est, evo_gt = sync.matching_time_indices(est, gt, max_diff=0.02)
     assert evo_gt == [0, 0] and evo_est == [0, 1]
+    assert associate(gt, est, max_diff=0.02, method="evo")[0].tolist() == [0, 0]
     with pytest.raises(ValueError, match="max_diff"):
         associate(gt, est, max_diff=0.0)
+    with pytest.raises(ValueError, match="method"):
+        associate(gt, est, method="nearest")

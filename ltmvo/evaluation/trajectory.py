@@ -7,7 +7,7 @@ store), with P_t = P_{t-1} T_{t-1->t}^{-1}.
 File formats:
 
 - ``kitti``: one pose a line, the 12 numbers of the 3x4 matrix [R|t] in row-major order
-  (the odometry benchmark's ``poses/XX.txt``). No timestamps.
+  (the odometry benchmark's ``poses/XX.txt``). No timestamps; ``#`` starts a comment, as for evo.
 - ``tum``: ``timestamp tx ty tz qx qy qz qw`` a line (the TUM RGB-D benchmark's format, the Hamilton
   quaternion with w last); ``#`` starts a comment, commas are accepted as separators.
 """
@@ -15,6 +15,7 @@ File formats:
 from __future__ import annotations
 
 import os
+import warnings
 from pathlib import Path
 from typing import Any, Literal
 
@@ -25,6 +26,7 @@ from scipy.spatial.transform import Rotation
 from ltmvo.errors import DataError, ShapeError, check_shape
 from ltmvo.files import atomic_write
 from ltmvo.geometry.se3_numpy import rigid_inverse
+from ltmvo.textfiles import read_lines
 
 TrajectoryFormat = Literal["kitti", "tum"]
 
@@ -33,12 +35,18 @@ TrajectoryFormat = Literal["kitti", "tum"]
 #: or a wrong matrix layout is off by far more.
 ROTATION_TOLERANCE = 1e-3
 
+#: Largest (position difference in the file's unit, rotation difference in degrees) of two TUM
+#: lines with one timestamp that are read as one pose measured twice (see :func:`read_trajectory`).
+DUPLICATE_TOLERANCE = (0.01, 2.0)
+
 __all__ = [
+    "DUPLICATE_TOLERANCE",
     "ROTATION_TOLERANCE",
     "TrajectoryFormat",
     "associate",
     "chain",
     "check_poses",
+    "detect_format",
     "from_evo",
     "read_trajectory",
     "relative_poses",
@@ -152,32 +160,116 @@ def relative_poses(poses: Any) -> np.ndarray:
     return rigid_inverse(arr[1:]) @ arr[:-1]
 
 
-def _parse_lines(path: Path, width: int, fmt: str) -> tuple[np.ndarray, list[int]]:
-    """Rows of ``width`` numbers from a text file, and the 1-based line number of each row."""
+#: Numbers a line of each format holds.
+_WIDTHS: dict[str, int] = {"kitti": 12, "tum": 8}
+_FORMAT_NAMES = {"kitti": "a KITTI file (12 numbers a line)", "tum": "a TUM file (8 numbers a line)"}
+
+
+def _fields(text: str) -> list[str]:
+    return text.replace(",", " ").split()
+
+
+def _other_format(count: int, fmt: str) -> str:
+    """A hint when a line's width is that of the other format."""
+    for other, width in _WIDTHS.items():
+        if other != fmt and count == width:
+            return f"; it looks like {_FORMAT_NAMES[other]}: read it as {other!r} (--format {other})"
+    return ""
+
+
+def detect_format(path: str | os.PathLike) -> TrajectoryFormat:
+    """``"kitti"`` or ``"tum"``, from the number of fields on the first line that holds data.
+
+    Raises:
+        DataError: the file is not readable text, holds no data line, or its first data line has
+            neither 12 numbers (KITTI) nor 8 (TUM); the message names the file and the line.
+    """
+    path = Path(path)
+    for number, text in read_lines(path, comment="#"):
+        count = len(_fields(text))
+        for fmt, width in _WIDTHS.items():
+            if count == width:
+                return fmt  # type: ignore[return-value]
+        raise DataError(
+            f"{path}:{number}: {count} numbers; expected 12 (KITTI: a 3x4 [R|t] a line) or 8 "
+            f"(TUM: t tx ty tz qx qy qz qw): {text[:80]!r}"
+        )
+    raise DataError(f"{path}: no poses found")
+
+
+def _parse_lines(path: Path, fmt: str) -> tuple[np.ndarray, list[int]]:
+    """Rows of numbers of a trajectory file, and the 1-based line number of each row.
+
+    Lines are read one at a time with a bounded length (:func:`ltmvo.textfiles.read_lines`), so a
+    binary file or ``/dev/zero`` is a one-line error, not a decoding error or an exhausted memory.
+    """
+    width = _WIDTHS[fmt]
     rows: list[list[float]] = []
     line_numbers: list[int] = []
-    with open(path, encoding="utf-8") as handle:
-        for number, line in enumerate(handle, start=1):
-            text = line.split("#", 1)[0] if fmt == "tum" else line
-            text = text.replace(",", " ").strip()
-            if not text:
-                continue
-            fields = text.split()
-            if len(fields) != width:
-                raise DataError(
-                    f"{path}:{number}: expected {width} numbers ({fmt} format), got {len(fields)}: {line.strip()!r}"
-                )
-            try:
-                values = [float(f) for f in fields]
-            except ValueError:
-                raise DataError(f"{path}:{number}: not a number in {line.strip()!r}") from None
-            if not all(np.isfinite(values)):
-                raise DataError(f"{path}:{number}: NaN or infinite value in {line.strip()!r}")
-            rows.append(values)
-            line_numbers.append(number)
+    for number, text in read_lines(path, comment="#"):  # as evo's readers (numpy's loadtxt), both formats
+        fields = _fields(text)
+        if len(fields) != width:
+            raise DataError(
+                f"{path}:{number}: expected {width} numbers ({fmt} format), got {len(fields)}: {text[:80]!r}"
+                + _other_format(len(fields), fmt)
+            )
+        try:
+            values = [float(f) for f in fields]
+        except ValueError:
+            raise DataError(f"{path}:{number}: not a number in {text[:80]!r}") from None
+        if not all(np.isfinite(values)):
+            raise DataError(f"{path}:{number}: NaN or infinite value in {text[:80]!r}")
+        rows.append(values)
+        line_numbers.append(number)
     if not rows:
         raise DataError(f"{path}: no poses found")
     return np.array(rows, dtype=np.float64), line_numbers
+
+
+def _pose_difference(row_a: np.ndarray, row_b: np.ndarray) -> tuple[float, float]:
+    """Position (file unit) and rotation (deg) difference of two TUM rows."""
+    quats = row_a[4:8] / np.linalg.norm(row_a[4:8]), row_b[4:8] / np.linalg.norm(row_b[4:8])
+    angle = 2.0 * np.degrees(np.arccos(min(1.0, abs(float(quats[0] @ quats[1])))))
+    return float(np.linalg.norm(row_a[1:4] - row_b[1:4])), angle
+
+
+def _drop_duplicate_stamps(path: Path, rows: np.ndarray, lines: list[int]) -> tuple[np.ndarray, list[int]]:
+    """TUM rows without repeated timestamps; the first line of a timestamp is kept.
+
+    A repeated timestamp whose pose agrees with the kept one within :data:`DUPLICATE_TOLERANCE`
+    is dropped with a warning: an exact repeat, or two samples of one instant (the TUM fr2/desk
+    ground truth holds one such pair, 1.2 mm and 0.6 deg apart). Poses further apart are a
+    contradiction that association would resolve arbitrarily: an error naming both lines.
+    """
+    order = np.argsort(rows[:, 0], kind="stable")  # stable: the first line of a stamp is kept
+    max_position, max_angle = DUPLICATE_TOLERANCE
+    kept, drop, notes = int(order[0]), set(), []
+    for index in order[1:].tolist():
+        if rows[index, 0] != rows[kept, 0]:
+            kept = index
+            continue
+        position, angle = _pose_difference(rows[kept], rows[index])
+        if position > max_position or angle > max_angle:
+            raise DataError(
+                f"{path}: lines {lines[kept]} and {lines[index]} have the same timestamp {float(rows[index, 0])!r} "
+                f"but different poses ({position:.3g} apart in position, {angle:.3g} deg in rotation)"
+            )
+        drop.add(index)
+        same = (
+            "the same pose"
+            if np.array_equal(rows[index], rows[kept])
+            else f"{position:.2g} apart in position, {angle:.2g} deg in rotation"
+        )
+        notes.append(f"line {lines[index]} repeats line {lines[kept]} ({same})")
+    if not drop:
+        return rows, lines
+    warnings.warn(
+        f"{path}: dropped {len(drop)} line(s) with a repeated timestamp: {'; '.join(notes[:3])}"
+        f"{'; ...' if len(notes) > 3 else ''}",
+        stacklevel=3,
+    )
+    keep = np.array([i for i in range(rows.shape[0]) if i not in drop])
+    return rows[keep], [lines[i] for i in keep]
 
 
 def read_trajectory(path: str | os.PathLike, fmt: TrajectoryFormat = "kitti") -> tuple[np.ndarray, np.ndarray | None]:
@@ -186,19 +278,25 @@ def read_trajectory(path: str | os.PathLike, fmt: TrajectoryFormat = "kitti") ->
     Args:
         path: the file.
         fmt: ``"kitti"`` (12 numbers a line) or ``"tum"`` (``t tx ty tz qx qy qz qw``; quaternions are
-            normalised).
+            normalised). :func:`detect_format` tells them apart.
 
     Returns:
         ``(poses, stamps)``: camera-to-world poses float64 ``[N, 4, 4]`` and, for ``tum``, the
         timestamps float64 ``[N]`` (``None`` for ``kitti``).
 
     Raises:
-        DataError: a malformed line (the message names the file and the 1-based line), a zero
-            quaternion, a non-rigid KITTI rotation, or a file without poses.
+        DataError: a malformed line (the message names the file and the 1-based line, and says
+            when the line has the other format's width), a binary or non-UTF-8 file, a line longer
+            than :data:`ltmvo.textfiles.MAX_LINE_BYTES`, a zero quaternion, a non-rigid KITTI
+            rotation, a TUM timestamp repeated with a different pose (both lines named; a repeat
+            within :data:`DUPLICATE_TOLERANCE`, exact duplicates included, is dropped with a
+            warning), or a file without poses.
     """
     path = Path(path)
+    if fmt not in _WIDTHS:
+        raise ValueError(f"fmt: expected 'kitti' or 'tum', got {fmt!r}")
+    rows, lines = _parse_lines(path, fmt)
     if fmt == "kitti":
-        rows, lines = _parse_lines(path, 12, fmt)
         poses = np.zeros((rows.shape[0], 4, 4))
         poses[:, :3, :] = rows.reshape(-1, 3, 4)
         poses[:, 3, 3] = 1.0
@@ -206,18 +304,16 @@ def read_trajectory(path: str | os.PathLike, fmt: TrajectoryFormat = "kitti") ->
         if bad.size:
             raise DataError(f"{path}:{lines[bad[0]]}: the rotation block is not in SO(3) within {ROTATION_TOLERANCE:g}")
         return poses, None
-    if fmt == "tum":
-        rows, lines = _parse_lines(path, 8, fmt)
-        norms = np.linalg.norm(rows[:, 4:8], axis=1)
-        bad = np.flatnonzero(norms < 1e-6)
-        if bad.size:
-            raise DataError(f"{path}:{lines[bad[0]]}: zero quaternion")
-        poses = np.zeros((rows.shape[0], 4, 4))
-        poses[:, :3, :3] = Rotation.from_quat(rows[:, 4:8]).as_matrix()  # scipy: (x, y, z, w), normalises
-        poses[:, :3, 3] = rows[:, 1:4]
-        poses[:, 3, 3] = 1.0
-        return poses, rows[:, 0].copy()
-    raise ValueError(f"fmt: expected 'kitti' or 'tum', got {fmt!r}")
+    rows, lines = _drop_duplicate_stamps(path, rows, lines)
+    norms = np.linalg.norm(rows[:, 4:8], axis=1)
+    bad = np.flatnonzero(norms < 1e-6)
+    if bad.size:
+        raise DataError(f"{path}:{lines[bad[0]]}: zero quaternion")
+    poses = np.zeros((rows.shape[0], 4, 4))
+    poses[:, :3, :3] = Rotation.from_quat(rows[:, 4:8]).as_matrix()  # scipy: (x, y, z, w), normalises
+    poses[:, :3, 3] = rows[:, 1:4]
+    poses[:, 3, 3] = 1.0
+    return poses, rows[:, 0].copy()
 
 
 def write_trajectory(
@@ -284,26 +380,42 @@ def from_evo(traj: PosePath3D) -> tuple[np.ndarray, np.ndarray | None]:
     return np.array(traj.poses_se3, dtype=np.float64), stamps
 
 
-def associate(
-    stamps_a: Any, stamps_b: Any, max_diff: float = 0.02, offset: float = 0.0
-) -> tuple[np.ndarray, np.ndarray]:
-    """Match two lists of timestamps as the TUM RGB-D benchmark's ``associate.py`` does.
+SyncMethod = Literal["tum", "evo"]
+#: Default association tolerance (s) of each rule: TUM's ``associate.py`` and evo's ``--t_max_diff``.
+SYNC_MAX_DIFF: dict[str, float] = {"tum": 0.02, "evo": 0.01}
 
-    Every pair with |a - (b + offset)| < max_diff (strict) is a candidate; candidates are accepted
-    greedily by increasing difference (ties: smaller a, then smaller b, then smaller index), each
-    stamp at most once.
-    evo's ``sync.associate_trajectories`` instead takes the nearest neighbour of each stamp of the
-    shorter list (``<=``, not one-to-one), so the two can differ by a few pairs.
+
+def associate(
+    stamps_a: Any, stamps_b: Any, max_diff: float | None = None, offset: float = 0.0, *, method: SyncMethod = "tum"
+) -> tuple[np.ndarray, np.ndarray]:
+    """Match two lists of timestamps, by the TUM benchmark's rule or by evo's.
+
+    - ``"tum"``, as the TUM RGB-D benchmark's ``associate.py``: every pair with
+      |a - (b + offset)| < max_diff (strict) is a candidate; candidates are accepted greedily by
+      increasing difference (ties: smaller a, then smaller b, then smaller index), each stamp at
+      most once. Pairs come ordered by the stamp of a. Default tolerance 0.02 s.
+    - ``"evo"``, exactly as evo's ``sync.associate_trajectories`` (nearest time): each stamp of the
+      list with fewer entries takes its nearest neighbour in the other list when within max_diff
+      (``<=``, not one-to-one: two stamps may share a neighbour). Pairs come in the order of the
+      shorter list. Default tolerance 0.01 s, evo's ``--t_max_diff``.
+
+    The two rules agree on most real files at equal tolerance; with their own defaults they do not
+    (fr2/desk with its monocular ORB-SLAM keyframes: 122 pairs at TUM's 0.02 s, 118 at evo's 0.01 s).
 
     Args:
         stamps_a: first stamps ``[Na]`` in seconds (the ground truth in ``evaluate_ate.py``).
         stamps_b: second stamps ``[Nb]`` (the estimate); ``offset`` is added to them.
-        max_diff: largest accepted difference in seconds (TUM's default 0.02).
+        max_diff: largest accepted difference in seconds; None: the rule's default
+            (:data:`SYNC_MAX_DIFF`).
         offset: time offset added to ``stamps_b``.
+        method: ``"tum"`` or ``"evo"``.
 
     Returns:
-        ``(idx_a, idx_b)``, int arrays ``[M]`` of matched indices, ordered by the stamp of a.
+        ``(idx_a, idx_b)``, int arrays ``[M]`` of matched indices.
     """
+    if method not in SYNC_MAX_DIFF:
+        raise ValueError(f"method: expected one of {sorted(SYNC_MAX_DIFF)}, got {method!r}")
+    max_diff = SYNC_MAX_DIFF[method] if max_diff is None else max_diff
     a = np.asarray(stamps_a, dtype=np.float64)
     b = np.asarray(stamps_b, dtype=np.float64)
     for arr, name in ((a, "stamps_a"), (b, "stamps_b")):
@@ -313,6 +425,23 @@ def associate(
             raise DataError(f"{name}: NaN or infinite timestamp")
     if not max_diff > 0:
         raise ValueError(f"max_diff: expected a positive number of seconds, got {max_diff}")
+    if method == "evo":
+        return _associate_evo(a, b, max_diff, offset)
+    return _associate_tum(a, b, max_diff, offset)
+
+
+def _associate_evo(a: np.ndarray, b: np.ndarray, max_diff: float, offset: float) -> tuple[np.ndarray, np.ndarray]:
+    """evo's ``associate_trajectories``: start from the list with fewer stamps (ties: from b)."""
+    from evo.core.sync import matching_time_indices
+
+    if b.size > a.size:
+        idx_a, idx_b = matching_time_indices(a, b, max_diff, offset)
+    else:
+        idx_b, idx_a = matching_time_indices(b, a, max_diff, -offset)
+    return np.array(idx_a, dtype=np.int64), np.array(idx_b, dtype=np.int64)
+
+
+def _associate_tum(a: np.ndarray, b: np.ndarray, max_diff: float, offset: float) -> tuple[np.ndarray, np.ndarray]:
     shifted = b + offset
     order_b = np.argsort(shifted, kind="stable")
     sorted_b = shifted[order_b]
