@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 import pytorch_lightning as pl
 import torch
+import yaml
 
 from envs.snippets import SnippetDataModule
 from envs.sources.synthetic import SyntheticSource
@@ -131,4 +132,7 @@ def test_run_log_keeps_earlier_rows_and_drops_rows_past_a_step(tmp_path):
     second.save()
     with path.open(newline="") as handle:
         assert list(csv.reader(handle)) == [["loss", "lr", "step"], ["1.0", "", "0"], ["0.25", "0.1", "1"]]
-    assert [p.name for p in path.parent.iterdir()] == ["metrics.csv"]  # no temporary file left
+    second.log_hyperparams({"config": {"size": (64, 64)}, "root": Path("/data")})
+    hparams = yaml.safe_load((path.parent / "hparams.yaml").read_text())
+    assert hparams == {"config": {"size": [64, 64]}, "root": "PosixPath('/data')"}  # plain YAML, always
+    assert sorted(p.name for p in path.parent.iterdir()) == ["hparams.yaml", "metrics.csv"]  # no temporary file

@@ -34,6 +34,21 @@ __all__ = ["ContinueLog", "RunLog", "read_rows"]
 METRICS_FILE = "metrics.csv"
 
 
+class _HparamsDumper(yaml.SafeDumper):
+    """YAML of plain values; mappings and sequences of other types as plain ones, anything else as its repr."""
+
+
+def _represent_other(dumper: yaml.SafeDumper, value: Any) -> yaml.Node:
+    if isinstance(value, dict):
+        return dumper.represent_dict(dict(value))
+    if isinstance(value, (list, tuple)):
+        return dumper.represent_list(list(value))
+    return dumper.represent_str(repr(value))
+
+
+_HparamsDumper.add_multi_representer(object, _represent_other)
+
+
 def read_rows(path: str | os.PathLike[str]) -> list[dict[str, str]]:
     """The rows of a ``metrics.csv`` (empty cells as ``""``); no file: no rows."""
     path = Path(path)
@@ -64,7 +79,7 @@ class _AtomicWriter(ExperimentWriter):
 
     def log_hparams(self, params: dict[str, Any]) -> None:
         self.hparams.update(params)
-        text = yaml.safe_dump(self.hparams, sort_keys=False, default_flow_style=None)
+        text = yaml.dump(self.hparams, Dumper=_HparamsDumper, sort_keys=False, default_flow_style=None)
         atomic_write(os.path.join(self.log_dir, self.NAME_HPARAMS_FILE), text)
 
     def _rewrite(self, rows: list[dict[str, Any]]) -> None:
