@@ -14,15 +14,13 @@ to the last frame. The env chains, rewards and scores exactly the agent's answer
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from typing import Any, Protocol
 
 import numpy as np
 
 from envs.sources.base import Source
 from envs.vo_sequence import VOSequenceEnv
-from ltmvo.errors import DataError
-from ltmvo.evaluation.metrics import KITTI_LENGTHS, ate, kitti_relative_errors, trajectory_distances
+from ltmvo.evaluation.scoring import Lengths, score_trajectory
 
 __all__ = ["Agent", "evaluate_agent", "trajectory_metrics"]
 
@@ -35,43 +33,18 @@ class Agent(Protocol):
     def act(self, observation: dict[str, np.ndarray]) -> np.ndarray: ...
 
 
-def trajectory_metrics(
-    gt: np.ndarray, est: np.ndarray, *, lengths: Sequence[float] = KITTI_LENGTHS, step: int = 10
-) -> dict[str, float]:
-    """ATE after Sim(3) alignment and the KITTI relative errors (after Sim(3)), NaN where undefined.
+def trajectory_metrics(gt: np.ndarray, est: np.ndarray, *, lengths: Lengths = "auto", step: int = 10) -> dict[str, Any]:
+    """The scores of :func:`ltmvo.evaluation.score_trajectory` after Sim(3) alignment (its keys and NaN policy).
 
     Args:
         gt: ground-truth camera-to-world poses ``[N, 4, 4]``.
         est: estimated poses ``[N, 4, 4]``, matched by index.
-        lengths: segment lengths (m) of the relative errors. The default is the KITTI benchmark's
-            100..800 m; on sequences shorter than 100 m the relative errors are then NaN (no
-            segment), and shorter lengths give numbers that are not the KITTI figures.
+        lengths: segment lengths (m) of the relative errors; ``"auto"``: KITTI's 100..800 m on a
+            path longer than 100 m, else 10..80 % of the path (not KITTI figures; ``lengths_m``
+            records them).
         step: frames between segment starts (the devkit's 10).
-
-    Returns:
-        ``{"ate_m", "t_rel_percent", "r_rel_deg_per_m", "num_segments", "path_length_m"}``: ATE is
-        NaN when no alignment exists (an estimate that does not move), the relative errors are
-        NaN without segments.
     """
-    nan = float("nan")
-    metrics = {
-        "ate_m": nan,
-        "t_rel_percent": nan,
-        "r_rel_deg_per_m": nan,
-        "num_segments": 0.0,
-        "path_length_m": float(trajectory_distances(gt)[-1]),
-    }
-    try:
-        metrics["ate_m"] = ate(gt, est, align="sim3")
-        errors = kitti_relative_errors(gt, est, align="sim3", lengths=lengths, step=step)
-    except DataError:  # degenerate alignment: the positions do not move
-        return metrics
-    metrics.update(
-        t_rel_percent=errors.translation_percent,
-        r_rel_deg_per_m=errors.rotation_deg_per_m,
-        num_segments=float(errors.num_segments),
-    )
-    return metrics
+    return score_trajectory(gt, est, align="sim3", lengths=lengths, step=step)
 
 
 def evaluate_agent(
@@ -82,9 +55,9 @@ def evaluate_agent(
     width: int | None = None,
     start: int = 0,
     length: int | None = None,
-    lengths: Sequence[float] = KITTI_LENGTHS,
+    lengths: Lengths = "auto",
     step: int = 10,
-) -> tuple[np.ndarray, np.ndarray | None, dict[str, float]]:
+) -> tuple[np.ndarray, np.ndarray | None, dict[str, Any]]:
     """Stream ``agent`` through one episode of :class:`VOSequenceEnv` on ``source``.
 
     Args:
@@ -101,8 +74,10 @@ def evaluate_agent(
         ``(trajectory, gt, metrics)``: the chained estimate ``[N, 4, 4]`` (P_0 = I, the env's
         ``info["trajectory"]``), the ground truth ``[N, 4, 4]`` in the first camera's frame (None
         without ground truth) and the metrics: :func:`trajectory_metrics` of the two (with ground
-        truth only) and ``"mean_reward"``, the env's mean reward over the N - 1 scored steps (the
-        first step, whose action the env ignores, is left out; 0 without ground truth).
+        truth only; the keys of ``metrics.json`` and of the env's ``info["metrics"]``, which is
+        not read, so the episode is scored once) and ``"mean_reward"``, the env's mean reward over
+        the N - 1 scored steps (the first step, whose action the env ignores, is left out; 0
+        without ground truth).
     """
     env = VOSequenceEnv(source, height, width)
     try:
@@ -122,7 +97,7 @@ def evaluate_agent(
         env.close()
     trajectory = info["trajectory"]
     gt = info.get("gt_trajectory")
-    metrics: dict[str, float] = {}
+    metrics: dict[str, Any] = {}
     if gt is not None:
         metrics = trajectory_metrics(gt, trajectory, lengths=lengths, step=step)
     scored = rewards[1:]  # rewards[0] answers I_0: always 0, not a measurement

@@ -8,12 +8,14 @@ trajectory metrics per sequence and their mean over the sequences:
 - ``{prefix}/ate_m``: ATE RMSE after Sim(3) alignment, metres (in the ground truth's unit);
 - ``{prefix}/t_rel_percent``, ``{prefix}/r_rel_deg_per_m``: KITTI relative errors (after Sim(3))
   over segments of ``lengths`` metres;
+- ``{prefix}/snippet_ate``: the 5-frame snippet ATE;
 
-with ``/{source name}`` appended for the per-sequence values. Only finite values are logged: the
-KITTI errors have no segment on a path shorter than the shortest length (then nothing is logged
-for them, and the mean runs over the sequences that have one). The default lengths are the
-benchmark's 100..800 m; pass shorter ones (e.g. ``(10, 20, 30)``) for short validation sequences,
-knowing the numbers are then not the KITTI figures.
+the score keys of :func:`ltmvo.evaluation.score_trajectory` (as in ``metrics.json``), with
+``/{source name}`` appended for the per-sequence values. Only finite values are logged: the KITTI
+errors have no segment on a path shorter than the shortest length (then nothing is logged for
+them, and the mean runs over the sequences that have one). The default lengths, ``"auto"``, are
+the benchmark's 100..800 m on paths longer than 100 m and 10..80 % of the path on shorter ones,
+whose numbers are then not the KITTI figures.
 
 The model runs in eval mode under ``torch.inference_mode`` on the module's device; afterwards every
 submodule gets back the train/eval mode it had (a frozen, eval-mode part stays in eval mode). Under
@@ -32,13 +34,13 @@ from envs.evaluate import evaluate_agent
 from envs.sources.base import Source
 from ltmvo.agent import StreamingVO
 from ltmvo.config import ExperimentConfig, config_from_dict
-from ltmvo.evaluation.metrics import KITTI_LENGTHS
+from ltmvo.evaluation.scoring import Lengths
 from ltmvo.nn.vo_model import VOModel
 
 __all__ = ["StreamingValidation", "METRIC_KEYS"]
 
-#: The metrics logged per sequence and averaged.
-METRIC_KEYS: tuple[str, ...] = ("ate_m", "t_rel_percent", "r_rel_deg_per_m")
+#: The scores (keys of :func:`ltmvo.evaluation.score_trajectory`) logged per sequence and averaged.
+METRIC_KEYS: tuple[str, ...] = ("ate_m", "t_rel_percent", "r_rel_deg_per_m", "snippet_ate")
 
 
 class StreamingValidation(pl.Callback):
@@ -53,7 +55,7 @@ class StreamingValidation(pl.Callback):
         image_size: the model's input ``(height, width)``; None: the module's config, else each
             source's own size.
         length: frames per sequence from its start (None: all).
-        lengths: KITTI segment lengths (m), see the module docstring.
+        lengths: KITTI segment lengths (m) or ``"auto"``, see the module docstring.
         step: frames between segment starts.
         prefix: metric name prefix.
 
@@ -62,7 +64,8 @@ class StreamingValidation(pl.Callback):
 
     Attributes:
         results: after an evaluation, source name -> its metrics (as
-            :func:`envs.evaluate.trajectory_metrics`, NaN included).
+            :func:`envs.evaluate.evaluate_agent` returns them: the scores of
+            :func:`ltmvo.evaluation.score_trajectory`, NaN included, and ``"mean_reward"``).
     """
 
     def __init__(
@@ -74,7 +77,7 @@ class StreamingValidation(pl.Callback):
         snippet_length: int | None = None,
         image_size: tuple[int, int] | None = None,
         length: int | None = None,
-        lengths: Sequence[float] = KITTI_LENGTHS,
+        lengths: Lengths = "auto",
         step: int = 10,
         prefix: str = "val",
     ) -> None:
@@ -100,10 +103,10 @@ class StreamingValidation(pl.Callback):
         self.snippet_length = snippet_length
         self.image_size = image_size
         self.length = length
-        self.lengths = tuple(lengths)
+        self.lengths = lengths if lengths is None or isinstance(lengths, str) else tuple(lengths)
         self.step = step
         self.prefix = prefix
-        self.results: dict[str, dict[str, float]] = {}
+        self.results: dict[str, dict[str, Any]] = {}
 
     # -- Lightning hooks ----------------------------------------------------------------------------
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator, Mapping
 from typing import Any
 
 import gymnasium as gym
@@ -15,12 +16,12 @@ from envs.render import side_by_side, topdown_panel
 from envs.sources.base import Resized, Source
 from envs.sources.synthetic import SyntheticSource
 from ltmvo.errors import DataError
-from ltmvo.evaluation.metrics import ate, kitti_relative_errors, trajectory_distances
+from ltmvo.evaluation.scoring import score_trajectory
 from ltmvo.evaluation.trajectory import chain
 from ltmvo.geometry import se3, se3_numpy
 from ltmvo.geometry.se3_numpy import rigid_inverse
 
-__all__ = ["VOSequenceEnv"]
+__all__ = ["EpisodeMetrics", "VOSequenceEnv"]
 
 #: Bounds of the intrinsics observation (pixels); K of any real camera lies well inside.
 INTRINSICS_BOUND = 1e6
@@ -122,10 +123,13 @@ class VOSequenceEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
       (it returns I_{N-1} again). Its ``info`` also holds ``"trajectory"`` (``[N, 4, 4]``
       float64, the chained estimates P_0 .. P_{N-1}, P_0 = I) and, with ground truth,
       ``"gt_trajectory"`` (the true poses re-expressed in the first camera's frame) and
-      ``"metrics"``: ``"ate_m"`` (ATE RMSE after Sim(3) alignment, m), ``"t_rel_percent"`` and
-      ``"r_rel_deg_per_m"`` (the KITTI relative errors over 100-800 m, after Sim(3) alignment).
-      A metric is NaN where it is not defined: the KITTI errors when the true path is not longer
-      than 100 m, ATE when the estimate does not move (no alignment exists).
+      ``"metrics"``: the scores of :func:`ltmvo.evaluation.score_trajectory` (``"ate_m"``, ATE
+      RMSE after Sim(3) alignment; ``"t_rel_percent"`` and ``"r_rel_deg_per_m"``, the KITTI
+      relative errors after Sim(3), over 100-800 m or, on a path of at most 100 m, over 10-80 %
+      of it as ``"lengths_m"`` records; ...), the keys of ``metrics.json``. A metric is NaN where
+      it is not defined (ATE when the estimate does not move: no alignment exists). The mapping
+      (:class:`EpisodeMetrics`) scores when it is first read, so episodes whose metrics nobody
+      reads, such as training snippets, cost no scoring.
     - Truncation: never (``truncated`` is always False; episodes end with their frames).
 
     Stepping before ``reset()`` or after the terminating step raises
@@ -337,20 +341,39 @@ class VOSequenceEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
             frames = self._gt[self._start : self._start + self._length]
             truth = rigid_inverse(frames[0]) @ frames
             summary["gt_trajectory"] = truth
-            summary["metrics"] = _metrics(truth, trajectory)
+            summary["metrics"] = EpisodeMetrics(truth, trajectory)
         return summary
 
 
-def _metrics(truth: np.ndarray, estimate: np.ndarray) -> dict[str, float]:
-    """ATE (Sim(3)) and the KITTI relative errors, NaN where undefined (see the class docstring)."""
-    nan = float("nan")
-    metrics = {"ate_m": nan, "t_rel_percent": nan, "r_rel_deg_per_m": nan}
-    try:
-        metrics["ate_m"] = ate(truth, estimate, align="sim3")
-    except DataError:  # degenerate alignment: the estimate (or the truth) does not move
-        return metrics
-    if trajectory_distances(truth)[-1] > 100.0:
-        errors = kitti_relative_errors(truth, estimate, align="sim3")
-        metrics["t_rel_percent"] = errors.translation_percent
-        metrics["r_rel_deg_per_m"] = errors.rotation_deg_per_m
-    return metrics
+class EpisodeMetrics(Mapping[str, Any]):
+    """``info["metrics"]`` of the terminating step: the scores of the episode, computed when first read.
+
+    A read-only mapping with the keys of :func:`ltmvo.evaluation.score_trajectory` (Sim(3)
+    alignment, relative-error lengths ``"auto"``), NaN where undefined. Nothing is scored until a
+    key, the length or the items are asked for: training snippets drawn through the env never
+    read it and pay nothing. Copies and pickles are plain dicts of the scores.
+    """
+
+    def __init__(self, truth: np.ndarray, estimate: np.ndarray) -> None:
+        self._truth, self._estimate = truth, estimate
+        self._scores: dict[str, Any] | None = None
+
+    def _computed(self) -> dict[str, Any]:
+        if self._scores is None:
+            self._scores = score_trajectory(self._truth, self._estimate)
+        return self._scores
+
+    def __getitem__(self, key: str) -> Any:
+        return self._computed()[key]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._computed())
+
+    def __len__(self) -> int:
+        return len(self._computed())
+
+    def __repr__(self) -> str:
+        return f"EpisodeMetrics({self._computed()!r})"
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        return dict, (self._computed(),)

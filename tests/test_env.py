@@ -20,6 +20,8 @@ from test_sources_video import write_video
 import envs
 from envs import ENV_ID, VOSequenceEnv
 from envs.sources import KittiOdometry, KittiRaw, Source, SyntheticSource, TumRgbd, VideoFile
+from ltmvo.evaluation.metrics import KITTI_LENGTHS
+from ltmvo.evaluation.scoring import SCORE_KEYS
 from ltmvo.geometry import se3
 from ltmvo.geometry.se3_numpy import rigid_inverse
 
@@ -142,7 +144,7 @@ def test_final_info_has_the_trajectory_and_its_metrics() -> None:
         _, info = _answer_truly(env, noise=noise)
         assert info["trajectory"].shape == (170, 4, 4)
         metrics = info["metrics"]
-        assert set(metrics) == {"ate_m", "t_rel_percent", "r_rel_deg_per_m"}
+        assert tuple(metrics) == SCORE_KEYS and metrics["lengths_m"] == list(KITTI_LENGTHS)  # a path over 100 m
         if noise == 0.0:
             np.testing.assert_allclose(info["trajectory"], info["gt_trajectory"], atol=1e-3)
             assert metrics["ate_m"] < 1e-3 and metrics["t_rel_percent"] < 1e-2 and metrics["r_rel_deg_per_m"] < 1e-3
@@ -155,11 +157,15 @@ def test_metrics_that_are_undefined_are_nan() -> None:
     env.reset()
     _, info = _answer_truly(env)
     assert info["metrics"]["ate_m"] < 1e-3
-    assert np.isnan(info["metrics"]["t_rel_percent"])  # 15 m of path: no 100 m segment
+    # 15 m of path: no 100 m segment, so the relative errors run over 10..80 % of the path
+    path = info["metrics"]["path_length_m"]
+    assert 10 < path < 20 and info["metrics"]["lengths_m"] == [round(path * k / 10, 3) for k in range(1, 9)]
+    assert info["metrics"]["num_segments"] > 0 and info["metrics"]["t_rel_percent"] < 1e-2
     env.reset()
     for _ in range(20):
         _, _, terminated, _, info = env.step(np.zeros(6, np.float32))
     assert terminated and np.isnan(info["metrics"]["ate_m"])  # an estimate that never moves cannot be aligned
+    assert np.isnan(info["metrics"]["t_rel_percent"]) and info["metrics"]["num_segments"] == 0
 
 
 def test_without_ground_truth_the_reward_is_zero(tmp_path: Path) -> None:

@@ -15,6 +15,7 @@ from envs.sources.synthetic import SyntheticSource
 from envs.validation import StreamingValidation
 from ltmvo.agent import StreamingVO
 from ltmvo.config import experiment_preset
+from ltmvo.evaluation.metrics import KITTI_LENGTHS
 from ltmvo.evaluation.trajectory import chain
 from ltmvo.geometry import se3
 from ltmvo.geometry.se3_numpy import rigid_inverse
@@ -88,7 +89,7 @@ def test_evaluate_agent_scores_the_truth_as_perfect(source):
     assert metrics["ate_m"] < 1e-4 and metrics["t_rel_percent"] < 1e-2 and metrics["r_rel_deg_per_m"] < 1e-2
     assert metrics["mean_reward"] > -1e-3
     # with the KITTI lengths a 6 m path has no segment: NaN, not an error
-    _, _, kitti = evaluate_agent(Oracle(source.poses[2:]), source, start=2, length=8)
+    _, _, kitti = evaluate_agent(Oracle(source.poses[2:]), source, start=2, length=8, lengths=KITTI_LENGTHS)
     assert kitti["num_segments"] == 0 and math.isnan(kitti["t_rel_percent"]) and kitti["ate_m"] < 1e-4
 
 

@@ -1,8 +1,12 @@
 """Results tables with the paper's columns: RMSE (m), Rel. trans. (%), Rel. rot. (deg/m).
 
-One :class:`ResultRow` per (method, sequence). :func:`results_markdown` lays rows out as the paper's
-tables do (a row per method, the three columns repeated per sequence); :func:`write_results_json`
-and :func:`read_results_json` keep every field, NaN as ``null``.
+One :class:`ResultRow` per (method, sequence), made from the scores of
+:func:`~ltmvo.evaluation.scoring.score_trajectory` (same key names). :func:`results_markdown` lays
+rows out as the paper's tables do (a row per method, the three columns repeated per sequence).
+:func:`write_results_json` writes ``{sequence: {method: scores}}`` (NaN as ``null``), the layout
+of ``metrics.json``'s per-method entries; :func:`read_results_json` reads that and the earlier
+``{"columns": ..., "rows": [...]}`` files (``ate_rmse_m``, ``rel_trans_percent``,
+``rel_rot_deg_per_m``) into rows.
 """
 
 from __future__ import annotations
@@ -10,23 +14,25 @@ from __future__ import annotations
 import json
 import math
 import os
-from collections.abc import Iterable, Sequence
-from dataclasses import asdict, dataclass, fields
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
 from ltmvo.errors import DataError
-from ltmvo.evaluation.metrics import KITTI_LENGTHS, Align, KittiErrors, ate, kitti_relative_errors
-from ltmvo.evaluation.trajectory import check_poses
+from ltmvo.evaluation.metrics import KITTI_LENGTHS, Align
+from ltmvo.evaluation.scoring import Lengths, score_trajectory, scores_from_json, scores_to_json
 from ltmvo.files import atomic_write
 
-#: The paper's column headers, in order, and the :class:`ResultRow` field behind each.
+#: The paper's column headers, in order, and the score key behind each.
 COLUMNS: tuple[tuple[str, str], ...] = (
-    ("RMSE (m)", "ate_rmse_m"),
-    ("Rel. trans. (%)", "rel_trans_percent"),
-    ("Rel. rot. (deg/m)", "rel_rot_deg_per_m"),
+    ("RMSE (m)", "ate_m"),
+    ("Rel. trans. (%)", "t_rel_percent"),
+    ("Rel. rot. (deg/m)", "r_rel_deg_per_m"),
 )
-_FORMATS = {"ate_rmse_m": "{:.3f}", "rel_trans_percent": "{:.2f}", "rel_rot_deg_per_m": "{:.4f}"}
+_FORMATS = {"ate_m": "{:.3f}", "t_rel_percent": "{:.2f}", "r_rel_deg_per_m": "{:.4f}"}
+#: Field names of results files written before the scores had one set of keys.
+_OLD_NAMES = {"ate_rmse_m": "ate_m", "rel_trans_percent": "t_rel_percent", "rel_rot_deg_per_m": "r_rel_deg_per_m"}
 
 __all__ = [
     "COLUMNS",
@@ -41,14 +47,14 @@ __all__ = [
 
 @dataclass(frozen=True)
 class ResultRow:
-    """The metrics of one method on one sequence.
+    """The metrics of one method on one sequence (the score keys of the table's columns).
 
     Attributes:
         method: method name (a table row).
         sequence: sequence name (a column group).
-        ate_rmse_m: ATE RMSE in metres after ``align``.
-        rel_trans_percent: KITTI relative translation error (%), NaN when not computed / no segment.
-        rel_rot_deg_per_m: KITTI relative rotation error (deg/m), NaN likewise.
+        ate_m: ATE RMSE in metres after ``align`` (NaN: no alignment exists).
+        t_rel_percent: KITTI relative translation error (%), NaN when not computed / no segment.
+        r_rel_deg_per_m: KITTI relative rotation error (deg/m), NaN likewise.
         align: the alignment used for both.
         num_poses: poses evaluated (matched pairs for time-stamped trajectories).
         lengths: segment lengths (m) of the relative errors; empty when they were not computed.
@@ -57,38 +63,27 @@ class ResultRow:
 
     method: str
     sequence: str
-    ate_rmse_m: float
-    rel_trans_percent: float = math.nan
-    rel_rot_deg_per_m: float = math.nan
+    ate_m: float
+    t_rel_percent: float = math.nan
+    r_rel_deg_per_m: float = math.nan
     align: str = "sim3"
     num_poses: int = 0
     lengths: tuple[float, ...] = ()
     num_segments: int = 0
 
     @classmethod
-    def from_metrics(
-        cls,
-        method: str,
-        sequence: str,
-        ate_rmse_m: float,
-        relative: KittiErrors | None = None,
-        *,
-        align: str,
-        num_poses: int,
-    ) -> ResultRow:
-        """A row from an ATE value and, optionally, the :class:`KittiErrors` of the same estimate."""
-        if relative is None:
-            return cls(method, sequence, float(ate_rmse_m), align=align, num_poses=num_poses)
+    def from_scores(cls, method: str, sequence: str, scores: Mapping[str, Any]) -> ResultRow:
+        """A row from the dict of :func:`~ltmvo.evaluation.scoring.score_trajectory`."""
         return cls(
             method,
             sequence,
-            float(ate_rmse_m),
-            relative.translation_percent,
-            relative.rotation_deg_per_m,
-            align=align,
-            num_poses=num_poses,
-            lengths=tuple(float(v) for v in relative.lengths),
-            num_segments=relative.num_segments,
+            float(scores["ate_m"]),
+            float(scores.get("t_rel_percent", math.nan)),
+            float(scores.get("r_rel_deg_per_m", math.nan)),
+            align=str(scores.get("align", "sim3")),
+            num_poses=int(scores.get("num_poses", 0)),
+            lengths=tuple(float(v) for v in scores.get("lengths_m", ())),
+            num_segments=int(scores.get("num_segments", 0)),
         )
 
 
@@ -99,10 +94,10 @@ def evaluate_trajectory(
     method: str,
     sequence: str,
     align: Align = "sim3",
-    lengths: Sequence[float] | None = KITTI_LENGTHS,
+    lengths: Lengths = "auto",
     step: int = 10,
 ) -> ResultRow:
-    """ATE and (unless ``lengths`` is None) the KITTI relative errors of one estimate.
+    """The table row of one estimate: :func:`~ltmvo.evaluation.scoring.score_trajectory` as a row.
 
     Args:
         gt: ground-truth camera-to-world poses ``[N, 4, 4]``.
@@ -110,17 +105,11 @@ def evaluate_trajectory(
         method: row label.
         sequence: column-group label.
         align: alignment for ATE and the relative errors (``"sim3"`` for monocular estimates).
-        lengths: relative-error segment lengths (m); ``None`` skips them (e.g. TUM, where the paper
-            reports only the RMSE).
+        lengths: relative-error segment lengths (m), ``"auto"``, or ``None`` to skip them (e.g.
+            TUM, where the paper reports only the RMSE).
         step: frames between relative-error segment starts.
-
-    Returns:
-        A :class:`ResultRow`.
     """
-    gt_arr = check_poses(gt, "gt")
-    rmse = ate(gt_arr, est, align=align)
-    rel = None if lengths is None else kitti_relative_errors(gt_arr, est, align=align, lengths=lengths, step=step)
-    return ResultRow.from_metrics(method, sequence, rmse, rel, align=align, num_poses=gt_arr.shape[0])
+    return ResultRow.from_scores(method, sequence, score_trajectory(gt, est, align=align, lengths=lengths, step=step))
 
 
 def _cell(row: ResultRow | None, name: str) -> str:
@@ -163,37 +152,41 @@ def write_results_markdown(path: str | os.PathLike, rows: Iterable[ResultRow]) -
     return atomic_write(path, results_markdown(rows))
 
 
-def _json_value(value: Any) -> Any:
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, tuple):
-        return list(value)
-    return value
-
-
-def write_results_json(path: str | os.PathLike, rows: Iterable[ResultRow]) -> Path:
-    """Write rows as JSON (``{"columns": ..., "rows": [...]}``, NaN as null) atomically."""
-    payload = {
-        "columns": {label: name for label, name in COLUMNS},
-        "rows": [{k: _json_value(v) for k, v in asdict(r).items()} for r in rows],
-    }
-    return atomic_write(path, json.dumps(payload, indent=2) + "\n")
+def write_results_json(path: str | os.PathLike, results: Mapping[str, Mapping[str, Mapping[str, Any]]]) -> Path:
+    """Write ``{sequence: {method: scores}}`` as JSON (NaN as null, keys sorted) atomically."""
+    return atomic_write(path, json.dumps(scores_to_json(results), indent=2, sort_keys=True) + "\n")
 
 
 def read_results_json(path: str | os.PathLike) -> list[ResultRow]:
-    """Rows written by :func:`write_results_json` (null back to NaN)."""
+    """The rows of a file of :func:`write_results_json`, or of the earlier ``{"rows": [...]}`` layout."""
     path = Path(path)
     try:
         payload = json.loads(path.read_text(encoding="utf-8"))
-        raw_rows = payload["rows"]
-    except (json.JSONDecodeError, KeyError, TypeError) as exc:
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise DataError(f"{path}: not a results file ({exc})") from None
+    if not isinstance(payload, dict):
+        raise DataError(f"{path}: not a results file (expected a JSON object)")
+    if isinstance(payload.get("rows"), list):
+        return _read_rows(path, payload["rows"])
+    rows = []
+    for sequence, methods in payload.items():
+        if not isinstance(methods, dict):
+            raise DataError(f"{path}: {sequence!r} is not a mapping of methods to scores")
+        for method, scores in methods.items():
+            if not isinstance(scores, dict) or "ate_m" not in scores:
+                raise DataError(f"{path}: {sequence!r} / {method!r} holds no scores (no 'ate_m')")
+            rows.append(ResultRow.from_scores(method, sequence, scores_from_json(scores)))
+    return rows
+
+
+def _read_rows(path: Path, raw_rows: list[Any]) -> list[ResultRow]:
     names = {f.name for f in fields(ResultRow)}
     rows = []
     for i, raw in enumerate(raw_rows, start=1):
-        if not isinstance(raw, dict) or not {"method", "sequence", "ate_rmse_m"} <= raw.keys() or raw.keys() - names:
+        values = {_OLD_NAMES.get(k, k): v for k, v in raw.items()} if isinstance(raw, dict) else {}
+        if not {"method", "sequence", "ate_m"} <= values.keys() or values.keys() - names:
             raise DataError(f"{path}: row {i} is not a result row: {raw!r}")
-        values = {k: (math.nan if v is None else v) for k, v in raw.items()}
+        values = {k: (math.nan if v is None else v) for k, v in values.items()}
         if "lengths" in values:
             values["lengths"] = tuple(float(v) for v in values["lengths"])
         rows.append(ResultRow(**values))

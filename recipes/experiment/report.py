@@ -1,14 +1,16 @@
 """Evaluate methods on the test sources and write what every recipe writes.
 
-    DIR/metrics.json                  per test sequence and method: ate_m, t_rel_percent,
-                                      r_rel_deg_per_m, snippet_ate (+ depth where ground truth exists)
+    DIR/metrics.json                  per test sequence and method: the scores of
+                                      ltmvo.evaluation.score_trajectory (ate_m, t_rel_percent,
+                                      r_rel_deg_per_m, snippet_ate, ...; NaN as null), + depth
+                                      where depth ground truth exists
     DIR/results.md                    the table in the paper's layout (methods x sequences)
     DIR/trajectories/<seq>.txt        the estimate (KITTI format; TUM format for TUM sources)
     DIR/trajectories/<seq>_gt.txt     the ground truth, when known
     DIR/plots/<seq>.png               top-down trajectories (Sim(3)-aligned) of every method
     DIR/plots/losses.png              training curves of every stage
 
-The KITTI relative errors use the benchmark's 100..800 m segments; a sequence shorter than 800 m
+The KITTI relative errors use the benchmark's 100..800 m segments; a sequence of at most 100 m
 uses eight lengths spread over its own path instead (recorded as ``lengths_m``, and the results
 table says so): those numbers are not KITTI figures.
 
@@ -22,7 +24,7 @@ import csv
 import json
 import math
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -35,20 +37,12 @@ from envs.sources.kitti import KittiRaw
 from envs.sources.tum import TumRgbd
 from ltmvo.agent import StreamingVO
 from ltmvo.config import LossConfig
-from ltmvo.errors import DataError
 from ltmvo.evaluation.depth import evaluate_depth, resize_depth
 from ltmvo.evaluation.geometric_baseline import GeometricVO
-from ltmvo.evaluation.metrics import (
-    KITTI_LENGTHS,
-    align_trajectory,
-    ate,
-    kitti_relative_errors,
-    snippet_ate,
-    trajectory_distances,
-)
-from ltmvo.evaluation.motion_correlation import motion_correlation
+from ltmvo.evaluation.metrics import align_trajectory
 from ltmvo.evaluation.plots import plot_trajectories
 from ltmvo.evaluation.results import ResultRow, write_results_markdown
+from ltmvo.evaluation.scoring import SCORE_KEYS, score_trajectory, scores_to_json
 from ltmvo.evaluation.trajectory import chain, write_trajectory
 from ltmvo.files import atomic_write
 from ltmvo.nn.depth_net import disp_to_depth
@@ -60,7 +54,6 @@ __all__ = [
     "SequenceResult",
     "evaluate_geometric",
     "evaluate_model",
-    "evaluation_lengths",
     "plot_losses",
     "write_report",
 ]
@@ -80,40 +73,17 @@ class SequenceResult:
     row: ResultRow | None = None
 
 
-def evaluation_lengths(gt: np.ndarray) -> tuple[float, ...]:
-    """KITTI's 100..800 m when the path is long enough, else eight lengths over the path itself."""
-    path = float(trajectory_distances(gt)[-1])
-    if path > KITTI_LENGTHS[-1]:
-        return tuple(KITTI_LENGTHS)
-    return tuple(round(path * k / 10.0, 3) for k in range(1, 9))
-
-
-def _score(method: str, source: Source, trajectory: np.ndarray, gt: np.ndarray | None) -> SequenceResult:
+def _score(
+    method: str, source: Source, trajectory: np.ndarray, gt: np.ndarray | None, metrics: dict | None = None
+) -> SequenceResult:
+    """The result of one method on one sequence: its scores (``metrics``, else scored here) and table row."""
     result = SequenceResult(method, source, trajectory, gt)
     if gt is None:
         return result
-    lengths = evaluation_lengths(gt)
-    try:
-        relative = kitti_relative_errors(gt, trajectory, align="sim3", lengths=lengths)
-        rmse = ate(gt, trajectory, align="sim3")
-    except DataError as error:  # e.g. an estimate that never moves: no Sim(3) alignment exists
-        result.metrics = {"error": str(error)}
-        return result
-    snippet_mean, snippet_std = snippet_ate(gt, trajectory, n=5)
-    result.row = ResultRow.from_metrics(method, source.name, rmse, relative, align="sim3", num_poses=len(gt))
-    result.metrics = {
-        "ate_m": rmse,
-        "t_rel_percent": relative.translation_percent,
-        "r_rel_deg_per_m": relative.rotation_deg_per_m,
-        "snippet_ate": snippet_mean,
-        "snippet_ate_std": snippet_std,
-        "num_segments": relative.num_segments,
-        "lengths_m": list(lengths),
-        "path_length_m": float(trajectory_distances(gt)[-1]),
-        "still_camera_ate_m": float(np.sqrt(((gt[:, :3, 3] - gt[:, :3, 3].mean(0)) ** 2).sum(1).mean())),
-        # about 0 for an estimate that ignores the images, however fair its ATE looks
-        "motion_correlation": asdict(motion_correlation(gt, trajectory)),
-    }
+    scores = score_trajectory(gt, trajectory) if metrics is None else {k: metrics[k] for k in SCORE_KEYS}
+    result.metrics = scores
+    if math.isfinite(scores["ate_m"]):  # else no Sim(3) alignment exists: nothing to tabulate or draw
+        result.row = ResultRow.from_scores(method, source.name, scores)
     return result
 
 
@@ -133,8 +103,8 @@ def evaluate_model(
     agent = StreamingVO.from_model_and_config(model, config, device=device)
     results = []
     for source in tqdm(sources, desc=f"evaluate {method}", disable=quiet):
-        trajectory, gt, _ = evaluate_agent(agent, source)
-        result = _score(method, source, trajectory, gt)
+        trajectory, gt, metrics = evaluate_agent(agent, source)
+        result = _score(method, source, trajectory, gt, metrics)
         if depth and source.has_depth:
             result.metrics["depth"] = _depth_metrics(agent, source, config.loss)
         results.append(result)
@@ -181,16 +151,6 @@ def evaluate_geometric(sources: Sequence[Source], *, quiet: bool = False) -> lis
     return results
 
 
-def _finite(value):
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, dict):
-        return {k: _finite(v) for k, v in value.items()}
-    if isinstance(value, list):
-        return [_finite(v) for v in value]
-    return value
-
-
 def write_report(out: Path, results: Sequence[SequenceResult], *, primary: str) -> dict:
     """Write metrics.json, results.md, trajectories/ and plots/ for ``results`` (all methods).
 
@@ -232,7 +192,7 @@ def write_report(out: Path, results: Sequence[SequenceResult], *, primary: str) 
         if gt is not None:
             plot_trajectories(out / "plots" / f"{name}.png", gt, aligned, title=f"{name} (Sim(3)-aligned)")
         metrics[name] = entry
-    metrics = _finite(metrics)
+    metrics = scores_to_json(metrics)
     atomic_write(out / "metrics.json", json.dumps(metrics, indent=2, sort_keys=True) + "\n")
     rows = [r.row for r in results if r.row is not None]
     if rows:
