@@ -136,3 +136,53 @@ def test_run_log_keeps_earlier_rows_and_drops_rows_past_a_step(tmp_path):
     hparams = yaml.safe_load((path.parent / "hparams.yaml").read_text())
     assert hparams == {"config": {"size": [64, 64]}, "root": "PosixPath('/data')"}  # plain YAML, always
     assert sorted(p.name for p in path.parent.iterdir()) == ["hparams.yaml", "metrics.csv"]  # no temporary file
+
+
+_DDP_SCRIPT = '''
+"""Stage 1 from SnippetDataModule under DDP on two CPU processes; each rank reports what it drew."""
+import json
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import pytorch_lightning as pl
+
+from envs.snippets import SeededSampler, SnippetDataModule
+from envs.sources.synthetic import SyntheticSource
+from ltmvo.config import experiment_preset
+from ltmvo.nn.vo_model import VOModel
+from ltmvo.training.stage1 import Stage1System
+from ltmvo.training.trainer import build_trainer
+
+
+class Report(pl.Callback):
+    def __init__(self):
+        self.seen = []
+
+    def on_train_batch_start(self, trainer, pl_module, batch, batch_idx):
+        self.seen.append([int(batch["start"][0]), bool(batch["flipped"][0])])
+
+    def on_train_end(self, trainer, pl_module):
+        sampler = trainer.train_dataloader.sampler
+        report = {"seen": self.seen, "sampler": type(sampler).__name__, "replicas": sampler.num_replicas}
+        Path(sys.argv[1], f"rank{trainer.global_rank}.json").write_text(json.dumps(report))
+
+
+if __name__ == "__main__":
+    config = experiment_preset("baseline", "smoke")
+    config = replace(config, data=replace(config.data, snippet_length=3))
+    trainer = build_trainer(config, sys.argv[1], devices=2, strategy="ddp", max_epochs=2, steps_per_epoch=2,
+                            quiet=True, callbacks=[Report()], logger=False)
+    data = SnippetDataModule([SyntheticSource(seed=3, length=10, height=64, width=64)], snippet_length=3,
+                             batch_size=1)
+    trainer.fit(Stage1System(VOModel.from_config(config.model), config), datamodule=data)
+'''
+
+
+def test_ddp_keeps_the_seeded_sampler_and_splits_its_items(two_rank_script):
+    reports, _ = two_rank_script(_DDP_SCRIPT)
+    assert all(r["sampler"] == "SeededSampler" and r["replicas"] == 2 for r in reports)  # not replaced by Lightning
+    starts = [[start for start, _ in r["seen"]] for r in reports]
+    assert all(len(s) == 4 for s in starts)
+    for epoch in (slice(0, 2), slice(2, 4)):  # each epoch's items are split between the ranks
+        assert not set(starts[0][epoch]) & set(starts[1][epoch])
