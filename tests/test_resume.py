@@ -147,7 +147,7 @@ from pathlib import Path
 
 import pytorch_lightning as pl
 
-from envs.snippets import SeededSampler, SnippetDataModule
+from envs.snippets import SnippetDataModule
 from envs.sources.synthetic import SyntheticSource
 from ltmvo.config import experiment_preset
 from ltmvo.nn.vo_model import VOModel
