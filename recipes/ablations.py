@@ -13,18 +13,9 @@ it once (two-layer and two-stage share stage 1; the stage-2 lengths share stage 
     python recipes/ablations.py [--seeds 0 1 2] [--data kitti_odometry --root PATH] [--preset tiny]
 """
 
-from ltmvo.config import experiment_preset
-from recipes.experiment.cli import parse_recipe_args, recipe_parser
-from recipes.experiment.data import build_data
-from recipes.experiment.pipeline import prepare_run, run_method, with_pose_init, with_seed
-from recipes.experiment.report import (
-    GEOMETRIC,
-    evaluate_geometric,
-    evaluate_model,
-    seed_summary,
-    write_report,
-    write_table,
-)
+from dataclasses import replace
+
+from recipes.experiment.cli import open_experiment, recipe_parser, run_main
 
 TABLE_1 = {
     "baseline": "Baseline",
@@ -41,40 +32,56 @@ TABLE_7 = {
 }
 TABLE_8 = {"stage2_49": "49 frames", "stage2_73": "73 frames", "two_stage": "97 frames"}
 NORMS = {"l1": "rho with L1", "two_stage": "rho with L2 (paper)"}
-REFERENCE = {GEOMETRIC: "Geometric (OpenCV E + RANSAC)"}
 
-parser = recipe_parser(__doc__)
-parser.add_argument("--seeds", type=int, nargs="+", default=[0], help="seeds of the full method (mean +- std)")
-args, ns = parse_recipe_args(parser, "ablations")
-variants = dict.fromkeys([*TABLE_1, *TABLE_7, *TABLE_8, *NORMS])
-config0, out = prepare_run(experiment_preset("two_stage", args.preset), args)
-data = build_data(args, config0.data)
 
-# Train every variant (shared stages once) and stream it through the test sequences.
-runs: dict = {}
-results = []
-for variant in variants:
-    config = with_pose_init(with_seed(experiment_preset(variant, args.preset), args.seed), args.pose_init)
-    checkpoint = run_method(config, data, out / variant, args, runs)
-    results += evaluate_model(checkpoint, data.test, variant, quiet=args.quiet, device=args.device, depth=True)
-results += evaluate_geometric(data.test, quiet=args.quiet)
+def main(argv: list[str] | None = None) -> None:
+    parser = recipe_parser(__doc__)
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0], help="seeds of the full method (mean +- std)")
+    args, ns, data, run = open_experiment(parser, "ablations", argv)
+    from recipes.experiment.pipeline import run_method
+    from recipes.experiment.report import (
+        GEOMETRIC,
+        evaluate_geometric,
+        evaluate_model,
+        seed_summary,
+        write_report,
+        write_table,
+    )
+    from recipes.experiment.run_folder import closing_summary
 
-# The full method over more seeds.
-per_seed = {args.seed: [r for r in results if r.method == "two_stage"]}
-for seed in (s for s in ns.seeds if s != args.seed):
-    config = with_pose_init(with_seed(experiment_preset("two_stage", args.preset), seed), args.pose_init)
-    checkpoint = run_method(config, data, out / f"two_stage_seed{seed}", args, runs)
-    per_seed[seed] = evaluate_model(checkpoint, data.test, "two_stage", quiet=args.quiet, device=args.device)
+    reference = {GEOMETRIC: "Geometric (OpenCV E + RANSAC)"}
 
-write_report(out, results, primary="two_stage")
-tables = [
-    write_table(out / "table1.md", "Table 1: architectures and training", results, {**TABLE_1, **REFERENCE}),
-    write_table(out / "table7.md", "Table 7: component ablations", results, {**TABLE_7, **REFERENCE}),
-    write_table(out / "table8.md", "Table 8: stage-2 sequence length", results, {**TABLE_8, **REFERENCE}),
-    write_table(out / "table_norm.md", "rho: L1 vs L2", results, {**NORMS, **REFERENCE}),
-    seed_summary(out / "seeds.md", "2-layer + two-stage over seeds", per_seed),
-]
-print("\n".join(tables))
-print(
-    f"Tables in {out}/: table1.md, table7.md, table8.md, table_norm.md, seeds.md; per-variant runs in {out}/<variant>/"
-)
+    config0 = args.config  # the full method: the run's config.yaml
+    out, seed0 = run.path, config0.optim.seed
+    variants = dict.fromkeys([*TABLE_1, *TABLE_7, *TABLE_8, *NORMS])
+    options = args.stage1_options
+
+    # Train every variant (shared stages once) and stream it through the test sequences.
+    runs: dict = {}
+    results = []
+    for variant in variants:
+        checkpoint = run_method(args.variant_config(variant), data, out / variant, args.trainer, runs, **options)
+        results += evaluate_model(checkpoint, data.test, variant, quiet=args.quiet, device=args.device, depth=True)
+    results += evaluate_geometric(data.test, quiet=args.quiet)
+
+    # The full method over more seeds.
+    per_seed = {seed0: [r for r in results if r.method == "two_stage"]}
+    for seed in (s for s in ns.seeds if s != seed0):
+        config = replace(config0, optim=replace(config0.optim, seed=seed))
+        checkpoint = run_method(config, data, out / f"two_stage_seed{seed}", args.trainer, runs, **options)
+        per_seed[seed] = evaluate_model(checkpoint, data.test, "two_stage", quiet=args.quiet, device=args.device)
+
+    write_report(out, results, primary="two_stage")
+    tables = [
+        write_table(out / "table1.md", "Table 1: architectures and training", results, {**TABLE_1, **reference}),
+        write_table(out / "table7.md", "Table 7: component ablations", results, {**TABLE_7, **reference}),
+        write_table(out / "table8.md", "Table 8: stage-2 sequence length", results, {**TABLE_8, **reference}),
+        write_table(out / "table_norm.md", "rho: L1 vs L2", results, {**NORMS, **reference}),
+        seed_summary(out / "seeds.md", "2-layer + two-stage over seeds", per_seed),
+    ]
+    print("\n".join(tables))
+    print(closing_summary(run, results))
+
+
+if __name__ == "__main__":
+    run_main(main)

@@ -8,23 +8,35 @@ with --depth where ground truth exists), beside the OpenCV geometric baseline.
     python recipes/evaluate.py --checkpoint CKPT --data kitti_odometry --root PATH --test 09,10
 """
 
+from dataclasses import replace
 from pathlib import Path
 
-from ltmvo.training.checkpoints import load_checkpoint
-from recipes.experiment.cli import parse_recipe_args, recipe_parser
-from recipes.experiment.data import build_data
-from recipes.experiment.report import evaluate_geometric, evaluate_model, summary, write_report
+from recipes.experiment.cli import parse_recipe_args, recipe_parser, run_main, usage_error
 
-parser = recipe_parser(__doc__)
-parser.add_argument("--checkpoint", type=Path, required=True, help="an ltmvo checkpoint (.pt) or a Lightning .ckpt")
-args, _ = parse_recipe_args(parser, "evaluate")
-config = load_checkpoint(args.checkpoint).config
-data = build_data(args, config.data)
-args.out.mkdir(parents=True, exist_ok=True)
 
-results = evaluate_model(
-    args.checkpoint, data.test, config.name, quiet=args.quiet, device=args.device, depth=args.depth
-)
-results += evaluate_geometric(data.test, quiet=args.quiet)
-write_report(args.out, results, primary=config.name)
-print(summary(args.out, results))
+def main(argv: list[str] | None = None) -> None:
+    parser = recipe_parser(__doc__, config=False)
+    parser.add_argument("--checkpoint", type=str, required=True, help="an ltmvo checkpoint (.pt) or a Lightning .ckpt")
+    args, _ = parse_recipe_args(parser, "evaluate", argv)
+    # imported once the command line is parsed, so that --help needs neither torch nor Lightning
+    from ltmvo.training.checkpoints import load_checkpoint
+    from recipes.experiment.data import build_data
+    from recipes.experiment.report import evaluate_geometric, evaluate_model, write_report
+    from recipes.experiment.run_folder import closing_summary, open_run
+
+    checkpoint = Path(args.checkpoint)
+    if not checkpoint.is_file():
+        usage_error(f"--checkpoint: {checkpoint} is not a file")
+    config = load_checkpoint(checkpoint).config
+    # the checkpoint's working size, this command line's frames
+    data = build_data(args, replace(config.data, **args.overrides["data"]))
+    run = open_run(args.out, None, resume=False, overwrite=args.overwrite)
+
+    results = evaluate_model(checkpoint, data.test, config.name, quiet=args.quiet, device=args.device, depth=args.depth)
+    results += evaluate_geometric(data.test, quiet=args.quiet)
+    write_report(run.path, results, primary=config.name)
+    print(closing_summary(run, results))
+
+
+if __name__ == "__main__":
+    run_main(main)

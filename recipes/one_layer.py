@@ -7,20 +7,16 @@ relative errors) beside the OpenCV geometric baseline.
     python recipes/one_layer.py [--data kitti_odometry --root PATH] [--preset paper|tiny|smoke]
 """
 
-from ltmvo.config import experiment_preset
-from recipes.experiment.cli import parse_recipe_args, recipe_parser
-from recipes.experiment.data import build_data
-from recipes.experiment.pipeline import prepare_run, run_stage1
-from recipes.experiment.report import evaluate_geometric, evaluate_model, plot_losses, summary, write_report
+from recipes.experiment.cli import open_experiment, recipe_parser, run_main
 
-args, _ = parse_recipe_args(recipe_parser(__doc__), "one_layer")
-config, out = prepare_run(experiment_preset("one_layer", args.preset), args)
-data = build_data(args, config.data)
 
-stage1 = run_stage1(config, data.train, data.test, out, args)
+def main(argv: list[str] | None = None) -> None:
+    args, _, data, run = open_experiment(recipe_parser(__doc__), "one_layer", argv)
+    from recipes.experiment.pipeline import evaluate_and_report, run_stage1
 
-results = evaluate_model(stage1, data.test, "one_layer", quiet=args.quiet, device=args.device, depth=True)
-results += evaluate_geometric(data.test, quiet=args.quiet)
-write_report(out, results, primary="one_layer")
-plot_losses(out, {"stage 1": out / "stage1"})
-print(summary(out, results))
+    stage1 = run_stage1(args.config, data.train, data.test, run.path, args.trainer, **args.stage1_options)
+    print(evaluate_and_report(run, stage1, data.test, "one_layer", args.trainer, {"stage 1": run.path / "stage1"}))
+
+
+if __name__ == "__main__":
+    run_main(main)

@@ -20,6 +20,7 @@ import torch
 from ltmvo.config import size_preset
 from ltmvo.pretraining.checkpoint import save_pretrained
 from ltmvo.pretraining.train import DEFAULT_BATCH, DEFAULT_LR, DEFAULT_STEPS, pretrain_flownet, pretrained_metadata
+from recipes.experiment.cli import run_main
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -69,4 +70,4 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_main(main)

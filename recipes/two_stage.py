@@ -11,26 +11,28 @@ OpenCV geometric baseline.
     python recipes/two_stage.py --data kitti_odometry --root /data/kitti/odometry --preset paper
 """
 
-from ltmvo.config import experiment_preset
-from recipes.experiment.cli import parse_recipe_args, recipe_parser
-from recipes.experiment.data import build_data
-from recipes.experiment.pipeline import prepare_run, run_feature_cache, run_stage1, run_stage2
-from recipes.experiment.report import evaluate_geometric, evaluate_model, plot_losses, summary, write_report
+from recipes.experiment.cli import open_experiment, recipe_parser, run_main
 
-args, _ = parse_recipe_args(recipe_parser(__doc__), "two_stage")
-config, out = prepare_run(experiment_preset("two_stage", args.preset), args)
-data = build_data(args, config.data)
 
-# Stage 1: short snippets, all networks, L_full.
-stage1 = run_stage1(config, data.train, data.test, out, args)
+def main(argv: list[str] | None = None) -> None:
+    args, _, data, run = open_experiment(recipe_parser(__doc__), "two_stage", argv)
+    from recipes.experiment.pipeline import evaluate_and_report, run_feature_cache, run_stage1, run_stage2
 
-# Stage 2: pre-extract the frozen features once, then train the second layer on long sequences.
-cache = run_feature_cache(stage1, config, data.train, out, args)
-stage2 = run_stage2(stage1, cache, config, out, args)
+    config, out = args.config, run.path
 
-# Evaluation: stream every test sequence through the environment, as a deployed VO would run.
-results = evaluate_model(stage2, data.test, "two_stage", quiet=args.quiet, device=args.device, depth=True)
-results += evaluate_geometric(data.test, quiet=args.quiet)
-write_report(out, results, primary="two_stage")
-plot_losses(out, {"stage 1": out / "stage1", "stage 2": out / "stage2"})
-print(summary(out, results))
+    # Stage 1: short snippets, all networks, L_full.
+    stage1 = run_stage1(config, data.train, data.test, out, args.trainer, **args.stage1_options)
+
+    # Stage 2: pre-extract the frozen features once, then train the second layer on long sequences
+    # of this run's own training sequences.
+    cache = run_feature_cache(stage1, config, data.train, out, args.trainer)
+    names = [source.name for source in data.train]
+    stage2 = run_stage2(stage1, cache, config, out, args.trainer, sequences=names, resume=args.resume)
+
+    # Evaluation: stream every test sequence through the environment, as a deployed VO would run.
+    stages = {"stage 1": out / "stage1", "stage 2": out / "stage2"}
+    print(evaluate_and_report(run, stage2, data.test, "two_stage", args.trainer, stages))
+
+
+if __name__ == "__main__":
+    run_main(main)

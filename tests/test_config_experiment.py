@@ -56,7 +56,7 @@ def test_every_preset_round_trips_through_files(tmp_path, variant, size, suffix)
 def test_paper_preset_is_the_papers_setting():
     cfg = experiment_preset("two_stage", "paper")
     assert (cfg.data.height, cfg.data.width, cfg.model.width) == (192, 640, 1.0)
-    assert (cfg.data.snippet_length, cfg.data.stage2_snippets, cfg.data.stage2_length) == (7, 16, 97)
+    assert (cfg.data.snippet_length, cfg.stage2.snippets, cfg.stage2_length) == (7, 16, 97)
     assert cfg.data.batch_size == 2 and cfg.data.augment
     assert (cfg.loss.alpha, cfg.loss.norm, cfg.loss.smoothness_weight, cfg.loss.cycle_weight) == (
         0.85,
@@ -107,8 +107,8 @@ def _differences(a: ExperimentConfig, b: ExperimentConfig) -> dict:
         ("no_pose_features", {"model.use_pose_features": False}),
         ("no_depth_features", {"model.use_depth_features": False}),
         ("no_memory", {"model.use_memory": False}),
-        ("stage2_49", {"data.stage2_snippets": 8, "stage2.snippets": 8}),
-        ("stage2_73", {"data.stage2_snippets": 12, "stage2.snippets": 12}),
+        ("stage2_49", {"stage2.snippets": 8}),
+        ("stage2_73", {"stage2.snippets": 12}),
         ("l1", {"loss.norm": "l1"}),
     ],
 )
@@ -121,7 +121,7 @@ def test_each_ablation_is_two_stage_with_one_change(variant, expected):
 @pytest.mark.parametrize(("variant", "frames"), [("stage2_49", 49), ("stage2_73", 73), ("stage2_97", 97)])
 @pytest.mark.parametrize("size", sorted(SIZE_PRESETS))
 def test_stage2_sequence_lengths(variant, frames, size):
-    assert experiment_preset(variant, size).data.stage2_length == frames
+    assert experiment_preset(variant, size).stage2_length == frames
 
 
 def test_cpu_sizes_train_shorter_with_a_higher_rate():
@@ -173,7 +173,11 @@ def test_unknown_key_in_a_file_names_file_and_key(tmp_path):
         ({"optim": {"gradient_clip": -1.0}}, r"optim\.gradient_clip"),
         ({"model": {"variant": "three_layer"}}, r"model\.variant"),
         ({"model": []}, r"model: expected a mapping of ModelConfig fields"),
-        ({"stage2": {"snippets": 8}}, r"stage2\.snippets: must equal data\.stage2_snippets"),
+        ({"data": {"source": "kitty"}}, r"data\.source: expected one of \['synthetic', 'kitti_odometry'"),
+        (
+            {"data": {"stage2_snippets": 8}, "stage2": {"snippets": 4}},
+            r"data\.stage2_snippets: moved to stage2\.snippets",
+        ),
         ({"model": {"variant": "one_layer"}}, r"stage2\.enabled: stage 2 trains the second layer"),
     ],
 )
@@ -242,10 +246,8 @@ optims = st.builds(
 
 @st.composite
 def experiments(draw):
-    snippets = draw(st.integers(1, 20))
     data = DataConfig(
         snippet_length=draw(st.integers(3, 11)),
-        stage2_snippets=snippets,
         height=32 * draw(st.integers(1, 8)),
         width=32 * draw(st.integers(1, 20)),
         augment=draw(st.booleans()),
@@ -253,7 +255,7 @@ def experiments(draw):
     )
     stage2 = Stage2Config(
         enabled=draw(st.booleans()),
-        snippets=snippets,
+        snippets=draw(st.integers(1, 20)),
         truncate_every=draw(st.none() | st.integers(1, 16)),
         lr=draw(st.floats(1e-8, 1.0)),
     )
@@ -287,3 +289,26 @@ def test_deviations_are_off_in_the_paper_preset_and_without_deviations_restores_
         for name in type(ours).__dataclass_fields__:
             if (section, name) not in changed:
                 assert getattr(ours, name) == getattr(theirs, name), (section, name)
+
+
+def test_an_earlier_config_file_with_the_stage2_count_in_data_still_loads(tmp_path):
+    earlier = experiment_preset("stage2_49", "smoke").to_dict()
+    earlier["data"]["stage2_snippets"] = earlier["stage2"].pop("snippets")  # the layout of earlier runs
+    path = tmp_path / "config.yaml"
+    path.write_text(yaml.safe_dump(earlier, sort_keys=False))
+    assert load_config(path) == experiment_preset("stage2_49", "smoke")
+    assert "stage2_snippets" not in yaml.safe_load(save_config(path, load_config(path)).read_text())["data"]
+
+
+def test_stage1_and_stage2_share_one_schedule_with_its_checks():
+    from ltmvo.config import Schedule
+
+    assert issubclass(OptimConfig, Schedule) and issubclass(Stage2Config, Schedule)
+    shared = {f.name for f in dataclasses.fields(Schedule)}
+    assert shared == {"lr", "lr_drop_epoch", "lr_drop_factor", "epochs", "steps_per_epoch"}
+    for cls in (OptimConfig, Stage2Config):
+        with pytest.raises(ConfigError, match=r"lr_drop_factor: expected a value in \(0, 1\]"):
+            cls(lr_drop_factor=0.0)
+        with pytest.raises(ConfigError, match="epochs: expected a positive integer"):
+            cls(epochs=0)
+    assert not {"stage2_snippets"} & {f.name for f in dataclasses.fields(DataConfig)}

@@ -6,7 +6,7 @@ processes by hand and run the pipeline's feature-cache step and the report funct
 
 from __future__ import annotations
 
-from recipes.experiment.cli import RecipeArgs
+from recipes.experiment.cli import TrainerOptions
 from recipes.experiment.distributed import is_global_zero, process_device, rank_and_world_size, wait_for_all_ranks
 
 _SCRIPT = """
@@ -20,7 +20,7 @@ import torch.distributed as dist
 import torch.multiprocessing as mp
 
 import recipes.experiment.pipeline as pipeline
-from recipes.experiment.cli import RecipeArgs
+from recipes.experiment.cli import TrainerOptions
 from recipes.experiment.report import evaluate_geometric, evaluate_model, write_report
 from envs.sources.synthetic import SyntheticSource
 from ltmvo.config import experiment_preset
@@ -43,7 +43,7 @@ def worker(rank, out, port):
         return dirs
 
     pipeline.extract = recording_extract
-    cache = pipeline.run_feature_cache(out / "stage1.pt", config, sources, out, RecipeArgs(quiet=True))
+    cache = pipeline.run_feature_cache(out / "stage1.pt", config, sources, out, TrainerOptions(quiet=True))
     complete = sorted(FeatureCache(cache).sequences)  # every rank's share is there once it returns
     report_dir = out / f"report{rank}"
     results = evaluate_model(out / "stage1.pt", sources[:1], "two_stage", quiet=True)
@@ -82,7 +82,7 @@ def test_two_ranks_share_the_cache_extraction_and_only_rank_0_evaluates_and_writ
 def test_a_single_process_is_rank_0_of_1_on_the_cpu():
     assert rank_and_world_size() == (0, 1) and is_global_zero()
     wait_for_all_ranks()  # no process group: returns at once
-    assert process_device("cpu").type == "cpu" and RecipeArgs().device.type == "cpu"
+    assert process_device("cpu").type == "cpu" and TrainerOptions(accelerator="cpu").device.type == "cpu"
 
 
 def test_asking_for_a_gpu_without_cuda_names_the_option():

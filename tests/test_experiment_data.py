@@ -10,9 +10,10 @@ import yaml
 
 from envs.sources import Resized, Strided
 from ltmvo.config import experiment_preset
+from ltmvo.errors import LtmvoError
 from recipes.experiment.cli import parse_recipe_args, recipe_parser
 from recipes.experiment.data import SMOKE_SYNTHETIC, build_data
-from recipes.experiment.pipeline import prepare_run
+from recipes.experiment.run_folder import open_run
 
 
 def test_stride_takes_every_nth_frame_of_train_and_test(tmp_path):
@@ -31,19 +32,27 @@ def test_stride_takes_every_nth_frame_of_train_and_test(tmp_path):
 
 
 def test_the_stride_option_overrides_the_preset_and_is_recorded(tmp_path):
-    args, _ = parse_recipe_args(recipe_parser("t"), "two_stage", ["--stride", "2", "--out", str(tmp_path)])
-    config, out = prepare_run(experiment_preset("two_stage", "tiny"), args)
-    assert config.data.stride == 2
-    assert yaml.safe_load((out / "config.yaml").read_text())["data"]["stride"] == 2
-    args, _ = parse_recipe_args(recipe_parser("t"), "two_stage", ["--out", str(tmp_path)])
-    assert (
-        prepare_run(experiment_preset("two_stage", "tiny"), args)[0].data.stride
-        == experiment_preset("two_stage", "tiny").data.stride
-    )
+    args, _ = parse_recipe_args(recipe_parser("t"), "two_stage", ["--stride", "2", "--out", str(tmp_path / "a")])
+    assert args.config.data.stride == 2
+    run = open_run(args.out, args.config, resume=False, overwrite=False)
+    run.release()
+    assert yaml.safe_load((run.path / "config.yaml").read_text())["data"]["stride"] == 2
+    args, _ = parse_recipe_args(recipe_parser("t"), "two_stage", ["--out", str(tmp_path / "b")])
+    assert args.config.data.stride == experiment_preset("two_stage", "tiny").data.stride
 
 
 @pytest.mark.parametrize("value", ["0", "-1", "two"])
 def test_a_bad_stride_is_a_parser_error(value, capsys):
-    with pytest.raises(SystemExit):
+    with pytest.raises(SystemExit) as exit_:
         parse_recipe_args(recipe_parser("t"), "two_stage", ["--stride", value])
-    assert "--stride" in capsys.readouterr().err
+    assert exit_.value.code == 2
+    err = capsys.readouterr().err
+    assert "--stride" in err and len(err.strip().splitlines()) == 1
+
+
+def test_a_missing_sequence_is_an_exception_not_an_exit(shared_data, tmp_path):
+    argv = ["--data", "kitti_odometry", "--root", str(shared_data / "kitti_odometry"), "--test", "07"]
+    args, _ = parse_recipe_args(recipe_parser("t"), "two_stage", [*argv, "--camera", "0", "--out", str(tmp_path)])
+    with pytest.raises(LtmvoError, match="07"):
+        build_data(args, args.config.data)
+    assert not any(tmp_path.iterdir())  # nothing written before the data is known

@@ -6,7 +6,14 @@ Every run records the :class:`ExperimentConfig` it used (``config.yaml``), and
 ablations at a size.
 """
 
-from ltmvo.config.io import config_from_dict, load_config, save_config
+from ltmvo.config.io import (
+    config_from_dict,
+    config_yaml,
+    load_config,
+    merge_config_dicts,
+    read_config_dict,
+    save_config,
+)
 from ltmvo.config.presets import (
     DEVIATIONS,
     SIZE_PRESETS,
@@ -16,24 +23,28 @@ from ltmvo.config.presets import (
     without_deviations,
 )
 from ltmvo.config.schema import (
+    DATA_SOURCES,
     ConfigError,
     DataConfig,
     ExperimentConfig,
     LossConfig,
     ModelConfig,
     OptimConfig,
+    Schedule,
     SizePreset,
     Stage2Config,
 )
 
 __all__ = [
     "ConfigError",
+    "DATA_SOURCES",
     "ModelConfig",
     "SizePreset",
     "SIZE_PRESETS",
     "size_preset",
     "DataConfig",
     "LossConfig",
+    "Schedule",
     "OptimConfig",
     "Stage2Config",
     "ExperimentConfig",
@@ -42,6 +53,9 @@ __all__ = [
     "DEVIATIONS",
     "without_deviations",
     "config_from_dict",
+    "config_yaml",
     "save_config",
     "load_config",
+    "read_config_dict",
+    "merge_config_dicts",
 ]

@@ -20,7 +20,11 @@ from typing import Any, Literal
 from ltmvo.config.schema import ConfigError, ExperimentConfig
 from ltmvo.files import atomic_write
 
-__all__ = ["config_from_dict", "save_config", "load_config"]
+__all__ = ["config_from_dict", "config_yaml", "save_config", "load_config", "read_config_dict", "merge_config_dicts"]
+
+# Keys of earlier config files that moved: old dotted key -> new dotted key. The value moves with
+# the key; both present with different values is an error naming them.
+_MOVED = {"data.stage2_snippets": "stage2.snippets"}
 
 
 def _coerce(path: str, hint: Any, value: Any) -> Any:
@@ -82,14 +86,51 @@ def _from_dict(cls: type, data: Any, prefix: str = "") -> Any:
         raise
 
 
+def _moved_keys(data: dict[str, Any]) -> dict[str, Any]:
+    """``data`` with the keys of earlier config files at their current place (see ``_MOVED``)."""
+    data = {k: dict(v) if isinstance(v, dict) else v for k, v in data.items()}
+    for old, new in _MOVED.items():
+        old_section, old_key = old.split(".")
+        section = data.get(old_section)
+        if not isinstance(section, dict) or old_key not in section:
+            continue
+        value = section.pop(old_key)
+        new_section, new_key = new.split(".")
+        target = data.setdefault(new_section, {})
+        if not isinstance(target, dict):
+            continue  # reported as a bad section by _from_dict
+        if new_key in target and target[new_key] != value:
+            raise ConfigError(f"{old}: moved to {new}, and the two differ ({value!r} vs {target[new_key]!r})")
+        target[new_key] = value
+    return data
+
+
 def config_from_dict(data: dict[str, Any]) -> ExperimentConfig:
     """Build an :class:`ExperimentConfig` from a (possibly partial) nested dict.
 
     Missing keys take their defaults, so a hand-written file needs only what it changes; unknown
     keys and wrongly typed values raise :class:`ConfigError` naming the dotted key
-    (``"loss.alpah: unknown LossConfig key; ..."``).
+    (``"loss.alpah: unknown LossConfig key; ..."``). Keys of earlier files that moved
+    (``data.stage2_snippets``, now ``stage2.snippets``) are read at their new place.
     """
+    if isinstance(data, dict):
+        data = _moved_keys(data)
     return _from_dict(ExperimentConfig, data)
+
+
+def merge_config_dicts(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:
+    """``base`` with every key of ``override`` replacing its own, section by section (a new dict).
+
+    Both are nested config dicts (:meth:`ExperimentConfig.to_dict`, or a partial file): a section
+    of ``override`` changes only the keys it names.
+    """
+    merged = {k: dict(v) if isinstance(v, dict) else v for k, v in base.items()}
+    for key, value in _moved_keys(override).items():
+        if isinstance(value, dict) and isinstance(merged.get(key), dict):
+            merged[key].update(value)
+        else:
+            merged[key] = value
+    return merged
 
 
 def _format(path: Path) -> str:
@@ -101,27 +142,31 @@ def _format(path: Path) -> str:
     raise ConfigError(f"{path}: expected a .yaml, .yml or .json file")
 
 
+def config_yaml(config: ExperimentConfig) -> str:
+    """``config`` as the YAML text :func:`save_config` writes and :func:`load_config` reads."""
+    import yaml
+
+    return yaml.safe_dump(config.to_dict(), sort_keys=False)
+
+
 def save_config(path: str | os.PathLike[str], config: ExperimentConfig) -> Path:
     """Write ``config`` to ``path`` as YAML (``.yaml``/``.yml``) or JSON (``.json``), atomically.
 
     Returns:
         the path written.
     """
-    import yaml
-
     path = Path(path)
     kind = _format(path)
-    data = config.to_dict()
-    text = yaml.safe_dump(data, sort_keys=False) if kind == "yaml" else json.dumps(data, indent=2) + "\n"
+    text = config_yaml(config) if kind == "yaml" else json.dumps(config.to_dict(), indent=2) + "\n"
     return atomic_write(path, text)
 
 
-def load_config(path: str | os.PathLike[str]) -> ExperimentConfig:
-    """Read an :class:`ExperimentConfig` written by :func:`save_config` (or by hand).
+def read_config_dict(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """The nested dict of a config file (``.yaml``, ``.yml`` or ``.json``), not yet checked.
 
     Raises:
-        ConfigError: unreadable syntax (with the file and 1-based line), an unknown key or a bad
-            value (with the file and the dotted key).
+        ConfigError: unreadable, not UTF-8, invalid syntax (with the file and 1-based line), or not
+            a mapping.
     """
     import yaml
 
@@ -129,6 +174,8 @@ def load_config(path: str | os.PathLike[str]) -> ExperimentConfig:
     kind = _format(path)
     try:
         text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as error:
+        raise ConfigError(f"{path}: not a UTF-8 text file (byte {error.start})") from None
     except OSError as error:
         raise ConfigError(f"{path}: cannot read the config ({error.strerror or error})") from None
     try:
@@ -139,7 +186,22 @@ def load_config(path: str | os.PathLike[str]) -> ExperimentConfig:
         raise ConfigError(f"{path}{line}: invalid YAML ({getattr(error, 'problem', None) or error})") from None
     except json.JSONDecodeError as error:
         raise ConfigError(f"{path}, line {error.lineno}: invalid JSON ({error.msg})") from None
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: expected a mapping of config sections, got {type(data).__name__}")
+    return data
+
+
+def load_config(path: str | os.PathLike[str]) -> ExperimentConfig:
+    """Read an :class:`ExperimentConfig` written by :func:`save_config` (or by hand).
+
+    Raises:
+        ConfigError: unreadable syntax (with the file and 1-based line), an unknown key or a bad
+            value (with the file and the dotted key).
+    """
+    data = read_config_dict(path)
     try:
-        return config_from_dict(data if data is not None else {})
+        return config_from_dict(data)
     except ConfigError as error:
         raise ConfigError(f"{path}: {error}") from None

@@ -56,18 +56,15 @@ VARIANTS: tuple[str, ...] = (
     "l1",
 )
 
-# Optimisation per size. "paper" is the paper's schedule. The CPU sizes train far fewer epochs on
-# far fewer snippets, so they use a higher rate (and drop it late) to get somewhere within a CPU
-# budget of minutes; tests overfit one snippet at "smoke" in a few dozen steps.
+# Optimisation per size: "paper" is the paper's schedule; the CPU sizes train far fewer steps, so
+# at a higher rate (RESULTS.md, "The CPU presets' constants").
 _SIZE_OPTIM: dict[str, tuple[OptimConfig, Stage2Config, int]] = {
     "paper": (OptimConfig(), Stage2Config(), 2),
-    # about 30 minutes for the whole two-stage recipe on a 2-core CPU (README, RESULTS.md)
     "tiny": (
         OptimConfig(lr=5e-4, lr_drop_epoch=8, epochs=10, steps_per_epoch=150),
         Stage2Config(lr=2e-4, lr_drop_epoch=8, epochs=10, steps_per_epoch=40),
         2,
     ),
-    # seconds: recipes end to end in tests
     "smoke": (
         OptimConfig(lr=1e-3, lr_drop_epoch=None, epochs=2, steps_per_epoch=3),
         Stage2Config(snippets=2, lr=1e-3, lr_drop_epoch=None, epochs=1, steps_per_epoch=2),
@@ -75,16 +72,10 @@ _SIZE_OPTIM: dict[str, tuple[OptimConfig, Stage2Config, int]] = {
     ),
 }
 
-
-# measured: with masking from step 0 the tiny pose net's translations pointed away from the true
-# motion after 300 steps (cosine -0.15 to -0.2, every setting tried); without it, cosine 0.999
+# Masking from step 0 made the tiny pose net learn motion away from the true one (LossConfig.automask_from_step).
 _AUTOMASK_FROM_STEP = {"paper": 0, "tiny": 300, "smoke": 0}
 
-# Frame step per size. At 64 x 128 a 10 Hz driving sequence turns by about 0.4 deg (0.5 px) per
-# frame; measured: the tiny pose net, even supervised with the true poses, did not learn the turns
-# or the speed from consecutive frames in 1500 steps (correlation about 0.1), and did from every
-# third frame within 800 (0.9). Every third frame moves about as many pixels at 64 x 128 as
-# consecutive frames do at the paper's 640 x 192.
+# Every third frame at 64 x 128 moves about as many pixels as consecutive frames at 640 x 192 (DataConfig.stride).
 _STRIDE = {"paper": 1, "tiny": 3, "smoke": 1}
 
 
@@ -131,9 +122,7 @@ def experiment_preset(variant: str, size: str = "tiny") -> ExperimentConfig:
         raise ConfigError(f"variant: expected one of {list(VARIANTS)}, got {variant!r}")
     sizes = size_preset(size)
     optim, stage2, batch = _SIZE_OPTIM[size]
-    data = DataConfig(
-        height=sizes.height, width=sizes.width, batch_size=batch, stage2_snippets=stage2.snippets, stride=_STRIDE[size]
-    )
+    data = DataConfig(height=sizes.height, width=sizes.width, batch_size=batch, stride=_STRIDE[size])
     model = ModelConfig(variant="two_layer", width=sizes.width_multiplier, memory_capacity=data.snippet_length)
     if size == "tiny" and variant != "baseline":  # the pair net has no first layer
         model = replace(model, first_layer_skip=True)  # see ModelConfig.first_layer_skip
@@ -156,9 +145,7 @@ def experiment_preset(variant: str, size: str = "tiny") -> ExperimentConfig:
         model = replace(model, use_memory=False)
     elif variant.startswith("stage2_"):
         frames = int(variant.removeprefix("stage2_"))
-        snippets = (frames - 1) // (data.snippet_length - 1)
-        data = replace(data, stage2_snippets=snippets)
-        stage2 = replace(stage2, snippets=snippets)
+        stage2 = replace(stage2, snippets=(frames - 1) // (data.snippet_length - 1))
     elif variant == "l1":
         loss = replace(loss, norm="l1")
     return ExperimentConfig(f"{variant}-{size}", model, data, loss, optim, stage2)

@@ -12,6 +12,7 @@ The networks a :class:`ModelConfig` describes are built where they live:
 from __future__ import annotations
 
 import dataclasses
+import typing
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -19,10 +20,12 @@ from ltmvo.errors import LtmvoError
 
 __all__ = [
     "ConfigError",
+    "DATA_SOURCES",
     "ModelConfig",
     "SizePreset",
     "DataConfig",
     "LossConfig",
+    "Schedule",
     "OptimConfig",
     "Stage2Config",
     "ExperimentConfig",
@@ -30,6 +33,9 @@ __all__ = [
 
 Variant = Literal["baseline", "one_layer", "two_layer"]
 MemoryQuery = Literal["prev_second_layer", "current_first_layer"]
+DataSource = Literal["synthetic", "kitti_odometry", "kitti_raw", "tum", "video"]
+# The frame sources ``envs`` provides, by the name a config records (ltmvo itself never reads frames).
+DATA_SOURCES: tuple[str, ...] = typing.get_args(DataSource)
 
 
 class ConfigError(LtmvoError, ValueError):
@@ -176,24 +182,26 @@ class DataConfig:
     """Snippets and sequences drawn from the frame sources (Zou et al., Sec. 4).
 
     Attributes:
-        source: the frame source recipes build (``"synthetic"`` by default; ``envs`` resolves the
-            name, ltmvo itself never reads frames).
+        source: the kind of frame source the recipes build: synthetic, kitti_odometry, kitti_raw,
+            tum or video (``envs`` resolves the name, ltmvo itself never reads frames).
+        root: where the source's files are (a dataset folder or a video file), absolute; None for
+            the synthetic sequences, which are rendered.
         snippet_length: N, frames of a stage-1 snippet (the paper: 7).
-        stage2_snippets: M, snippets of a stage-2 sequence; it spans M (N-1) + 1 frames (16 -> 97).
         height: image height in pixels (a multiple of 32).
         width: image width in pixels (a multiple of 32).
         augment: colour augmentation of the network inputs (the losses see the raw frames).
         stride: frame step (1: consecutive frames); recipes take every ``stride``-th frame of the
             training and the test sequences alike, so that the motion between the frames a network
             sees is the same in both. A deviation where it is not 1: the paper uses consecutive
-            frames (the tiny preset takes every third, see :data:`DEVIATIONS`).
+            frames. The tiny preset takes every third: at 64 x 128 a 10 Hz driving sequence turns by
+            about 0.5 px per frame, too little for its pose net to learn (RESULTS.md, deviations).
         batch_size: snippets per batch (the paper: 2).
         num_workers: DataLoader worker processes.
     """
 
-    source: str = "synthetic"
+    source: DataSource = "synthetic"
+    root: str | None = None
     snippet_length: int = 7
-    stage2_snippets: int = 16
     height: int = 192
     width: int = 640
     augment: bool = True
@@ -202,13 +210,14 @@ class DataConfig:
     num_workers: int = 0
 
     def __post_init__(self) -> None:
-        if not isinstance(self.source, str) or not self.source:
-            raise ConfigError(f"source: expected a non-empty name, got {self.source!r}")
+        _choice("source", self.source, DATA_SOURCES)
+        if self.root is not None and (not isinstance(self.root, str) or not self.root):
+            raise ConfigError(f"root: expected a path (str) or None, got {self.root!r}")
         if isinstance(self.snippet_length, bool) or not isinstance(self.snippet_length, int) or self.snippet_length < 3:
             raise ConfigError(
                 f"snippet_length: expected an integer >= 3 (L_A needs t-1, t, t+1), got {self.snippet_length!r}"
             )
-        for name in ("stage2_snippets", "stride", "batch_size"):
+        for name in ("stride", "batch_size"):
             _positive_int(name, getattr(self, name))
         for name in ("height", "width"):
             value = getattr(self, name)
@@ -217,11 +226,6 @@ class DataConfig:
         if isinstance(self.num_workers, bool) or not isinstance(self.num_workers, int) or self.num_workers < 0:
             raise ConfigError(f"num_workers: expected an integer >= 0, got {self.num_workers!r}")
         _choice("augment", self.augment, (True, False))
-
-    @property
-    def stage2_length(self) -> int:
-        """Frames of a stage-2 sequence: M (N - 1) + 1 (97 for the paper's M = 16, N = 7)."""
-        return self.stage2_snippets * (self.snippet_length - 1) + 1
 
 
 @dataclass(frozen=True)
@@ -281,8 +285,8 @@ class LossConfig:
 
 
 @dataclass(frozen=True)
-class OptimConfig:
-    """Stage-1 optimisation: Adam with one step decay of the learning rate.
+class Schedule:
+    """Adam with one step decay of the learning rate: what stage 1 and stage 2 each set.
 
     Attributes:
         lr: Adam's learning rate (the paper: 5e-5).
@@ -292,8 +296,6 @@ class OptimConfig:
         epochs: training epochs (the paper: 20).
         steps_per_epoch: optimiser steps per epoch, or None for whole passes over the data (the
             paper's epochs); CPU presets bound an epoch's cost with it.
-        gradient_clip: clip the gradients' global norm to this value, or None.
-        seed: seeds Python, NumPy and torch (``pl.seed_everything``), data workers included.
     """
 
     lr: float = 5e-5
@@ -301,8 +303,6 @@ class OptimConfig:
     lr_drop_factor: float = 0.1
     epochs: int = 20
     steps_per_epoch: int | None = None
-    gradient_clip: float | None = None
-    seed: int = 0
 
     def __post_init__(self) -> None:
         _positive("lr", self.lr)
@@ -313,6 +313,22 @@ class OptimConfig:
             _positive_int("steps_per_epoch", self.steps_per_epoch)
         if not 0.0 < self.lr_drop_factor <= 1.0:
             raise ConfigError(f"lr_drop_factor: expected a value in (0, 1], got {self.lr_drop_factor!r}")
+
+
+@dataclass(frozen=True)
+class OptimConfig(Schedule):
+    """Stage-1 optimisation: the :class:`Schedule`, gradient clipping and the seed.
+
+    Attributes:
+        gradient_clip: clip the gradients' global norm to this value, or None.
+        seed: seeds Python, NumPy and torch (``pl.seed_everything``), data workers included.
+    """
+
+    gradient_clip: float | None = None
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
         if self.gradient_clip is not None:
             _positive("gradient_clip", self.gradient_clip)
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
@@ -320,44 +336,28 @@ class OptimConfig:
 
 
 @dataclass(frozen=True)
-class Stage2Config:
-    """Stage 2: only the second layer trains, with L_long on long sequences (paper Sec. 3.3).
+class Stage2Config(Schedule):
+    """Stage 2: only the second layer trains, with L_long on long sequences (paper Sec. 3.3), on
+    its own :class:`Schedule` (its epochs pass over the feature cache).
 
     Attributes:
         enabled: whether the experiment runs stage 2 (only two-layer models have a second layer).
-        snippets: M, snippets of N frames per training sequence (16 -> 97 frames); must equal
-            :attr:`DataConfig.stage2_snippets`.
+        snippets: M, snippets of N frames per training sequence; a sequence spans M (N-1) + 1
+            frames (16 -> 97, :attr:`ExperimentConfig.stage2_length`).
         truncate_every: truncated back-propagation through time every this many snippets; None
             back-propagates through the whole sequence.
-        lr: Adam's learning rate.
-        lr_drop_epoch: the epoch after which the rate is multiplied by ``lr_drop_factor`` (None: never).
-        lr_drop_factor: the decay factor.
-        epochs: training epochs (the paper: 20).
-        steps_per_epoch: optimiser steps per epoch, or None for whole passes over the cache.
     """
 
     enabled: bool = True
     snippets: int = 16
     truncate_every: int | None = None
-    lr: float = 5e-5
-    lr_drop_epoch: int | None = 15
-    lr_drop_factor: float = 0.1
-    epochs: int = 20
-    steps_per_epoch: int | None = None
 
     def __post_init__(self) -> None:
+        super().__post_init__()
         _choice("enabled", self.enabled, (True, False))
         _positive_int("snippets", self.snippets)
         if self.truncate_every is not None:
             _positive_int("truncate_every", self.truncate_every)
-        _positive("lr", self.lr)
-        if self.lr_drop_epoch is not None:
-            _positive_int("lr_drop_epoch", self.lr_drop_epoch)
-        if not 0.0 < self.lr_drop_factor <= 1.0:
-            raise ConfigError(f"lr_drop_factor: expected a value in (0, 1], got {self.lr_drop_factor!r}")
-        _positive_int("epochs", self.epochs)
-        if self.steps_per_epoch is not None:
-            _positive_int("steps_per_epoch", self.steps_per_epoch)
 
 
 @dataclass(frozen=True)
@@ -392,15 +392,15 @@ class ExperimentConfig:
         ):
             if not isinstance(getattr(self, name), cls):
                 raise ConfigError(f"{name}: expected a {cls.__name__}, got {type(getattr(self, name)).__name__}")
-        if self.stage2.snippets != self.data.stage2_snippets:
-            raise ConfigError(
-                f"stage2.snippets: must equal data.stage2_snippets, got {self.stage2.snippets} vs "
-                f"{self.data.stage2_snippets}"
-            )
         if self.stage2.enabled and self.model.variant != "two_layer":
             raise ConfigError(
                 f"stage2.enabled: stage 2 trains the second layer, which a {self.model.variant!r} model lacks"
             )
+
+    @property
+    def stage2_length(self) -> int:
+        """Frames of a stage-2 sequence: M (N - 1) + 1 (97 for the paper's M = 16, N = 7)."""
+        return self.stage2.snippets * (self.data.snippet_length - 1) + 1
 
     def to_dict(self) -> dict[str, Any]:
         """Plain nested dict of builtins (what YAML, JSON and ``weights_only`` checkpoints hold)."""

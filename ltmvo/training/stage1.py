@@ -25,7 +25,10 @@ callback the ``envs`` side provides, passed to :func:`ltmvo.training.trainer.bui
 
 from __future__ import annotations
 
+import os
+from collections.abc import Iterable
 from dataclasses import replace
+from pathlib import Path
 from typing import Any
 
 import pytorch_lightning as pl
@@ -35,10 +38,11 @@ from ltmvo.config import ConfigError, ExperimentConfig, LossConfig
 from ltmvo.errors import ShapeError, check_shape
 from ltmvo.losses.objectives import full_objective
 from ltmvo.nn.vo_model import SnippetOutputs, VOModel
-from ltmvo.training.checkpoints import LIGHTNING_STAGE_KEY
+from ltmvo.training.checkpoints import LIGHTNING_STAGE_KEY, save_checkpoint
 from ltmvo.training.optim import adam_with_step_decay
+from ltmvo.training.trainer import build_trainer
 
-__all__ = ["Stage1System", "split_batch"]
+__all__ = ["Stage1System", "split_batch", "train_stage1"]
 
 
 def split_batch(batch: dict[str, Any]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -147,3 +151,45 @@ class Stage1System(pl.LightningModule):
 
     def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         checkpoint[LIGHTNING_STAGE_KEY] = 1
+
+
+def train_stage1(
+    model: VOModel,
+    config: ExperimentConfig,
+    data: pl.LightningDataModule,
+    out_dir: str | os.PathLike[str],
+    target: str | os.PathLike[str],
+    *,
+    ckpt_path: str | os.PathLike[str] | None = None,
+    callbacks: Iterable[pl.Callback] = (),
+    extra: dict[str, Any] | None = None,
+    **trainer_kwargs: Any,
+) -> Path:
+    """Stage 1 of ``model`` on ``data``'s snippets; writes the ltmvo checkpoint ``target``.
+
+    Args:
+        model: the networks to train (``config.model``), already initialised (seed, ``--init``,
+            pretrained PEnc): this function seeds the trainer, not the model.
+        config: the experiment (``config.optim``'s schedule and seed, ``config.loss``).
+        data: a datamodule of snippet batches (see the module docstring).
+        out_dir: the Lightning run directory (checkpoints, logs; see
+            :func:`~ltmvo.training.trainer.build_trainer`).
+        target: the stage-1 checkpoint to write (global rank 0 writes it).
+        ckpt_path: a Lightning checkpoint of this run to continue from, or None to start afresh.
+        callbacks: more callbacks (streaming validation, ...).
+        extra: entries recorded in the checkpoint beside the weights (e.g. where they started from).
+        **trainer_kwargs: passed to :func:`~ltmvo.training.trainer.build_trainer` (accelerator,
+            devices, strategy, max_steps, quiet, logger); steps per epoch default to
+            ``config.optim.steps_per_epoch``.
+
+    Returns:
+        ``target`` as a :class:`~pathlib.Path`.
+    """
+    system = Stage1System(model, config)
+    trainer_kwargs.setdefault("steps_per_epoch", config.optim.steps_per_epoch)
+    trainer = build_trainer(config, out_dir, callbacks=callbacks, **trainer_kwargs)
+    trainer.fit(system, datamodule=data, ckpt_path=ckpt_path, weights_only=True)
+    target = Path(target)
+    if trainer.is_global_zero:
+        save_checkpoint(target, system.model, config, stage=1, extra=extra or {})
+    return target

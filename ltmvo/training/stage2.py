@@ -49,7 +49,7 @@ from ltmvo.nn.memory import MemoryBuffer
 from ltmvo.nn.recurrent_layers import SecondLayer, SecondLayerState
 from ltmvo.nn.vo_model import VOModel
 from ltmvo.training.checkpoints import LIGHTNING_STAGE_KEY, load_model, save_checkpoint, state_dict_hash
-from ltmvo.training.feature_cache import FeatureCache, WindowDataset
+from ltmvo.training.feature_cache import CacheError, FeatureCache, WindowDataset
 from ltmvo.training.optim import adam_with_step_decay
 from ltmvo.training.trainer import build_trainer, last_checkpoint
 
@@ -377,6 +377,7 @@ def train_stage2(
     config: ExperimentConfig | None = None,
     val_cache: str | os.PathLike[str] | None = None,
     resume: bool = True,
+    sequences: Sequence[str] | None = None,
     **trainer_kwargs: Any,
 ) -> Path:
     """Stage 2 from a stage-1 checkpoint and its feature cache; writes ``out_dir/stage2.pt``.
@@ -388,6 +389,8 @@ def train_stage2(
         config: the experiment (default: the checkpoint's); its model config must be the checkpoint's.
         val_cache: an optional validation cache.
         resume: continue from ``out_dir/checkpoints/last.ckpt`` when it exists.
+        sequences: the cached sequences to train on (a run's own); None: every sequence of ``cache``.
+            Other folders under ``cache`` are then never read.
         **trainer_kwargs: passed to :func:`~ltmvo.training.trainer.build_trainer` (accelerator,
             devices, strategy, max_steps, callbacks, quiet, logger); epochs default to
             ``config.stage2.epochs``.
@@ -408,6 +411,14 @@ def train_stage2(
         seed=config.optim.seed,
     )
     data.check_model(model, config.data.snippet_length)  # before any device is set up
+    if sequences is not None:
+        wanted, train_set = set(sequences), data.train_set
+        missing = sorted(wanted - set(train_set.cache.sequences))
+        if missing:
+            raise CacheError(f"{cache}: no cached sequence {', '.join(missing)} (cached: {train_set.cache.sequences})")
+        train_set.index = [(name, start) for name, start in train_set.index if name in wanted]
+        if not train_set.index:
+            raise CacheError(f"{cache}: no sequence of {sorted(wanted)} has the {train_set.length} frames of a window")
     trainer_kwargs.setdefault("max_epochs", config.stage2.epochs)
     trainer_kwargs.setdefault("steps_per_epoch", config.stage2.steps_per_epoch)
     trainer = build_trainer(config, out_dir, **trainer_kwargs)

@@ -1,53 +1,78 @@
-"""The recipes' common command line.
+"""The recipes' common command line: the data, the run, and the experiment's configuration.
 
-Every recipe takes the same options (``--data``, ``--root``, ``--train``/``--test``, ``--preset``,
-``--out``, ``--accelerator``/``--devices``/``--strategy``, ``--seed``, ``--resume``, ``--init``,
-``--pose-init``, ``--quiet``);
-a recipe may add its own before parsing.
+Every recipe takes the same options; a recipe may add its own before parsing. The configuration is
+built in layers, each over the one before: the ``--preset`` of the recipe's variant, then
+``--config FILE`` (a run's ``config.yaml`` is valid input), then dotted overrides that follow the
+config's field paths (``--data.batch_size 4``, ``--optim.lr 1e-3``, ``--model.first_layer_skip
+false``), then the convenience flags ``--seed``, ``--stride`` and ``--pose-init``. ``--data KIND``
+and ``--root PATH`` spell ``--data.source`` and ``--data.root``. ``--print-config`` prints the
+result as YAML that ``--config`` reads back.
+
+The dotted options come from the dataclasses' type hints and docstrings (jsonargparse). Parsing
+imports neither torch nor Lightning, so ``--help`` is quick; every bad value is one line on stderr
+naming the option (exit status 2), before any work starts.
 """
 
 from __future__ import annotations
 
 import argparse
-from collections.abc import Sequence
-from dataclasses import dataclass
+import dataclasses
+import math
+import os
+import re
+import sys
+import typing
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any, Literal, NoReturn
+
+from ltmvo.config import (
+    DATA_SOURCES,
+    VARIANTS,
+    ConfigError,
+    ExperimentConfig,
+    config_from_dict,
+    config_yaml,
+    experiment_preset,
+    merge_config_dicts,
+    read_config_dict,
+)
+from ltmvo.errors import LtmvoError
 
 if TYPE_CHECKING:
+    import jsonargparse
     import torch
 
-__all__ = ["DATA_KINDS", "RecipeArgs", "recipe_parser", "parse_recipe_args"]
+__all__ = [
+    "DATA_KINDS",
+    "ACCELERATORS",
+    "TrainerOptions",
+    "RecipeArgs",
+    "recipe_parser",
+    "parse_recipe_args",
+    "usage_error",
+    "run_main",
+    "open_experiment",
+]
 
-DATA_KINDS = ("synthetic", "kitti_odometry", "kitti_raw", "tum", "video")
+DATA_KINDS = DATA_SOURCES
+ACCELERATORS = ("auto", "cpu", "gpu", "cuda", "mps", "tpu")
+PRESETS = ("paper", "tiny", "smoke")
+SECTIONS = ("model", "data", "loss", "optim", "stage2")
+# Options that spell a dotted config option.
+ALIASES = {"--data": "--data.source", "--root": "--data.root"}
 
 
 @dataclass(frozen=True)
-class RecipeArgs:
-    """Parsed common options (see ``--help`` of any recipe for their meaning)."""
+class TrainerOptions:
+    """How the training stages run (Lightning's ``accelerator``, ``devices``, ``strategy``); never
+    what they compute."""
 
-    data: str = "synthetic"
-    root: Path | None = None
-    train: tuple[str, ...] = ()
-    test: tuple[str, ...] = ()
-    split: str | None = None
-    allow_missing: bool = False
-    gt_dir: Path | None = None
-    camera: int = 2
-    fov_deg: float | None = None
-    stride: int | None = None
-    preset: str = "tiny"
-    out: Path = Path("runs")
-    accelerator: str = "cpu"
+    accelerator: str = "auto"
     devices: int | str = 1
     strategy: str = "auto"
-    seed: int = 0
-    resume: bool = False
     quiet: bool = False
-    depth: bool = False
-    checkpoint: Path | None = None
-    init: Path | None = None
-    pose_init: Path | None = None
 
     @property
     def device(self) -> torch.device:
@@ -56,122 +81,473 @@ class RecipeArgs:
 
         return process_device(self.accelerator)
 
-
-def _positive(text: str) -> int:
-    if not text.isdigit() or int(text) < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
-    return int(text)
+    def as_kwargs(self) -> dict[str, Any]:
+        """The options as :func:`ltmvo.training.trainer.build_trainer` takes them."""
+        return dataclasses.asdict(self)
 
 
-def _sequences(text: str) -> tuple[str, ...]:
+@dataclass(frozen=True)
+class RecipeArgs:
+    """Parsed common options (see ``--help`` of any recipe for their meaning).
+
+    ``config`` is the effective configuration of the recipe's variant; ``overrides`` is what the
+    command line changed in it (a partial nested dict), for recipes that train other variants too.
+    """
+
+    config: ExperimentConfig = field(default_factory=lambda: experiment_preset("two_stage", "tiny"))
+    overrides: dict[str, Any] = field(default_factory=dict)
+    train: tuple[str, ...] = ()
+    test: tuple[str, ...] = ()
+    split: str | None = None
+    allow_missing: bool = False
+    gt_dir: Path | None = None
+    camera: int = 2
+    fov_deg: float | None = None
+    preset: str = "tiny"
+    out: Path = Path("runs")
+    trainer: TrainerOptions = field(default_factory=TrainerOptions)
+    resume: bool = False
+    overwrite: bool = False
+    depth: bool = False
+    checkpoint: Path | None = None
+    init: Path | None = None
+    depth_init: Path | None = None
+
+    @property
+    def data(self) -> str:
+        """The kind of frame source (``config.data.source``)."""
+        return self.config.data.source
+
+    @property
+    def root(self) -> Path | None:
+        """The dataset root or video file (``config.data.root``)."""
+        return None if self.config.data.root is None else Path(self.config.data.root)
+
+    @property
+    def stage1_options(self) -> dict[str, Any]:
+        """How stage 1 starts: ``resume``, ``init``, ``depth_init`` (keywords of ``run_stage1``)."""
+        return {"resume": self.resume, "init": self.init, "depth_init": self.depth_init}
+
+    @property
+    def quiet(self) -> bool:
+        return self.trainer.quiet
+
+    @property
+    def device(self) -> torch.device:
+        return self.trainer.device
+
+    def variant_config(self, variant: str) -> ExperimentConfig:
+        """The preset of another ``variant`` with this command line's changes."""
+        return with_overrides(experiment_preset(variant, self.preset), self.overrides)
+
+
+def usage_error(message: str) -> NoReturn:
+    """One line on stderr, exit status 2 (argparse's convention for a bad command line)."""
+    prog = Path(sys.argv[0]).name if sys.argv and sys.argv[0] else "recipe"
+    print(f"{prog}: error: {' '.join(str(message).split())}", file=sys.stderr)
+    raise SystemExit(2)
+
+
+def run_main(main: Callable[[], object]) -> None:
+    """Run a recipe's ``main``: an :class:`~ltmvo.errors.LtmvoError` that escapes it (a corrupt
+    frame, a bad checkpoint, a run folder that holds another run) ends the recipe with one line on
+    stderr naming its cause, exit status 2, no traceback."""
+    try:
+        main()
+    except LtmvoError as error:
+        prog = Path(sys.argv[0]).name if sys.argv and sys.argv[0] else "recipe"
+        print(f"{prog}: error: {' '.join(str(error).split())}", file=sys.stderr)
+        raise SystemExit(2) from None
+
+
+def open_experiment(parser: RecipeParser, recipe: str, argv: Sequence[str] | None = None) -> tuple:
+    """What a training recipe does first: parse, build the data, open the run folder.
+
+    In this order, so that a bad option or a missing sequence is reported before the run folder is
+    touched. Returns ``(args, namespace, data, run)``: the :class:`RecipeArgs`, the full namespace
+    (the recipe's own options), the :class:`~recipes.experiment.data.ExperimentData` and the
+    :class:`~recipes.experiment.run_folder.RunFolder` (its ``config.yaml`` written).
+    """
+    args, ns = parse_recipe_args(parser, recipe, argv)
+    # imported once the command line is parsed, so that --help needs neither torch nor Lightning
+    from recipes.experiment.data import build_data
+    from recipes.experiment.run_folder import open_run
+
+    data = build_data(args, args.config.data)
+    return args, ns, data, open_run(args.out, args.config, resume=args.resume, overwrite=args.overwrite)
+
+
+def with_overrides(config: ExperimentConfig, overrides: dict[str, Any]) -> ExperimentConfig:
+    """``config`` with the nested (partial) dict ``overrides`` over it; ConfigError names a bad key."""
+    return config_from_dict(merge_config_dicts(config.to_dict(), overrides))
+
+
+# --- the parser ----------------------------------------------------------------------------------
+
+
+def _attribute_docs(cls: type) -> dict[str, str]:
+    """Field name -> its text in the ``Attributes:`` sections of ``cls`` and its bases."""
+    import docstring_parser
+
+    docs: dict[str, str] = {}
+    for klass in reversed(cls.__mro__):
+        for param in docstring_parser.parse(klass.__doc__ or "").params:
+            docs[param.arg_name] = " ".join((param.description or "").split())
+    return docs
+
+
+def _config_options(parser: jsonargparse.ArgumentParser, base: ExperimentConfig) -> None:
+    """``--name`` and ``--SECTION.FIELD`` for every config field, typed by its hint, defaulting to ``base``."""
+    group = parser.add_argument_group(
+        "configuration (defaults: the --preset's values; --config FILE and these options change them)"
+    )
+    group.add_argument("--name", type=str, default=base.name, help="a label for the run")
+    for section in SECTIONS:
+        cls = type(getattr(base, section))
+        hints, docs = typing.get_type_hints(cls), _attribute_docs(cls)
+        for f in dataclasses.fields(cls):
+            option = f"--{section}.{f.name}"
+            alias = next((a for a, o in ALIASES.items() if o == option), None)
+            text = docs.get(f.name, f.name) + (f" Also {alias}." if alias else "")
+            group.add_argument(option, type=hints[f.name], default=getattr(getattr(base, section), f.name), help=text)
+
+
+def recipe_parser(description: str, *, config: bool = True) -> RecipeParser:
+    """The recipes' common options; add recipe-specific ones with ``add_argument``.
+
+    Args:
+        description: the recipe's ``--help`` text (its docstring).
+        config: whether the recipe trains (takes ``--config`` and the dotted config options);
+            ``evaluate`` reads its configuration from the checkpoint.
+    """
+    return RecipeParser(description, config=config)
+
+
+class RecipeParser:
+    """The common options of :func:`recipe_parser`, built once the preset is known (its values are
+    the dotted options' defaults). ``add_argument`` takes what argparse's does."""
+
+    def __init__(self, description: str, *, config: bool) -> None:
+        self.description, self.trains = description, config
+        self.extra: list[tuple[tuple[Any, ...], dict[str, Any]]] = []
+
+    def add_argument(self, *names: str, **kwargs: Any) -> None:
+        self.extra.append((names, kwargs))
+
+    def build(self, base: ExperimentConfig) -> jsonargparse.ArgumentParser:
+        from jsonargparse import ArgumentParser, DefaultHelpFormatter
+
+        class Formatter(argparse.RawDescriptionHelpFormatter, DefaultHelpFormatter):
+            """The recipe's docstring as written, each option's type and default once."""
+
+        parser = ArgumentParser(
+            description=self.description,
+            formatter_class=Formatter,
+            exit_on_error=False,
+            default_env=False,
+            default_meta=False,
+        )
+        data = parser.add_argument_group("data")
+        if not self.trains:
+            data.add_argument("--data", type=Literal[DATA_SOURCES], default="synthetic", help="kind of frame source")
+            data.add_argument("--root", type=str | None, default=None, help="dataset root or video file")
+        data.add_argument("--train", type=str, default="", help="training sequences, e.g. '00-08' (KITTI: the paper's)")
+        data.add_argument("--test", type=str, default="", help="test sequences, e.g. '09,10'")
+        data.add_argument("--split", type=str | None, default=None, help="a named split (replaces --train/--test)")
+        data.add_argument(
+            "--allow-missing", action="store_true", help="evaluate the sequences of --split that exist; list the rest"
+        )
+        data.add_argument("--gt-dir", type=str | None, default=None, help="folder of KITTI-format ground truth files")
+        data.add_argument("--camera", type=int, default=2, help="KITTI camera index (0/1 grey, 2/3 colour)")
+        data.add_argument("--fov-deg", type=float | None, default=None, help="horizontal field of view of a video")
+        data.add_argument(
+            "--stride", type=int | None, default=None, help="use every N-th frame (the preset's data.stride otherwise)"
+        )
+        run = parser.add_argument_group("run")
+        run.add_argument("--preset", type=Literal[PRESETS], default="tiny", help="model and input size")
+        run.add_argument("--out", type=str | None, default=None, help="run folder (runs/<recipe>-<preset> otherwise)")
+        run.add_argument("--accelerator", type=Literal[ACCELERATORS], default="auto", help="Lightning accelerator")
+        run.add_argument("--devices", type=str, default="1", help="Lightning devices: a count, -1, 'auto' or '0,1'")
+        run.add_argument("--strategy", type=str, default="auto", help="Lightning strategy, e.g. ddp")
+        run.add_argument("--quiet", action="store_true", help="no progress bars")
+        run.add_argument("--depth", action="store_true", help="also score single-view depth where it has ground truth")
+        run.add_argument("--overwrite", action="store_true", help="clear an earlier run in --out first")
+        if self.trains:
+            run.add_argument("--config", type=str | None, default=None, help="config file (YAML/JSON) over the preset")
+            run.add_argument("--print-config", action="store_true", help="print the configuration as YAML and exit")
+            run.add_argument("--seed", type=int | None, default=None, help="optim.seed, over every other layer")
+            run.add_argument(
+                "--resume", action="store_true", help="continue the run in --out (its settings must be this run's)"
+            )
+            run.add_argument("--init", type=str | None, default=None, help="start from this ltmvo checkpoint's weights")
+            run.add_argument(
+                "--pose-init", type=str | None, default=None, help="model.pose_init: a FlowNet-S checkpoint for PEnc"
+            )
+            run.add_argument(
+                "--depth-init", type=str | None, default=None, help="torchvision ResNet weights for the depth encoder"
+            )
+            _config_options(parser, base)
+        for names, kwargs in self.extra:
+            parser.add_argument(*names, **kwargs)
+        return parser
+
+
+def _one_line(error: Exception) -> str:
+    """jsonargparse's message for a bad value, as one line naming the option."""
+    text = " ".join(str(error).split())
+    match = re.match(r'Parser key "([^"]+)": (.*)', text)
+    if not match:
+        return text
+    key, rest = match.groups()
+    option = f"--{key.replace('_', '-') if '.' not in key else key}"
+    given = re.search(r"(?:Given|Got) value: (.*?)$", rest)
+    value = given.group(1) if given else "?"
+    literal = re.search(r"Literal\[(.*?)\]", rest)
+    if literal:
+        return f"{option}: expected one of {literal.group(1).replace(chr(39), '')}; got {value!r}"
+    subtypes = re.search(r"Subtypes: \[(.*?)\]", rest)
+    kinds = re.findall(r"<class '(\w+)'>", subtypes.group(1) if subtypes else rest.split(". Got")[0])
+    if kinds:
+        names = " or ".join("null" if k == "NoneType" else k for k in dict.fromkeys(kinds))
+        return f"{option}: expected {names}; got {value!r}"
+    return f"{option}: {rest}"
+
+
+def _rewrite_aliases(argv: Sequence[str]) -> list[str]:
+    out = []
+    for arg in argv:
+        name, eq, value = arg.partition("=")
+        out.append(ALIASES[name] + eq + value if name in ALIASES else arg)
+    return out
+
+
+def _given_config_keys(argv: Sequence[str]) -> list[str]:
+    """The dotted config options ``argv`` sets (``--optim.lr 1e-3`` -> ``optim.lr``), in order."""
+    keys = []
+    for arg in argv:
+        name = arg.partition("=")[0]
+        if name.startswith("--") and name[2:].split(".")[0] in SECTIONS and "." in name:
+            keys.append(name[2:])
+        elif name == "--name":
+            keys.append("name")
+    return keys
+
+
+def _sequences(option: str, text: str, kind: str) -> tuple[str, ...]:
     """``"00-08"``, ``"09,10"`` or ``"0 3 5"``: KITTI-style ranges expand, keeping zero padding."""
     names: list[str] = []
     for part in text.replace(",", " ").split():
         if "-" in part and all(p.isdigit() for p in part.split("-", 1)):
             first, last = part.split("-", 1)
-            width = len(first)
-            names.extend(f"{i:0{width}d}" for i in range(int(first), int(last) + 1))
+            if int(last) < int(first):
+                usage_error(f"{option}: the range {part} is empty (write it first-last)")
+            names.extend(f"{i:0{len(first)}d}" for i in range(int(first), int(last) + 1))
         else:
             names.append(part)
+    numbered = {"synthetic": "synthetic seeds", "kitti_odometry": "KITTI odometry sequences"}
+    for name in names:
+        if kind in numbered and not name.isdigit():
+            usage_error(f"{option}: {name!r} is not a sequence number ({numbered[kind]} are numbers, e.g. 00-08)")
+    seen: set[str] = set()
+    for name in names:
+        if name in seen:
+            usage_error(f"{option}: sequence {name} is listed twice")
+        seen.add(name)
     return tuple(names)
 
 
-def recipe_parser(description: str) -> argparse.ArgumentParser:
-    """An ``ArgumentParser`` with the recipes' common options; add recipe-specific ones to it."""
-    parser = argparse.ArgumentParser(description=description, formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    data = parser.add_argument_group("data")
-    data.add_argument("--data", choices=DATA_KINDS, default="synthetic", help="kind of frame source")
-    data.add_argument(
-        "--root", type=Path, help="dataset root (KITTI odometry/raw root, TUM folder of sequences, or a video file)"
-    )
-    data.add_argument(
-        "--train",
-        type=_sequences,
-        default=(),
-        help="training sequences, e.g. '00-08' (KITTI default: the paper's split)",
-    )
-    data.add_argument("--test", type=_sequences, default=(), help="test sequences, e.g. '09,10'")
-    data.add_argument("--split", help="a named split of ltmvo.evaluation.splits (overrides --train/--test)")
-    data.add_argument(
-        "--allow-missing",
-        action="store_true",
-        help="evaluate the sequences of --split that exist; say what was skipped",
-    )
-    data.add_argument(
-        "--gt-dir", type=Path, help="folder of KITTI-format ground truth files (e.g. pseudo ground truth for 11-21)"
-    )
-    data.add_argument("--camera", type=int, default=2, help="KITTI camera index (0/1 grey, 2/3 colour)")
-    data.add_argument("--fov-deg", type=float, help="horizontal field of view of a video (its intrinsics)")
-    data.add_argument(
-        "--stride",
-        type=_positive,
-        help="use every N-th frame for training and testing (default: the preset's, 3 at tiny, 1 at paper)",
-    )
-    run = parser.add_argument_group("run")
-    run.add_argument("--preset", choices=("paper", "tiny", "smoke"), default="tiny", help="model and input size")
-    run.add_argument("--out", type=Path, help="output folder (default: runs/<recipe>-<preset>)")
-    run.add_argument("--accelerator", default="cpu", help="Lightning accelerator: cpu, gpu, auto")
-    run.add_argument("--devices", default="1", help="Lightning devices: a count or 'auto'")
-    run.add_argument("--strategy", default="auto", help="Lightning strategy, e.g. ddp")
-    run.add_argument("--seed", type=int, default=0)
-    run.add_argument("--resume", action="store_true", help="continue an interrupted run from its last.ckpt")
-    run.add_argument(
-        "--init",
-        type=Path,
-        help="start stage 1 from this ltmvo checkpoint's weights (fine-tuning, "
-        "test-time training); its model configuration must be the preset's",
-    )
-    run.add_argument(
-        "--pose-init",
-        type=Path,
-        help="start the pose encoder PEnc from this FlowNet-S checkpoint "
-        "(FlowNetPytorch's FlyingChairs weights or recipes/pretrain_pose_encoder.py's, of the "
-        "preset's width); recorded as model.pose_init; --init takes precedence",
-    )
-    run.add_argument("--quiet", action="store_true", help="no progress bars")
-    run.add_argument("--depth", action="store_true", help="also evaluate single-view depth where ground truth exists")
-    return parser
+def _devices(text: str, accelerator: str) -> int | str:
+    value = text.strip()
+    if value == "auto":
+        return value
+    if re.fullmatch(r"-1|[1-9]\d*", value):
+        count: int | str = int(value)
+    elif re.fullmatch(r"\d+(,\d+)+,?|\d+,", value):  # device indices (Lightning's "0,1" or "1,")
+        count = value
+    else:
+        usage_error(f"--devices: expected a count, -1 (all), 'auto' or device indices like 0,1; got {text!r}")
+    if accelerator in ("gpu", "cuda"):
+        import torch
+
+        have = torch.cuda.device_count()
+        wanted = len([i for i in str(count).split(",") if i]) if isinstance(count, str) else count
+        if wanted > have:
+            usage_error(f"--devices {text}: this machine has {have} CUDA device(s)")
+    return count
 
 
-def parse_recipe_args(
-    parser: argparse.ArgumentParser, recipe: str, argv: Sequence[str] | None = None
-) -> tuple[RecipeArgs, argparse.Namespace]:
-    """Parse ``argv``; returns the common options and the full namespace (for recipe-specific ones).
+def _check_accelerator(accelerator: str) -> None:
+    if accelerator in ("gpu", "cuda"):
+        import torch
 
-    A wrong ``--root`` is reported here, before any work starts.
+        if not torch.cuda.is_available():
+            usage_error(f"--accelerator {accelerator}: CUDA is not available on this machine (use cpu or auto)")
+
+
+def _existing_file(option: str, value: str | None) -> Path | None:
+    if value is None:
+        return None
+    path = Path(value)
+    if not path.is_file():
+        usage_error(f"{option}: {path} is not a file")
+    return path
+
+
+def _writable_folder(path: Path) -> Path:
+    if path.exists() and not path.is_dir():
+        usage_error(f"--out: {path} is a file, not a folder")
+    ancestor = path
+    while not ancestor.exists():
+        ancestor = ancestor.parent
+    if not ancestor.is_dir():
+        usage_error(f"--out: cannot create {path} ({ancestor} is a file)")
+    if not os.access(ancestor, os.W_OK | os.X_OK):
+        usage_error(f"--out: cannot write into {path} ({ancestor} is not writable)")
+    return path
+
+
+def _pre_parse(argv: Sequence[str]) -> tuple[str, str | None]:
+    """``--preset`` and ``--config``, which the other options' defaults depend on."""
+    pre = argparse.ArgumentParser(add_help=False)
+    pre.add_argument("--preset", default="tiny")
+    pre.add_argument("--config")
+    known, _ = pre.parse_known_args(argv)
+    return known.preset, known.config
+
+
+def _nested(flat: dict[str, Any]) -> dict[str, Any]:
+    nested: dict[str, Any] = {}
+    for key, value in flat.items():
+        section, _, name = key.partition(".")
+        if name:
+            nested.setdefault(section, {})[name] = value
+        else:
+            nested[key] = value
+    return nested
+
+
+def _flat(nested: dict[str, Any]) -> dict[str, Any]:
+    return {
+        f"{k}.{n}" if isinstance(v, dict) else k: (w if isinstance(v, dict) else v)
+        for k, v in nested.items()
+        for n, w in (v.items() if isinstance(v, dict) else [(None, v)])
+    }
+
+
+def _layered_config(variant: str, preset: str, config_file: str | None, ns: Any, argv: Sequence[str]) -> tuple:
+    """The effective config and the overrides (nested dict) the command line made to the preset."""
+    base = experiment_preset(variant, preset)
+    base_flat = _flat(base.to_dict())
+    overrides: dict[str, Any] = {}
+    if config_file is not None:
+        try:
+            from_file = _flat(merge_config_dicts({}, read_config_dict(config_file)))
+            with_overrides(base, _nested(from_file))
+        except ConfigError as error:
+            where = "" if str(error).startswith(config_file) else f" {config_file}"
+            usage_error(f"--config{where}: {error}")
+        overrides.update({k: v for k, v in from_file.items() if base_flat.get(k, object()) != v and k != "name"})
+        if "name" in from_file:
+            overrides["name"] = from_file["name"]
+    for key in _given_config_keys(argv):
+        overrides[key] = ns[key]
+    if ns.stride is not None:
+        overrides["data.stride"] = ns.stride
+    if ns.seed is not None:
+        overrides["optim.seed"] = ns.seed
+    if ns.pose_init is not None:
+        overrides["model.pose_init"] = str(_existing_file("--pose-init", ns.pose_init).resolve())
+    root = overrides.get("data.root")
+    if root is not None:
+        if not Path(root).exists():
+            usage_error(f"--root: {root} does not exist")
+        overrides["data.root"] = str(Path(root).resolve())
+    nested = _nested(overrides)
+    try:
+        config = with_overrides(base, nested)
+    except ConfigError as error:
+        option = str(error).split(":", 1)[0]
+        usage_error(f"--{option}: {str(error).split(':', 1)[1].strip()}" if "." in option else str(error))
+    return config, nested
+
+
+def parse_recipe_args(parser: RecipeParser, recipe: str, argv: Sequence[str] | None = None) -> tuple[RecipeArgs, Any]:
+    """Parse ``argv`` (``sys.argv[1:]`` by default); returns the common options and the full
+    namespace (for the recipe's own options).
+
+    Every check that needs no data runs here: a bad value, an empty range or a repeated sequence,
+    a missing ``--root``, ``--init`` or ``--config``, an ``--out`` that cannot be written, a GPU
+    where there is none. Each ends the recipe with one line naming the option (exit status 2).
+    ``--print-config`` prints the configuration and exits (status 0).
     """
-    ns = parser.parse_args(argv)
-    if ns.root is not None and not ns.root.exists():
-        parser.error(f"--root: {ns.root} does not exist")
-    if ns.init is not None and not ns.init.is_file():
-        parser.error(f"--init: {ns.init} is not a file")
-    if ns.pose_init is not None and not ns.pose_init.is_file():
-        parser.error(f"--pose-init: {ns.pose_init} is not a file")
-    if ns.data != "synthetic" and ns.root is None:
-        parser.error(f"--data {ns.data} needs --root (the dataset's location)")
-    devices: int | str = int(ns.devices) if str(ns.devices).isdigit() else ns.devices
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if parser.trains:
+        argv = _rewrite_aliases(argv)
+    preset_name, config_file = _pre_parse(argv)
+    if preset_name not in PRESETS:
+        usage_error(f"--preset: expected one of {', '.join(PRESETS)}, got {preset_name!r}")
+    variant = recipe if recipe in VARIANTS else "two_stage"
+    try:
+        base = experiment_preset(variant, preset_name)
+        ns = parser.build(base).parse_args(argv)
+    except ConfigError as error:
+        usage_error(str(error))
+    except Exception as error:  # jsonargparse's ArgumentError: a bad value or an unknown option
+        if type(error).__name__ != "ArgumentError":
+            raise
+        usage_error(_one_line(error))
+    if ns.stride is not None and ns.stride < 1:
+        usage_error(f"--stride: expected a positive integer, got {ns.stride}")
+    if parser.trains:
+        config, overrides = _layered_config(variant, preset_name, config_file, ns, argv)
+        if ns.print_config:
+            print(config_yaml(config), end="")
+            raise SystemExit(0)
+    else:
+        if ns.root is not None and not Path(ns.root).exists():
+            usage_error(f"--root: {ns.root} does not exist")
+        data = {"source": ns.data, "root": None if ns.root is None else str(Path(ns.root).resolve())}
+        if ns.stride is not None:
+            data["stride"] = ns.stride
+        config, overrides = with_overrides(base, {"data": data}), {"data": data}
+    kind = config.data.source
+    if kind != "synthetic" and config.data.root is None:
+        usage_error(f"--data {kind} needs --root (the dataset's location)")
+    if ns.camera not in (0, 1, 2, 3):
+        usage_error(f"--camera: expected 0, 1, 2 or 3 (KITTI's cameras), got {ns.camera}")
+    if ns.fov_deg is not None and not (math.isfinite(ns.fov_deg) and 0 < ns.fov_deg < 180):
+        usage_error(f"--fov-deg: expected an angle in (0, 180) degrees, got {ns.fov_deg}")
+    if ns.gt_dir is not None and not Path(ns.gt_dir).is_dir():
+        usage_error(f"--gt-dir: {ns.gt_dir} is not a folder")
+    resume = bool(getattr(ns, "resume", False))
+    if resume and ns.overwrite:
+        usage_error("--resume and --overwrite exclude each other (continue the run, or replace it)")
+    init = _existing_file("--init", getattr(ns, "init", None))
+    depth_init = _existing_file("--depth-init", getattr(ns, "depth_init", None))
+    if init is not None and depth_init is not None:
+        usage_error("--depth-init: --init already gives every weight, the depth encoder's included")
+    _check_accelerator(ns.accelerator)
+    devices = _devices(ns.devices, ns.accelerator)
+    out = _writable_folder(Path(ns.out) if ns.out else Path("runs") / f"{recipe}-{preset_name}")
+    checkpoint = getattr(ns, "checkpoint", None)
     args = RecipeArgs(
-        data=ns.data,
-        root=ns.root,
-        train=tuple(ns.train),
-        test=tuple(ns.test),
+        config=config,
+        overrides=overrides,
+        train=_sequences("--train", ns.train, kind),
+        test=_sequences("--test", ns.test, kind),
         split=ns.split,
         allow_missing=ns.allow_missing,
-        gt_dir=ns.gt_dir,
+        gt_dir=None if ns.gt_dir is None else Path(ns.gt_dir),
         camera=ns.camera,
         fov_deg=ns.fov_deg,
-        stride=ns.stride,
-        preset=ns.preset,
-        out=ns.out or Path("runs") / f"{recipe}-{ns.preset}",
-        accelerator=ns.accelerator,
-        devices=devices,
-        strategy=ns.strategy,
-        seed=ns.seed,
-        resume=ns.resume,
-        quiet=ns.quiet,
+        preset=preset_name,
+        out=out,
+        trainer=TrainerOptions(accelerator=ns.accelerator, devices=devices, strategy=ns.strategy, quiet=ns.quiet),
+        resume=resume,
+        overwrite=ns.overwrite,
         depth=ns.depth,
-        checkpoint=getattr(ns, "checkpoint", None),
-        init=ns.init,
-        pose_init=ns.pose_init,
+        checkpoint=None if checkpoint is None else Path(checkpoint),
+        init=init,
+        depth_init=depth_init,
     )
     return args, ns

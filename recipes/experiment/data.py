@@ -1,4 +1,5 @@
-"""Frame sources for a recipe, from its ``--data``, ``--root``, ``--train``/``--test`` and ``--split``.
+"""Frame sources for a recipe, from ``data.source`` and ``data.root`` (``--data``, ``--root``) and
+its ``--train``/``--test`` and ``--split``.
 
 Defaults: the built-in synthetic split (train seeds 0-8, test 9-10), and for KITTI odometry the
 paper's split (train 00-08, test 09-10). Every source is resized to the preset's working size,
@@ -109,16 +110,16 @@ def _tum(root: Path, name: str) -> Source:
     raise LtmvoError(f"TUM sequence {name!r}: no folder {root / name} (nor rgbd_dataset_{name})")
 
 
-def _one(args: RecipeArgs, name: str) -> Source:
-    root = args.root
-    assert root is not None  # parse_recipe_args demands --root for datasets
-    if args.data == "kitti_odometry":
-        return KittiOdometry(root, name, args.camera)
-    if args.data == "kitti_raw":
-        return _kitti_raw(root, name, args.camera)
-    if args.data == "tum":
+def _one(kind: str, root: Path | None, name: str, camera: int) -> Source:
+    if root is None:
+        raise LtmvoError(f"--data {kind} needs --root (the dataset's location)")
+    if kind == "kitti_odometry":
+        return KittiOdometry(root, name, camera)
+    if kind == "kitti_raw":
+        return _kitti_raw(root, name, camera)
+    if kind == "tum":
         return _tum(root, name)
-    raise LtmvoError(f"--data {args.data}: unknown kind")
+    raise LtmvoError(f"--data {kind}: unknown kind")
 
 
 def _with_gt_dir(source: Source, name: str, gt_dir: Path | None) -> Source:
@@ -132,48 +133,50 @@ def _with_gt_dir(source: Source, name: str, gt_dir: Path | None) -> Source:
 
 
 def build_data(args: RecipeArgs, data: DataConfig) -> ExperimentData:
-    """The recipe's train and test sources at ``data``'s working size, every stride-th frame.
+    """The recipe's train and test sources at ``data``'s working size, every ``data.stride``-th frame.
 
-    The stride is ``--stride`` when given, else ``data.stride``. With a stride N > 1 training
-    snippets and test sequences alike take every N-th frame, so the motion between the frames a
-    network sees is the same in training and at test time; such a sequence is named
-    ``<name>-every<N>``.
+    The kind and the root come from ``data.source`` and ``data.root``, the sequences from
+    ``args``. With a stride N > 1 training snippets and test sequences alike take every N-th frame,
+    so the motion between the frames a network sees is the same in training and at test time;
+    such a sequence is named ``<name>-every<N>``.
 
-    A missing root, sequence, calibration or split member (unless ``--allow-missing``) ends the
-    recipe with one clear line on stderr naming it (exit status 1), before any training starts.
+    Raises:
+        LtmvoError: a missing root, sequence, calibration or split member (unless
+            ``--allow-missing``), named in one line; raised before any training starts.
     """
     try:
-        stride = data.stride if args.stride is None else args.stride
-        return _build_data(args, data.height, data.width, stride)
-    except (LtmvoError, OSError) as error:
-        raise SystemExit(f"error: {error}") from None
+        return _build_data(args, data)
+    except OSError as error:
+        raise DataError(f"{error.filename or data.root}: {error.strerror or error}") from None
 
 
-def _build_data(args: RecipeArgs, height: int, width: int, stride: int) -> ExperimentData:
+def _build_data(args: RecipeArgs, data: DataConfig) -> ExperimentData:
+    height, width, stride = data.height, data.width, data.stride
+    root = None if data.root is None else Path(data.root)
     skipped: tuple[str, ...] = ()
-    if args.data == "synthetic":
+    if data.source == "synthetic":
         train, test = _synthetic(args, height, width)
-    elif args.data == "video":
-        if args.root is None or not args.root.is_file():
-            raise LtmvoError(f"--root: expected a video file for --data video, got {args.root}")
+    elif data.source == "video":
+        if root is None or not root.is_file():
+            raise LtmvoError(f"--root: expected a video file for --data video, got {root}")
         if args.fov_deg is None:
             raise LtmvoError("--data video needs --fov-deg (the camera's horizontal field of view)")
-        video = VideoFile(args.root, fov_deg=args.fov_deg)
+        video = VideoFile(root, fov_deg=args.fov_deg)
         train, test = [video], [video]
     else:
         train_names, test_names = args.train, args.test
         if args.split:
             split = load_split(args.split)
-            _, missing = resolve_split(split, args.root, part="all", allow_missing=args.allow_missing)
+            _, missing = resolve_split(split, root, part="all", allow_missing=args.allow_missing)
             skipped = tuple(missing)
             train_names = tuple(n for n in split.train if n not in missing)
             test_names = tuple(n for n in split.test if n not in missing)
-        elif args.data == "kitti_odometry" and not (train_names or test_names):
+        elif data.source == "kitti_odometry" and not (train_names or test_names):
             train_names, test_names = KITTI_ODOMETRY_DEFAULT["train"], KITTI_ODOMETRY_DEFAULT["test"]
         if not test_names:
-            raise LtmvoError(f"--data {args.data}: no test sequences (give --test or --split)")
-        train = [_one(args, n) for n in train_names]
-        test = [_with_gt_dir(_one(args, n), n, args.gt_dir) for n in test_names]
+            raise LtmvoError(f"--data {data.source}: no test sequences (give --test or --split)")
+        train = [_one(data.source, root, n, args.camera) for n in train_names]
+        test = [_with_gt_dir(_one(data.source, root, n, args.camera), n, args.gt_dir) for n in test_names]
     if stride > 1:
         # strided before resizing, so the geometric baseline (native frames) sees the same frames
         train, test = ([Strided(s, stride, name=f"{s.name}-every{stride}") for s in group] for group in (train, test))

@@ -1,7 +1,9 @@
 """The steps a recipe chains: stage 1, the stage-2 feature cache, stage 2, evaluation.
 
-Each step reads its inputs from, and writes its outputs into, the run folder, so a recipe is a
-short sequence of calls and an interrupted run continues (``--resume``) where it stopped:
+Each step takes the configuration and explicit parameters (never the command line), reads its
+inputs from, and writes its outputs into, the run folder, so a recipe is a short sequence of calls
+and an interrupted run continues (``--resume``) where it stopped. Errors are
+:class:`~ltmvo.errors.LtmvoError` subclasses, which the recipes' ``main`` prints as one line:
 
     DIR/config.yaml                       the experiment
     DIR/stage1/  checkpoints/ logs/        Lightning checkpoints (last.ckpt) and CSV logs
@@ -13,6 +15,7 @@ short sequence of calls and an interrupted run continues (``--resume``) where it
 from __future__ import annotations
 
 import json
+import sys
 from collections.abc import Sequence
 from dataclasses import asdict, replace
 from pathlib import Path
@@ -23,17 +26,20 @@ from tqdm.auto import tqdm
 
 from envs.sources.base import Source
 from envs.validation import StreamingValidation
-from ltmvo.config import ExperimentConfig, save_config
+from ltmvo.config import ExperimentConfig
+from ltmvo.nn.resnet import load_torchvision_weights
 from ltmvo.nn.vo_model import VOModel
 from ltmvo.pretraining.checkpoint import load_pose_init
-from ltmvo.training.checkpoints import CheckpointError, load_model, save_checkpoint
+from ltmvo.training.checkpoints import CheckpointError, load_model
 from ltmvo.training.feature_cache import CacheSequence, extract
-from ltmvo.training.stage1 import Stage1System
+from ltmvo.training.stage1 import train_stage1
 from ltmvo.training.stage2 import train_stage2
-from ltmvo.training.trainer import build_trainer, last_checkpoint
-from recipes.experiment.cli import RecipeArgs
+from ltmvo.training.trainer import last_checkpoint
+from recipes.experiment.cli import TrainerOptions
 from recipes.experiment.data import ExperimentData
-from recipes.experiment.distributed import rank_and_world_size, wait_for_all_ranks
+from recipes.experiment.distributed import is_global_zero, rank_and_world_size, wait_for_all_ranks
+from recipes.experiment.report import evaluate_geometric, evaluate_model, plot_losses, write_report
+from recipes.experiment.run_folder import RunFolder, closing_summary, record_config
 
 VALIDATION_FRAMES = 300
 # Segment lengths of the validation's relative errors over those frames (not the KITTI figures).
@@ -42,45 +48,20 @@ VALIDATION_LENGTHS = tuple(25.0 * k for k in range(1, 9))
 __all__ = [
     "SourceFrames",
     "initial_model",
-    "prepare_run",
+    "starting_model",
+    "validation_sources",
     "run_stage1",
     "run_feature_cache",
     "run_stage2",
-    "trainer_options",
     "run_method",
-    "with_seed",
-    "with_pose_init",
+    "evaluate_and_report",
 ]
 
 
-def trainer_options(args: RecipeArgs) -> dict:
-    """The Lightning options every stage takes from the command line."""
-    return {"accelerator": args.accelerator, "devices": args.devices, "strategy": args.strategy, "quiet": args.quiet}
-
-
-def with_seed(config: ExperimentConfig, seed: int) -> ExperimentConfig:
-    """``config`` trained from another seed."""
-    return replace(config, optim=replace(config.optim, seed=seed))
-
-
-def with_pose_init(config: ExperimentConfig, path: Path | None) -> ExperimentConfig:
-    """``config`` with PEnc started from the FlowNet-S checkpoint ``path`` (``--pose-init``; ``None``:
-    ``config`` as it is). The path is recorded absolute."""
-    if path is None:
-        return config
-    return replace(config, model=replace(config.model, pose_init=str(Path(path).resolve())))
-
-
-def prepare_run(config: ExperimentConfig, args: RecipeArgs) -> tuple[ExperimentConfig, Path]:
-    """The configuration with the command line's seed (and ``--stride``, ``--pose-init``), and the run
-    folder, where it is recorded (``DIR/config.yaml``)."""
-    config = with_seed(config, args.seed)
-    if args.stride is not None:
-        config = replace(config, data=replace(config.data, stride=args.stride))
-    config = with_pose_init(config, args.pose_init)
-    args.out.mkdir(parents=True, exist_ok=True)
-    save_config(args.out / "config.yaml", config)
-    return config, args.out
+def say(message: str) -> None:
+    """What the run tells its user (rank 0 only, on stderr beside the progress bars)."""
+    if is_global_zero():
+        print(message, file=sys.stderr, flush=True)
 
 
 class SourceFrames:
@@ -114,19 +95,61 @@ def initial_model(path: Path, config: ExperimentConfig) -> VOModel:
     return model.train()
 
 
+def starting_model(config: ExperimentConfig, *, init: Path | None = None, depth_init: Path | None = None) -> VOModel:
+    """The model stage 1 starts from, seeded by ``config.optim.seed``.
+
+    ``init`` (an ltmvo checkpoint) gives every weight; otherwise the networks start fresh, with PEnc
+    from ``config.model.pose_init`` and the depth encoder DEnc from the torchvision ResNet weights
+    ``depth_init`` where given (a width-1.0 encoder of the file's depth).
+    """
+    torch.manual_seed(config.optim.seed)
+    if init is not None:
+        return initial_model(init, config)
+    model = VOModel.from_config(config.model)
+    if config.model.pose_init is not None:
+        load_pose_init(model, config.model.pose_init)
+    if depth_init is not None:
+        load_torchvision_weights(model.depth_net.encoder, depth_init)
+    return model
+
+
+def validation_sources(validation: Sequence[Source]) -> list[Source]:
+    """The first ``VALIDATION_FRAMES`` frames of each held-out sequence that has ground truth.
+
+    Streaming validation scores trajectories, so a source without ground truth (a video) is left
+    out, and the run says so.
+    """
+    scored = [source for source in validation if source.has_ground_truth]
+    skipped = [source.name for source in validation if not source.has_ground_truth]
+    if skipped:
+        say(f"streaming validation skipped for {', '.join(skipped)}: no ground truth to score against")
+    # bounded per epoch; the final evaluation runs the whole sequences
+    return [source[:VALIDATION_FRAMES] for source in scored]
+
+
 def run_stage1(
-    config: ExperimentConfig, train: Sequence[Source], validation: Sequence[Source], out: Path, args: RecipeArgs
+    config: ExperimentConfig,
+    train: Sequence[Source],
+    validation: Sequence[Source],
+    out: Path,
+    trainer: TrainerOptions,
+    *,
+    resume: bool = False,
+    init: Path | None = None,
+    depth_init: Path | None = None,
 ) -> Path:
     """Stage 1: depth and pose nets trained jointly with L_full on N-frame snippets.
 
-    The model starts from ``--init`` when given, else with PEnc from ``config.model.pose_init``
-    when set. Validation runs the model as a streaming agent through ``VOSequenceEnv`` on
-    ``validation`` after every epoch. Returns the path of ``DIR/stage1.pt``.
+    The model starts from :func:`starting_model` (``init``, ``config.model.pose_init``,
+    ``depth_init``). Validation runs the model as a streaming agent through ``VOSequenceEnv`` on
+    ``validation`` after every epoch. With ``resume`` a finished stage is kept and an interrupted
+    one continues from its newest checkpoint. Returns the path of ``DIR/stage1.pt``.
     """
     from envs.snippets import SnippetDataModule
 
     target = out / "stage1.pt"
-    if target.exists() and args.resume:
+    if target.exists() and resume:
+        say(f"stage 1: kept {target} (finished earlier)")
         return target
     data = SnippetDataModule(
         train,
@@ -137,33 +160,32 @@ def run_stage1(
         num_workers=config.data.num_workers,
         augment=config.data.augment,
     )
-    torch.manual_seed(config.optim.seed)
-    model = VOModel.from_config(config.model) if args.init is None else initial_model(args.init, config)
-    if args.init is None and config.model.pose_init is not None:
-        load_pose_init(model, config.model.pose_init)
-    system = Stage1System(model, config)
-    # Streaming validation on the first VALIDATION_FRAMES frames of each held-out sequence keeps its
-    # cost per epoch bounded; the final evaluation runs the whole sequences.
-    heads = [source[:VALIDATION_FRAMES] for source in validation]
+    model = starting_model(config, init=init, depth_init=depth_init)
+    heads = validation_sources(validation)
     callbacks = [StreamingValidation(heads, on="train", prefix="val", lengths=VALIDATION_LENGTHS)] if heads else []
-    trainer = build_trainer(
+    resume_from = last_checkpoint(out / "stage1") if resume else None
+    if resume_from is not None:
+        say(f"stage 1: resuming from {resume_from}")
+    extra = {} if init is None else {"initialised_from": str(init)}
+    if depth_init is not None:
+        extra["depth_initialised_from"] = str(depth_init)
+    train_stage1(
+        model,
         config,
+        data,
         out / "stage1",
-        steps_per_epoch=config.optim.steps_per_epoch,
+        target,
+        ckpt_path=resume_from,
         callbacks=callbacks,
-        **trainer_options(args),
+        extra=extra,
+        **trainer.as_kwargs(),
     )
-    resume_from = last_checkpoint(out / "stage1") if args.resume else None
-    trainer.fit(system, datamodule=data, ckpt_path=resume_from, weights_only=True)
-    if trainer.is_global_zero:
-        extra = {} if args.init is None else {"initialised_from": str(args.init)}
-        save_checkpoint(target, system.model, config, stage=1, extra=extra)
     wait_for_all_ranks()  # the other ranks read the checkpoint next (feature cache, evaluation)
     return target
 
 
 def run_feature_cache(
-    checkpoint: Path, config: ExperimentConfig, train: Sequence[Source], out: Path, args: RecipeArgs
+    checkpoint: Path, config: ExperimentConfig, train: Sequence[Source], out: Path, trainer: TrainerOptions
 ) -> Path:
     """Run the frozen stage-1 model once over every training sequence; returns ``DIR/cache``.
 
@@ -173,9 +195,9 @@ def run_feature_cache(
     """
     rank, world_size = rank_and_world_size()
     model, _ = load_model(checkpoint)
-    model.to(args.device)
+    model.to(trainer.device)
     sequences = [CacheSequence(source.name, SourceFrames(source), source.K) for source in train]
-    with tqdm(desc="feature cache", unit="chunk", disable=args.quiet or rank != 0) as bar:
+    with tqdm(desc="feature cache", unit="chunk", disable=trainer.quiet or rank != 0) as bar:
 
         def progress(name: str, k: int, total: int) -> None:
             bar.total = total
@@ -196,9 +218,30 @@ def run_feature_cache(
     return out / "cache"
 
 
-def run_stage2(checkpoint: Path, cache: Path, config: ExperimentConfig, out: Path, args: RecipeArgs) -> Path:
-    """Stage 2: only the second layer, on long sequences from the cache, with L_long."""
-    path = train_stage2(checkpoint, cache, out / "stage2", config=config, resume=args.resume, **trainer_options(args))
+def run_stage2(
+    checkpoint: Path,
+    cache: Path,
+    config: ExperimentConfig,
+    out: Path,
+    trainer: TrainerOptions,
+    *,
+    sequences: Sequence[str],
+    resume: bool = False,
+) -> Path:
+    """Stage 2: only the second layer, with L_long, on the cached ``sequences`` (the run's own
+    training sequences; nothing else under ``cache`` is read)."""
+    resume_from = last_checkpoint(out / "stage2") if resume else None
+    if resume_from is not None:
+        say(f"stage 2: resuming from {resume_from}")
+    path = train_stage2(
+        checkpoint,
+        cache,
+        out / "stage2",
+        config=config,
+        resume=resume,
+        sequences=list(sequences),
+        **trainer.as_kwargs(),
+    )
     wait_for_all_ranks()  # rank 0 writes the checkpoint that every rank returns
     return path
 
@@ -208,12 +251,19 @@ def _stage1_key(config: ExperimentConfig) -> str:
     d = config.to_dict()
     d.pop("name", None)
     d.pop("stage2", None)
-    d.get("data", {}).pop("stage2_snippets", None)
     return json.dumps(d, sort_keys=True)
 
 
 def run_method(
-    config: ExperimentConfig, data: ExperimentData, out: Path, args: RecipeArgs, runs: dict[str, Path]
+    config: ExperimentConfig,
+    data: ExperimentData,
+    out: Path,
+    trainer: TrainerOptions,
+    runs: dict[str, Path],
+    *,
+    resume: bool = False,
+    init: Path | None = None,
+    depth_init: Path | None = None,
 ) -> Path:
     """Train one variant (stage 1, and the cache and stage 2 when it has them) into ``out``.
 
@@ -222,15 +272,32 @@ def run_method(
     stage 1 and its cache) train it once. Returns the checkpoint to evaluate.
     """
     out.mkdir(parents=True, exist_ok=True)
-    save_config(out / "config.yaml", config)
+    if is_global_zero():
+        record_config(out, config, resume=resume)
     key1 = _stage1_key(config)
     if key1 not in runs:
-        runs[key1] = run_stage1(config, data.train, data.test, out, args)
+        runs[key1] = run_stage1(
+            config, data.train, data.test, out, trainer, resume=resume, init=init, depth_init=depth_init
+        )
     stage1 = runs[key1]
     if not config.stage2.enabled:
         return stage1
     key2 = json.dumps({**config.to_dict(), "name": None}, sort_keys=True)
     if key2 not in runs:
-        cache = run_feature_cache(stage1, config, data.train, stage1.parent, args)
-        runs[key2] = run_stage2(stage1, cache, config, out, args)
+        cache = run_feature_cache(stage1, config, data.train, stage1.parent, trainer)
+        names = [source.name for source in data.train]
+        runs[key2] = run_stage2(stage1, cache, config, out, trainer, sequences=names, resume=resume)
     return runs[key2]
+
+
+def evaluate_and_report(
+    run: RunFolder, checkpoint: Path, test: Sequence[Source], method: str, trainer: TrainerOptions, stages: dict
+) -> str:
+    """Stream ``checkpoint`` through every test sequence beside the geometric baseline, write the
+    metrics, trajectories and plots (``losses.png`` from the ``stages``' logs) into ``run``, and
+    return the closing summary."""
+    results = evaluate_model(checkpoint, test, method, quiet=trainer.quiet, device=trainer.device, depth=True)
+    results += evaluate_geometric(test, quiet=trainer.quiet)
+    write_report(run.path, results, primary=method)
+    plot_losses(run.path, stages)
+    return closing_summary(run, results)

@@ -1,0 +1,150 @@
+"""Recipes as users run them, at ``--preset smoke``: a video without ground truth, a run folder
+refused and resumed, an error escaping a recipe, and ``--depth-init``."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import torch
+import yaml
+
+from ltmvo.config import experiment_preset
+from ltmvo.nn.resnet import ResNetEncoder
+from recipes.experiment.pipeline import starting_model
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def run_recipe(name: str, *args: str, timeout: float = 300) -> subprocess.CompletedProcess:
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONWARNINGS": "ignore"}
+    command = [sys.executable, str(ROOT / "recipes" / f"{name}.py"), *args]
+    return subprocess.run(command, cwd=ROOT, env=env, capture_output=True, text=True, timeout=timeout)
+
+
+def ran(proc: subprocess.CompletedProcess) -> subprocess.CompletedProcess:
+    assert proc.returncode == 0, f"recipe failed:\n{proc.stdout[-3000:]}\n{proc.stderr[-5000:]}"
+    return proc
+
+
+def one_line_error(proc: subprocess.CompletedProcess) -> str:
+    assert proc.returncode == 2, proc.stderr[-3000:]
+    assert "Traceback" not in proc.stderr
+    lines = [line for line in proc.stderr.splitlines() if "error:" in line]
+    assert len(lines) == 1, proc.stderr[-3000:]
+    return lines[0]
+
+
+def write_video(path: Path, frames: int = 40) -> Path:
+    """A camera panning over a blurred random texture, MJPG in AVI."""
+    texture = cv2.GaussianBlur((np.random.default_rng(0).random((64, 400, 3)) * 255).astype(np.uint8), (7, 7), 2)
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10, (128, 64))
+    for i in range(frames):
+        writer.write(np.ascontiguousarray(texture[:, 2 * i : 2 * i + 128]))
+    writer.release()
+    return path
+
+
+def test_a_video_without_ground_truth_trains_and_says_validation_is_skipped(tmp_path):
+    video = write_video(tmp_path / "V.avi")
+    out = tmp_path / "D"
+    proc = ran(
+        run_recipe(
+            "baseline",
+            "--preset",
+            "smoke",
+            "--data",
+            "video",
+            "--root",
+            str(video),
+            "--fov-deg",
+            "90",
+            "--out",
+            str(out),
+            "--quiet",
+        )
+    )
+    assert "streaming validation skipped for video-V: no ground truth" in proc.stderr
+    assert (out / "stage1.pt").is_file()
+    data = yaml.safe_load((out / "config.yaml").read_text())["data"]
+    assert (data["source"], data["root"]) == ("video", str(video.resolve()))
+    assert "(no ground truth: no metrics)" in proc.stdout
+
+
+def test_a_run_folder_is_refused_then_resumed_from_its_newest_checkpoint(tmp_path):
+    out = tmp_path / "run"
+    ran(run_recipe("baseline", "--preset", "smoke", "--quiet", "--out", str(out)))
+    first = (out / "stage1.pt").read_bytes()
+    # a rerun without --resume or --overwrite: refused, nothing changed
+    line = one_line_error(run_recipe("baseline", "--preset", "smoke", "--quiet", "--out", str(out)))
+    assert f"--out {out} holds an earlier run" in line and (out / "stage1.pt").read_bytes() == first
+    # other settings: refused naming them
+    line = one_line_error(
+        run_recipe(
+            "baseline", "--preset", "smoke", "--quiet", "--out", str(out), "--resume", "--seed", "1", "--stride", "2"
+        )
+    )
+    assert "optim.seed (0 there, 1 here)" in line and "data.stride (1 there, 2 here)" in line
+    # interrupted after stage 1's last checkpoint: --resume continues it and says from where
+    (out / "stage1.pt").unlink()
+    (out / "trajectories" / "stale.txt").write_text("from another configuration\n")
+    proc = ran(run_recipe("baseline", "--preset", "smoke", "--quiet", "--out", str(out), "--resume"))
+    assert f"stage 1: resuming from {out / 'stage1' / 'checkpoints' / 'last.ckpt'}" in proc.stderr
+    assert (out / "stage1.pt").is_file() and not (out / "trajectories" / "stale.txt").exists()
+    written = proc.stdout.strip().splitlines()[-1]
+    assert written.startswith(f"Written in {out}/:") and "stage1.pt" in written and "config.yaml" not in written
+
+
+def test_an_error_inside_a_recipe_is_one_line_and_exit_2(tmp_path):
+    (tmp_path / "notes.pt").write_text("not a checkpoint\n")
+    line = one_line_error(
+        run_recipe(
+            "baseline",
+            "--preset",
+            "smoke",
+            "--quiet",
+            "--out",
+            str(tmp_path / "o"),
+            "--init",
+            str(tmp_path / "notes.pt"),
+        )
+    )
+    assert "notes.pt" in line
+
+
+def test_depth_init_loads_torchvision_weights_into_the_depth_encoder(tmp_path):
+    torch.manual_seed(3)
+    donor = ResNetEncoder(18)
+    for tensor in donor.state_dict().values():
+        if tensor.is_floating_point():
+            tensor.normal_()
+    state = {**donor.state_dict(), "fc.weight": torch.zeros(1000, 512), "fc.bias": torch.zeros(1000)}
+    torch.save(state, tmp_path / "resnet18.pth")
+    config = experiment_preset("baseline", "paper")  # width 1.0, the torchvision encoder's
+    model = starting_model(config, depth_init=tmp_path / "resnet18.pth")
+    loaded = model.depth_net.encoder.state_dict()
+    assert all(torch.equal(loaded[k], v) for k, v in donor.state_dict().items())
+    fresh = starting_model(config)  # the same seed without the file: other encoder weights
+    assert not torch.equal(fresh.depth_net.encoder.conv1.weight, loaded["conv1.weight"])
+    assert all(
+        torch.equal(a, b) for a, b in zip(fresh.pose_net.state_dict().values(), model.pose_net.state_dict().values())
+    )
+
+
+@pytest.mark.parametrize("form", ["script", "module"])
+def test_both_ways_of_running_a_recipe_reach_its_main(form, tmp_path):
+    target = [str(ROOT / "recipes" / "two_stage.py")] if form == "script" else ["-m", "recipes.two_stage"]
+    proc = subprocess.run(
+        [sys.executable, *target, "--preset", "smoke", "--print-config", "--optim.lr", "0.125"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert yaml.safe_load(proc.stdout)["optim"]["lr"] == 0.125

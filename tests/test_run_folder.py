@@ -1,0 +1,119 @@
+"""A run folder holds one run: refusal, --overwrite, --resume's comparison, the lock, what was written."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+from dataclasses import replace
+
+import pytest
+import yaml
+
+from ltmvo.config import ConfigError, experiment_preset, load_config, save_config
+from recipes.experiment.run_folder import LOCK, RunFolderError, open_run, result_differences
+
+
+@pytest.fixture
+def config():
+    return experiment_preset("two_stage", "smoke")
+
+
+def _earlier_run(path, config):
+    path.mkdir(parents=True, exist_ok=True)
+    save_config(path / "config.yaml", config)
+    (path / "stage1.pt").write_bytes(b"weights")
+    (path / "trajectories").mkdir()
+    (path / "trajectories" / "09.txt").write_text("old\n")
+    (path / "notes.txt").write_text("the user's own file\n")
+    for file in path.rglob("*"):
+        os.utime(file, (time.time() - 3600,) * 2)  # from an earlier session
+
+
+def test_a_folder_with_an_earlier_run_is_refused_before_anything_is_written(tmp_path, config):
+    _earlier_run(tmp_path / "run", config)
+    before = {p: p.stat().st_mtime_ns for p in (tmp_path / "run").rglob("*")}
+    with pytest.raises(
+        RunFolderError, match=r"holds an earlier run \(config\.yaml, stage1\.pt, trajectories\).*--resume"
+    ):
+        open_run(tmp_path / "run", replace(config, name="other"), resume=False, overwrite=False)
+    assert {p: p.stat().st_mtime_ns for p in (tmp_path / "run").rglob("*")} == before
+    assert not (tmp_path / "run" / LOCK).exists()
+
+
+def test_overwrite_clears_the_runs_outputs_and_nothing_else(tmp_path, config):
+    _earlier_run(tmp_path / "run", config)
+    other = replace(config, optim=replace(config.optim, seed=4))
+    run = open_run(tmp_path / "run", other, resume=False, overwrite=True)
+    run.release()
+    assert not (tmp_path / "run" / "stage1.pt").exists() and not (tmp_path / "run" / "trajectories").exists()
+    assert (tmp_path / "run" / "notes.txt").is_file()
+    assert load_config(tmp_path / "run" / "config.yaml") == other
+    assert run.written() == ["config.yaml"]
+
+
+def test_resume_refuses_other_settings_naming_them_and_keeps_the_file(tmp_path, config):
+    _earlier_run(tmp_path / "run", config)
+    text = (tmp_path / "run" / "config.yaml").read_text()
+    changed = replace(config, optim=replace(config.optim, seed=1), data=replace(config.data, stride=2))
+    with pytest.raises(RunFolderError, match=r"data\.stride \(1 there, 2 here\); optim\.seed \(0 there, 1 here\)"):
+        open_run(tmp_path / "run", changed, resume=True, overwrite=False)
+    assert (tmp_path / "run" / "config.yaml").read_text() == text and (tmp_path / "run" / "stage1.pt").is_file()
+    # what changes only how the run executes is no difference; the recorded file stays as it is
+    workers = replace(config, name="renamed", data=replace(config.data, num_workers=3))
+    run = open_run(tmp_path / "run", workers, resume=True, overwrite=False)
+    run.release()
+    assert (tmp_path / "run" / "config.yaml").read_text() == text
+    assert (tmp_path / "run" / "stage1.pt").is_file()  # kept: the run continues from it
+    assert not (tmp_path / "run" / "trajectories").exists()  # the evaluation is written again at the end
+
+
+def test_resume_refuses_a_hand_edited_config_that_differs_and_names_a_broken_one(tmp_path, config):
+    _earlier_run(tmp_path / "run", config)
+    data = yaml.safe_load((tmp_path / "run" / "config.yaml").read_text())
+    data["loss"]["alpha"] = 0.5
+    (tmp_path / "run" / "config.yaml").write_text(yaml.safe_dump(data))
+    with pytest.raises(RunFolderError, match=r"loss\.alpha \(0\.5 there, 0\.85 here\)"):
+        open_run(tmp_path / "run", config, resume=True, overwrite=False)
+    (tmp_path / "run" / "config.yaml").write_text("loss:\n  alpha: [\n")
+    with pytest.raises(ConfigError, match=r"config\.yaml, line"):
+        open_run(tmp_path / "run", config, resume=True, overwrite=False)
+    assert (tmp_path / "run" / "config.yaml").read_text() == "loss:\n  alpha: [\n"
+
+
+def test_result_differences_ignore_the_name_and_the_workers(config):
+    assert result_differences(config, replace(config, name="x", data=replace(config.data, num_workers=2))) == []
+    assert result_differences(config, replace(config, model=replace(config.model, use_memory=False))) == [
+        "model.use_memory (True there, False here)"
+    ]
+
+
+def test_a_second_run_into_a_locked_folder_is_refused_until_the_first_ends(tmp_path, config):
+    first = open_run(tmp_path / "run", config, resume=False, overwrite=False)
+    holder = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        (tmp_path / "run" / LOCK).write_text(f"{holder.pid}\n")  # as if that process held it
+        with pytest.raises(RunFolderError, match=rf"another run \(process {holder.pid}\) is writing into it"):
+            open_run(tmp_path / "run", config, resume=True, overwrite=False)
+        assert load_config(tmp_path / "run" / "config.yaml") == config  # the first run's files untouched
+    finally:
+        holder.kill()
+        holder.wait()
+    # the holder is gone: its lock is stale and taken over
+    second = open_run(tmp_path / "run", config, resume=True, overwrite=False)
+    assert (tmp_path / "run" / LOCK).read_text().split()[0] == str(os.getpid())
+    second.release()
+    first.release()
+    assert not (tmp_path / "run" / LOCK).exists()
+
+
+def test_written_lists_only_what_this_run_wrote(tmp_path, config):
+    (tmp_path / "run").mkdir()
+    (tmp_path / "run" / "old.txt").write_text("")
+    os.utime(tmp_path / "run" / "old.txt", (time.time() - 3600,) * 2)
+    run = open_run(tmp_path / "run", config, resume=False, overwrite=False)
+    (tmp_path / "run" / "plots").mkdir()
+    (tmp_path / "run" / "plots" / "a.png").write_bytes(b"")
+    assert run.written() == ["config.yaml", "plots/"]
+    run.release()

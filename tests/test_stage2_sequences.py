@@ -1,0 +1,51 @@
+"""Stage 2 trains on the run's own cached sequences: a stray folder under the cache changes nothing."""
+
+from __future__ import annotations
+
+import shutil
+
+import pytest
+import torch
+
+from envs.sources.synthetic import SyntheticSource
+from ltmvo.config import experiment_preset
+from ltmvo.nn.vo_model import VOModel
+from ltmvo.training.checkpoints import load_model, save_checkpoint
+from ltmvo.training.feature_cache import CacheError, CacheSequence, extract
+from ltmvo.training.stage2 import train_stage2
+
+QUIET = {"quiet": True, "logger": False, "steps_per_epoch": None, "max_epochs": 1}
+
+
+@pytest.fixture(scope="module")
+def stage1_and_cache(tmp_path_factory):
+    config = experiment_preset("two_stage", "smoke")
+    torch.manual_seed(0)
+    model = VOModel.from_config(config.model).eval()
+    root = tmp_path_factory.mktemp("run")
+    src = SyntheticSource(seed=4, length=19, height=64, width=64)
+    extract(model, [CacheSequence("seq", [src[i].image for i in range(19)], src.K)], root / "cache", chunk_size=12)
+    return save_checkpoint(root / "stage1.pt", model, config, stage=1), root / "cache"
+
+
+def _weights(path):
+    return load_model(path)[0].state_dict()
+
+
+def test_a_stray_cache_folder_is_not_trained_on(stage1_and_cache, tmp_path):
+    stage1, cache = stage1_and_cache
+    clean = _weights(train_stage2(stage1, cache, tmp_path / "clean", sequences=["seq"], **QUIET))
+    stale = tmp_path / "cache"
+    shutil.copytree(cache, stale)
+    shutil.copytree(cache / "seq", stale / "zz-stale")  # a left-over sequence, valid on its own
+    ours = _weights(train_stage2(stage1, stale, tmp_path / "ours", sequences=["seq"], **QUIET))
+    assert all(torch.equal(clean[k], ours[k]) for k in clean)
+    # without the names every folder is read: the stray one changes the weights
+    every = _weights(train_stage2(stage1, stale, tmp_path / "every", **QUIET))
+    assert any(not torch.equal(clean[k], every[k]) for k in clean)
+
+
+def test_a_sequence_missing_from_the_cache_is_named(stage1_and_cache, tmp_path):
+    stage1, cache = stage1_and_cache
+    with pytest.raises(CacheError, match="no cached sequence other"):
+        train_stage2(stage1, cache, tmp_path / "run", sequences=["seq", "other"], **QUIET)
