@@ -392,3 +392,15 @@ def test_a_residual_second_layer_needs_the_first_layers_poses():
     inputs = SecondLayerInputs(torch.zeros(1, 2, 16, 1, 1), torch.zeros(1, 2, 64, 1, 1), depth[:, 0], depth[:, 1:])
     with pytest.raises(ValueError, match="first_rel_vec"):
         layer.forward_sequence(inputs)
+
+
+def test_the_residual_chain_passes_no_gradient_to_the_first_layers_poses():
+    layer = build_pose_net(ModelConfig(width=WIDTH, second_layer_residual=True)).second
+    _, depth = _inputs(1, 3)
+    rel = (0.01 * torch.randn(1, 2, 6)).requires_grad_()
+    hidden = torch.rand(1, 2, 16, 1, 1, requires_grad=True)
+    inputs = SecondLayerInputs(hidden, torch.rand(1, 2, 64, 1, 1), depth[:, 0], depth[:, 1:], rel)
+    out, _ = layer.forward_sequence(inputs)
+    out["abs"].sum().backward()
+    assert rel.grad is None  # the chained first-layer poses are constants to the second layer
+    assert hidden.grad is not None and hidden.grad.abs().sum() > 0  # its hidden states are not

@@ -80,7 +80,8 @@ class ModelConfig:
         second_layer_residual: a deviation from the paper: g2's 6-vector corrects the first layer's
             poses chained over the window, T^_{0->t} = exp(g2) T^_{t-1->t} ... T^_{0->1}, so that the
             second layer starts from the first layer's estimate and learns what long-term context
-            adds. The paper's g2 regresses T^_{0->t} itself (False).
+            adds; the chained poses are held constant, so the first layer learns from L_A alone. The
+            paper's g2 regresses T^_{0->t} itself (False).
         depth_layers: ResNet depth of the depth encoder (18 or 34).
         pose_init: path of a FlowNet-S checkpoint (FlowNetPytorch's FlyingChairs weights or this
             project's procedural pretraining, :mod:`ltmvo.pretraining`) loaded into PEnc before

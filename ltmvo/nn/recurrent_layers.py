@@ -152,6 +152,7 @@ class SecondLayer(nn.Module):
         residual: g2's output corrects the first layer's poses chained over the window,
             T^_{0->t} = exp(g2) T^_{t-1->t} ... T^_{0->1} (a deviation from the paper,
             :attr:`ltmvo.config.ModelConfig.second_layer_residual`), instead of being T^_{0->t}.
+            The chained poses are held constant (no gradient reaches the first layer through them).
     """
 
     def __init__(
@@ -275,7 +276,10 @@ class SecondLayer(nn.Module):
             if first_rel_vec is None:
                 raise ValueError("first_rel_vec: required by a residual second layer, got None")
             check_shape(first_rel_vec, [first_hidden.shape[0], 6], "first_rel_vec")
-            chain = se3.from_vec(first_rel_vec)
+            # the chain is a constant to the second layer's losses: through it, L_{A,abs} over up to
+            # N-1 frames would train the first layer too, which then learned the motion far less
+            # (RESULTS.md); the first layer learns from L_A, as in the paper
+            chain = se3.from_vec(first_rel_vec.detach())
             chain = chain if state.chain is None else chain @ state.chain
         return self.head(out), weights, SecondLayerState(lstm, memory, chain)
 
