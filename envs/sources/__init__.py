@@ -1,4 +1,5 @@
-"""Frame sources: the built-in synthetic scenes, KITTI odometry and raw, TUM RGB-D, video files.
+"""Frame sources: the built-in synthetic scenes, KITTI odometry and raw, TUM RGB-D, video files,
+folders of images.
 
 Every source is a finite, indexable sequence of :class:`Frame` (image, intrinsics, timestamp,
 ground-truth camera-to-world pose or ``None``); :class:`Resized` and :class:`Strided` adapt one to
@@ -6,6 +7,7 @@ a working size (scaling K) and frame rate.
 """
 
 from envs.sources.base import Frame, Resized, Source, Strided
+from envs.sources.images import ImageFolder
 from envs.sources.io import read_image
 from envs.sources.kitti import KittiOdometry, KittiRaw, oxts_to_poses, read_calib
 from envs.sources.synthetic import (
@@ -21,6 +23,7 @@ from envs.sources.video import VideoFile
 __all__ = [
     "TUM_CAMERAS",
     "Frame",
+    "ImageFolder",
     "KittiOdometry",
     "KittiRaw",
     "Resized",
