@@ -1,0 +1,197 @@
+"""Inference on any source: stream it through ``VOSequenceEnv`` with :class:`~ltmvo.agent.StreamingVO`.
+
+:func:`predict_sources` opens what ``--data``/``--root`` name (a video file or a folder of images
+for ``--data video``, else the recipes' :func:`~recipes.experiment.data.build_data`), at the
+checkpoint's working size; :func:`predict_sequence` streams one and writes its files
+(:mod:`recipes.experiment.predict_outputs`); :func:`write_metrics` scores the sequences that have
+ground truth with :func:`ltmvo.evaluation.score_trajectory`, as every evaluation does.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from envs.sources import ImageFolder, Resized, Source, Strided, TumRgbd, VideoFile
+from envs.vo_sequence import VOSequenceEnv
+from ltmvo.agent import StreamingVO
+from ltmvo.config import DataConfig
+from ltmvo.evaluation import score_trajectory
+from ltmvo.evaluation.results import ResultRow, results_markdown
+from ltmvo.evaluation.scoring import scores_to_json
+from ltmvo.files import atomic_write
+from recipes.experiment.cli import RecipeArgs
+from recipes.experiment.data import build_data
+from recipes.experiment.intrinsics import Intrinsics
+from recipes.experiment.predict_outputs import SequenceWriter
+
+__all__ = [
+    "PREDICT_OUTPUTS",
+    "Prediction",
+    "open_frames",
+    "predict_sequence",
+    "predict_sources",
+    "working_data",
+    "write_metrics",
+]
+
+# Top-level entries a prediction writes beyond the evaluation's (cleared by --overwrite too).
+PREDICT_OUTPUTS = ("depth", "videos")
+# The MP4's frame rate when the source's timestamps give none that is plausible.
+DEFAULT_FPS = 10.0
+
+
+@dataclass
+class Prediction:
+    """One streamed sequence: the estimate, the ground truth and the files written for it.
+
+    Attributes:
+        name: the source's name.
+        trajectory: ``[N, 4, 4]`` estimated camera-to-world poses, P_0 = I.
+        gt: ``[N, 4, 4]`` ground truth in the first camera's frame, or None.
+        written: the files written for it, in order.
+        metrics: the scores of :func:`ltmvo.evaluation.score_trajectory` (with ground truth only).
+    """
+
+    name: str
+    trajectory: np.ndarray
+    gt: np.ndarray | None
+    written: list[Path] = field(default_factory=list)
+    metrics: dict[str, Any] = field(default_factory=dict)
+
+
+def open_frames(root: Path, intrinsics: Intrinsics) -> Source:
+    """A video file, or a folder of PNG/JPEG images, with the intrinsics the flags gave."""
+    if Path(root).is_dir():
+        return ImageFolder(root, **intrinsics.source_kwargs())
+    return VideoFile(root, **intrinsics.source_kwargs())
+
+
+def predict_sources(args: RecipeArgs, data: DataConfig, intrinsics: Intrinsics | None) -> list[Source]:
+    """The sources to stream, every ``data.stride``-th frame, at ``data``'s working size (K scaled).
+
+    ``--data video`` takes a video file or an image folder (``intrinsics`` describes its camera);
+    the datasets and the synthetic scenes are the recipes' test sources (``--test``, ``--split``).
+    """
+    if data.source != "video":
+        return build_data(args, data).test
+    assert intrinsics is not None and data.root is not None  # the command line demands both
+    source = open_frames(Path(data.root), intrinsics)
+    if data.stride > 1:
+        source = Strided(source, data.stride, name=f"{source.name}-every{data.stride}")
+    if source.image_size != (data.height, data.width):
+        source = Resized(source, data.height, data.width)
+    return [source]
+
+
+def _is_tum(source: Source) -> bool:
+    while not isinstance(source, TumRgbd) and hasattr(source, "source"):
+        source = source.source  # through Resized, Strided, WithGroundTruth
+    return isinstance(source, TumRgbd)
+
+
+def _fps(stamps: np.ndarray) -> float:
+    steps = np.diff(stamps)
+    rate = 1.0 / float(np.median(steps)) if steps.size else math.nan
+    return rate if math.isfinite(rate) and 1.0 <= rate <= 240.0 else DEFAULT_FPS
+
+
+def _disparity(model: torch.nn.Module, image: np.ndarray, device: torch.device) -> np.ndarray:
+    """The depth net's finest sigmoid disparity ``[H, W]`` of one ``[H, W, 3]`` uint8 frame."""
+    frames = torch.from_numpy(np.ascontiguousarray(image)).to(device).permute(2, 0, 1).float() / 255.0
+    with torch.inference_mode():
+        disps, _ = model.depth(frames[None, None])
+    return disps[0][0, 0, 0].float().cpu().numpy()
+
+
+def predict_sequence(
+    agent: StreamingVO,
+    source: Source,
+    out: Path,
+    *,
+    method: str,
+    save_depth: bool = False,
+    video: bool = False,
+    quiet: bool = False,
+) -> Prediction:
+    """Stream ``source`` through the env with ``agent`` and write the sequence's files into ``out``.
+
+    The env protocol is :func:`envs.evaluate.evaluate_agent`'s: the agent sees I_0 at reset and
+    answers T^_{t-1->t} for every later frame. A bar over frames (frames/s) goes to stderr.
+
+    Args:
+        agent: the streaming model (its ``model.depth`` gives the disparities).
+        source: the frames, at the agent's working size.
+        out: the run folder.
+        method: the estimate's label in the plots.
+        save_depth: write every frame's disparity (``.npy`` and colour-mapped ``.png``).
+        video: write ``env.render()`` of every frame as ``videos/<seq>.mp4``.
+        quiet: no progress bar.
+    """
+    writer = SequenceWriter(out, source.name)
+    env = VOSequenceEnv(source, render_mode="rgb_array" if video else None)
+    fps = _fps(source.timestamps)
+
+    def seen(observation: dict[str, np.ndarray], index: int) -> None:
+        if save_depth:
+            writer.disparity(index, _disparity(agent.model, observation["image"], agent.device))
+
+    bar = tqdm(total=len(source), desc=source.name, unit="frame", file=sys.stderr, disable=quiet, dynamic_ncols=True)
+    try:
+        obs, info = env.reset()
+        agent.reset(obs)
+        seen(obs, info["index"])
+        bar.update(1)
+        # each rendered view is written once the next one exists: the last frame's view is taken
+        # after the final step, so that it shows the whole path
+        pending = env.render() if video else None
+        action, terminated = np.zeros(6, np.float32), False  # the first action answers I_0: ignored
+        while not terminated:
+            obs, _, terminated, _, info = env.step(action)
+            if not terminated:
+                action = np.asarray(agent.act(obs))
+                seen(obs, info["index"])
+                bar.update(1)
+            if video:
+                view = env.render()
+                if not terminated:
+                    writer.video_frame(pending, fps)
+                pending = view
+        if video:
+            writer.video_frame(pending, fps)
+            writer.close_video()
+    finally:
+        bar.close()
+        env.close()
+    trajectory, gt = info["trajectory"], info.get("gt_trajectory")
+    writer.trajectories(trajectory, gt, source.timestamps if _is_tum(source) else None)
+    writer.plots(trajectory, gt, method)
+    metrics = score_trajectory(gt, trajectory) if gt is not None else {}
+    return Prediction(source.name, trajectory, gt, writer.written, metrics)
+
+
+def write_metrics(out: Path, predictions: Sequence[Prediction], method: str) -> tuple[Path | None, str]:
+    """``out/metrics.json`` (sequence -> scores, NaN as null) of the predictions with ground truth,
+    and their results table; ``(None, "")`` when none has ground truth."""
+    scored = [p for p in predictions if p.gt is not None]
+    if not scored:
+        return None, ""
+    metrics = scores_to_json({p.name: p.metrics for p in scored})
+    path = atomic_write(out / "metrics.json", json.dumps(metrics, indent=2, sort_keys=True) + "\n")
+    rows = [ResultRow.from_scores(method, p.name, p.metrics) for p in scored if math.isfinite(p.metrics["ate_m"])]
+    return path, results_markdown(rows) if rows else ""
+
+
+def working_data(args: RecipeArgs, trained: DataConfig) -> DataConfig:
+    """The checkpoint's data settings (working size, snippet length) with this command line's
+    source, root and stride."""
+    return replace(trained, **args.overrides["data"])

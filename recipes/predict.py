@@ -1,0 +1,133 @@
+"""Run a trained checkpoint on your own frames: trajectory, plots, disparities, a video.
+
+Streams every frame of the source through VOSequenceEnv with the checkpoint as a StreamingVO
+agent (a progress bar with frames/s on stderr) and writes into --out:
+
+    trajectories/<seq>.txt         the estimated camera-to-world poses (KITTI format; TUM format
+                                   for TUM sources), and <seq>_gt.txt where ground truth exists
+    plots/<seq>_topdown.png        the path seen from above, and plots/<seq>_3d.png in 3-D (the
+                                   estimate Sim(3)-aligned to the ground truth where it exists)
+    depth/<seq>/<frame>.png, .npy  the depth net's disparity per frame (--save-depth)
+    videos/<seq>.mp4               each frame beside the path so far (--video)
+    metrics.json                   the evaluation's scores, where ground truth exists
+
+--data video takes a video file or a folder of PNG/JPEG images (sorted by name, one size), with
+the camera's intrinsics given by exactly one of --K fx,fy,cx,cy (pixels of the stored frames),
+--calib FILE (a KITTI calib.txt, its P2 row or that of --camera; or an OpenCV YAML/XML file with
+camera_matrix or K) or --fov-deg. KITTI, TUM and the synthetic scenes bring their own
+calibration and ground truth.
+
+    python recipes/predict.py --checkpoint CKPT --data video --root clip.mp4 --K 718.9,718.9,607.2,185.2 --out pred
+    python recipes/predict.py --checkpoint CKPT --data video --root frames/ --fov-deg 90 --save-depth --video
+    python recipes/predict.py --checkpoint CKPT --data kitti_odometry --root KITTI --test 09 --out pred09
+"""
+
+from pathlib import Path
+
+from recipes.experiment.cli import parse_recipe_args, recipe_parser, run_main, usage_error
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = recipe_parser(__doc__, config=False)
+    parser.add_argument("--checkpoint", type=str, required=True, help="an ltmvo checkpoint (.pt) or a Lightning .ckpt")
+    parser.add_argument(
+        "--K", type=str | None, default=None, metavar="FX,FY,CX,CY", help="intrinsics in pixels (--data video)"
+    )
+    parser.add_argument(
+        "--calib",
+        type=str | None,
+        default=None,
+        metavar="FILE",
+        help="KITTI calib.txt or OpenCV YAML/XML intrinsics (--data video)",
+    )
+    parser.add_argument("--save-depth", action="store_true", help="write each frame's disparity (.png and .npy)")
+    parser.add_argument("--video", action="store_true", help="write an MP4 of each frame beside the path")
+    args, ns = parse_recipe_args(parser, "predict", argv)
+    # imported once the command line is parsed, so that --help needs neither torch nor Lightning
+    from ltmvo.errors import ArgumentError, CheckpointError
+    from recipes.experiment.intrinsics import resolve_intrinsics
+
+    if args.depth:
+        usage_error("--depth: predict writes disparities with --save-depth; recipes/evaluate.py --depth scores them")
+    try:
+        intrinsics = resolve_intrinsics(args.data, K=ns.K, calib=ns.calib, fov_deg=args.fov_deg, camera=args.camera)
+    except ArgumentError as error:
+        usage_error(str(error))
+    checkpoint = Path(ns.checkpoint)
+    if not checkpoint.is_file():
+        usage_error(f"--checkpoint: {checkpoint} is not a file")
+
+    from ltmvo.agent import StreamingVO
+    from ltmvo.training.checkpoints import load_model
+    from recipes.experiment.predict import (
+        PREDICT_OUTPUTS,
+        predict_sequence,
+        predict_sources,
+        working_data,
+        write_metrics,
+    )
+    from recipes.experiment.run_folder import open_run
+
+    try:
+        model, config = load_model(checkpoint)
+    except CheckpointError as error:
+        usage_error(f"--checkpoint: {error}")
+    sources = predict_sources(args, working_data(args, config.data), intrinsics)
+    leftover = [f"{name}/" for name in PREDICT_OUTPUTS if (args.out / name).exists()]
+    if leftover and not args.overwrite:
+        usage_error(
+            f"--out {args.out} holds an earlier prediction ({', '.join(leftover)}); pass --overwrite to replace it"
+        )
+    run = open_run(args.out, None, resume=False, overwrite=args.overwrite)
+    try:
+        if args.overwrite:
+            for name in PREDICT_OUTPUTS:
+                _remove_tree(run.path / name)
+        agent = StreamingVO.from_model_and_config(model, config, device=args.device)
+        predictions = [
+            predict_sequence(
+                agent, source, run.path, method=config.name, save_depth=ns.save_depth, video=ns.video, quiet=args.quiet
+            )
+            for source in sources
+        ]
+        metrics, table = write_metrics(run.path, predictions, config.name)
+    finally:
+        run.release()
+    written = [path for prediction in predictions for path in prediction.written]
+    if metrics is not None:
+        written.append(metrics)
+    print(table or "(no ground truth: no metrics)")
+    print(_summary(run.path, written))
+
+
+def _remove_tree(path: Path) -> None:
+    import shutil
+
+    if path.is_dir() and not path.is_symlink():
+        shutil.rmtree(path)
+
+
+def _summary(out: Path, written: list[Path]) -> str:
+    """The files this run wrote, relative to ``out``; a depth folder as its counts of files."""
+    lines, folders = [], {}
+    for path in written:
+        relative = path.relative_to(out)
+        if relative.parts[0] == "depth":
+            counts = folders.setdefault(relative.parent, {})
+            counts[path.suffix] = counts.get(path.suffix, 0) + 1
+            if len(counts) == 1 and counts[path.suffix] == 1:
+                lines.append(relative.parent)
+        else:
+            lines.append(relative)
+    shown = []
+    for entry in lines:
+        if entry in folders:
+            counts = ", ".join(f"{n} {suffix}" for suffix, n in folders[entry].items())
+            shown.append(f"  {entry}/ ({counts})")
+        else:
+            shown.append(f"  {entry}")
+    return f"Written in {out}/:\n" + "\n".join(shown)
+
+
+if __name__ == "__main__":
+    run_main(main)

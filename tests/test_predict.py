@@ -1,0 +1,265 @@
+"""recipes/predict.py: a smoke checkpoint on a tiny video, an image folder and the synthetic source."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import math
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from envs.sources import ImageFolder, Resized, SyntheticSource, VideoFile
+from ltmvo.config import experiment_preset
+from ltmvo.evaluation import score_trajectory
+from ltmvo.evaluation.trajectory import read_trajectory
+from ltmvo.nn.vo_model import VOModel
+from ltmvo.training.checkpoints import load_model, save_checkpoint
+from recipes.experiment.cli import run_main
+from recipes.experiment.intrinsics import resolve_intrinsics
+from recipes.experiment.predict import open_frames, predict_sources
+from recipes.predict import main
+
+N, H, W = 30, 64, 128
+K_TEXT = "100,90,63.5,31.5"
+
+
+def frames() -> list[np.ndarray]:
+    source = SyntheticSource(9, N, H, W)
+    return [source.image(i) for i in range(N)]
+
+
+@pytest.fixture(scope="module")
+def inputs(tmp_path_factory) -> dict[str, Path]:
+    folder = tmp_path_factory.mktemp("inputs")
+    torch.manual_seed(0)
+    config = experiment_preset("two_stage", "smoke")
+    checkpoint = save_checkpoint(folder / "smoke.pt", VOModel.from_config(config.model), config, stage=2)
+    video = folder / "clip.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10.0, (W, H))
+    assert writer.isOpened()
+    images = folder / "images"
+    images.mkdir()
+    for i, image in enumerate(frames()):
+        writer.write(cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
+        cv2.imwrite(str(images / f"{i:04d}.png"), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
+    writer.release()
+    calib = folder / "calib.txt"
+    calib.write_text("P0: 50 0 60 0 0 50 30 0 0 0 1 0\nP2: 110 0 64 1 0 105 32 0 0 0 1 0\n")
+    return {"checkpoint": checkpoint, "video": video, "images": images, "calib": calib}
+
+
+def predict(*argv: str) -> None:
+    run_main(lambda: main(["--quiet", *map(str, argv)]))
+
+
+@pytest.fixture(scope="module")
+def video_run(inputs, tmp_path_factory):
+    """One prediction on the video with every output; its stdout."""
+    out = tmp_path_factory.mktemp("video_run") / "pred"
+    stdout = io.StringIO()
+    with contextlib.redirect_stdout(stdout):
+        predict(
+            "--checkpoint", inputs["checkpoint"], "--data", "video", "--root", inputs["video"],
+            "--K", K_TEXT, "--out", out, "--save-depth", "--video",
+        )  # fmt: skip
+    return out, stdout.getvalue()
+
+
+def png_is_a_picture(path: Path) -> None:
+    image = cv2.imread(str(path))
+    assert image is not None and image.shape[0] >= 50 and image.shape[1] >= 50, path
+    assert len(np.unique(image.reshape(-1, 3), axis=0)) > 10, f"{path} is blank"
+
+
+def test_one_pose_per_frame_and_both_plots(video_run):
+    out, _ = video_run
+    poses, _ = read_trajectory(out / "trajectories" / "video-clip.txt", fmt="kitti")
+    assert poses.shape == (N, 4, 4)
+    np.testing.assert_allclose(poses[0], np.eye(4), atol=1e-12)  # P_0 = I
+    assert not (out / "trajectories" / "video-clip_gt.txt").exists() and not (out / "metrics.json").exists()
+    for name in ("video-clip_topdown.png", "video-clip_3d.png"):
+        png_is_a_picture(out / "plots" / name)
+
+
+def test_save_depth_writes_the_models_disparity_per_frame(video_run, inputs):
+    out, _ = video_run
+    folder = out / "depth" / "video-clip"
+    assert sorted(p.name for p in folder.glob("*.npy")) == [f"{i:06d}.npy" for i in range(N)]
+    assert sorted(p.name for p in folder.glob("*.png")) == [f"{i:06d}.png" for i in range(N)]
+    model, config = load_model(inputs["checkpoint"])
+    source = open_frames(inputs["video"], resolve_intrinsics("video", K=K_TEXT, calib=None, fov_deg=None))
+    source = Resized(source, config.data.height, config.data.width)
+    for i in (0, N // 2, N - 1):
+        image = torch.from_numpy(source.image(i)).permute(2, 0, 1).float()[None, None] / 255.0
+        with torch.inference_mode():
+            expected = model.depth(image)[0][0][0, 0, 0].numpy()
+        saved = np.load(folder / f"{i:06d}.npy")
+        assert saved.dtype == np.float32 and saved.shape == (config.data.height, config.data.width)
+        np.testing.assert_allclose(saved, expected, rtol=1e-5, atol=1e-6)
+        colour = cv2.imread(str(folder / f"{i:06d}.png"))
+        assert colour.shape == (*saved.shape, 3)
+        # the colour map follows the disparity: its brightest pixels sit where the disparity is high
+        brightness = colour.astype(float).sum(axis=2)
+        assert np.corrcoef(brightness.ravel(), np.minimum(saved, np.percentile(saved, 95)).ravel())[0, 1] > 0.9
+
+
+def test_video_is_a_readable_mp4_with_one_frame_per_frame(video_run):
+    out, _ = video_run
+    capture = cv2.VideoCapture(str(out / "videos" / "video-clip.mp4"))
+    assert capture.isOpened()
+    count, first = 0, None
+    while True:
+        ok, image = capture.read()
+        if not ok:
+            break
+        first = image if first is None else first
+        count += 1
+    capture.release()
+    assert count == N
+    assert first.shape[1] > first.shape[0]  # the frame beside the top-down panel
+    assert not list((out / "videos").glob(".*"))  # no partial file left behind
+
+
+def test_the_summary_lists_exactly_the_files_written(video_run):
+    out, stdout = video_run
+    listed = [line.strip() for line in stdout.split(f"Written in {out}/:")[1].strip().splitlines()]
+    files = {str(p.relative_to(out)) for p in out.rglob("*") if p.is_file() and p.name != ".run.lock"}
+    depth = {f for f in files if f.startswith("depth/")}
+    assert f"depth/video-clip/ ({N} .npy, {N} .png)" in listed
+    assert {entry for entry in listed if not entry.startswith("depth/")} == files - depth
+    assert "(no ground truth: no metrics)" in stdout
+
+
+def test_each_intrinsics_flag_gives_the_K_the_source_uses(inputs):
+    fov = 0.5 * W / math.tan(math.radians(35.0))
+    expected = {
+        ("--K", K_TEXT): np.array([[100.0, 0, 63.5], [0, 90.0, 31.5], [0, 0, 1]]),
+        ("--calib", str(inputs["calib"])): np.array([[110.0, 0, 64], [0, 105.0, 32], [0, 0, 1]]),
+        ("--fov-deg", 70.0): np.array([[fov, 0, (W - 1) / 2], [0, fov, (H - 1) / 2], [0, 0, 1]]),
+    }
+    for (flag, value), K in expected.items():
+        given = {"K": None, "calib": None, "fov_deg": None} | {flag.lstrip("-").replace("-", "_"): value}
+        intrinsics = resolve_intrinsics("video", **given)
+        for root, kind in ((inputs["video"], VideoFile), (inputs["images"], ImageFolder)):
+            source = open_frames(root, intrinsics)
+            assert isinstance(source, kind) and len(source) == N
+            np.testing.assert_allclose(source.K, K, rtol=1e-12)
+
+
+def test_the_working_size_scales_K(inputs):
+    from recipes.experiment.cli import parse_recipe_args, recipe_parser
+    from recipes.experiment.predict import working_data
+
+    args, _ = parse_recipe_args(
+        recipe_parser("", config=False), "predict", ["--data", "video", "--root", str(inputs["video"])]
+    )
+    _, config = load_model(inputs["checkpoint"])
+    intrinsics = resolve_intrinsics("video", K=K_TEXT, calib=None, fov_deg=None)
+    (source,) = predict_sources(args, working_data(args, config.data), intrinsics)
+    assert source.image_size == (config.data.height, config.data.width)
+    sx, sy = config.data.width / W, config.data.height / H
+    np.testing.assert_allclose(source.K[[0, 1], [0, 1]], [100.0 * sx, 90.0 * sy])
+
+
+def test_an_image_folder(inputs, tmp_path):
+    predict("--checkpoint", inputs["checkpoint"], "--data", "video", "--root", inputs["images"], "--fov-deg", 60,
+            "--out", tmp_path / "pred")  # fmt: skip
+    poses, _ = read_trajectory(tmp_path / "pred" / "trajectories" / "images-images.txt", fmt="kitti")
+    assert poses.shape == (N, 4, 4)
+    assert not (tmp_path / "pred" / "depth").exists() and not (tmp_path / "pred" / "videos").exists()
+
+
+def test_synthetic_with_ground_truth_writes_the_evaluations_metrics(inputs, tmp_path, capsys):
+    out = tmp_path / "pred"
+    predict("--checkpoint", inputs["checkpoint"], "--data", "synthetic", "--preset", "smoke", "--out", out)
+    stdout = capsys.readouterr().out
+    metrics = json.loads((out / "metrics.json").read_text())
+    (name,) = metrics
+    est, _ = read_trajectory(out / "trajectories" / f"{name}.txt", fmt="kitti")
+    gt, _ = read_trajectory(out / "trajectories" / f"{name}_gt.txt", fmt="kitti")
+    assert est.shape == gt.shape and est.shape[0] == metrics[name]["num_poses"]
+    expected = score_trajectory(gt, est)
+    assert metrics[name]["ate_m"] == pytest.approx(expected["ate_m"], rel=1e-9)
+    assert metrics[name]["t_rel_percent"] == pytest.approx(expected["t_rel_percent"], rel=1e-9)
+    assert "RMSE" in stdout and name in stdout and "metrics.json" in stdout
+    for plot in ("topdown", "3d"):
+        png_is_a_picture(out / "plots" / f"{name}_{plot}.png")
+
+
+def _bad_checkpoints(folder: Path) -> dict[str, Path]:
+    text = folder / "notes.pt"
+    text.write_text("not a checkpoint\n")
+    plain = folder / "plain.pt"
+    torch.save({"weights": torch.zeros(3)}, plain)
+    return {"text": text, "plain": plain}
+
+
+@pytest.mark.parametrize(
+    "change, says",
+    [
+        ({"--K": "1,2,3"}, "--K: expected four numbers"),
+        ({"--K": "0,1,2,3"}, "--K: the focal lengths must be positive"),
+        ({"--K": None}, "--data video needs the camera intrinsics"),
+        ({"--fov-deg": "60"}, "--fov-deg: give one of --K, --calib and --fov-deg"),
+        ({"--K": None, "--fov-deg": "200"}, "--fov-deg: expected an angle in (0, 180)"),
+        ({"--K": None, "--calib": "missing.txt"}, "--calib: missing.txt is not a file"),
+        ({"--data": "synthetic", "--root": None}, "--K: --data synthetic brings its own calibration"),
+        ({"--checkpoint": "text"}, "--checkpoint: "),
+        ({"--checkpoint": "plain"}, "--checkpoint: "),
+        ({"--checkpoint": "absent.pt"}, "--checkpoint: absent.pt is not a file"),
+        ({"--out": "file"}, "--out: "),
+        ({"--stride": "0"}, "--stride: expected a positive integer"),
+    ],
+)
+def test_bad_flags_exit_2_with_one_line(inputs, tmp_path, monkeypatch, capsys, change, says):
+    monkeypatch.chdir(tmp_path)
+    bad = _bad_checkpoints(tmp_path)
+    (tmp_path / "file").write_text("x")
+    flags = {"--checkpoint": str(inputs["checkpoint"]), "--data": "video", "--root": str(inputs["video"])}
+    flags |= {"--K": K_TEXT, "--out": "pred"} | change
+    if flags["--checkpoint"] in bad:
+        flags["--checkpoint"] = str(bad[flags["--checkpoint"]])
+    argv = [item for flag, value in flags.items() if value is not None for item in (flag, value)]
+    with pytest.raises(SystemExit) as caught:
+        predict(*argv)
+    assert caught.value.code == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1, err
+    assert says in err, err
+    assert not (tmp_path / "pred").exists()
+
+
+def test_an_earlier_prediction_is_kept_unless_overwrite(inputs, tmp_path, capsys):
+    out = tmp_path / "pred"
+    argv = ["--checkpoint", inputs["checkpoint"], "--data", "video", "--root", inputs["video"], "--K", K_TEXT]
+    predict(*argv, "--out", out, "--stride", 3, "--save-depth")
+    assert len(list((out / "depth").rglob("*.npy"))) == N // 3
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as caught:
+        predict(*argv, "--out", out)
+    assert caught.value.code == 2 and "holds an earlier" in capsys.readouterr().err
+    predict(*argv, "--out", out, "--overwrite")
+    assert not (out / "depth").exists()  # the earlier run's disparities do not stay beside this run's files
+    assert read_trajectory(out / "trajectories" / "video-clip.txt", fmt="kitti")[0].shape == (N, 4, 4)
+
+
+def test_a_tum_sequence_gives_a_tum_trajectory_with_its_timestamps(inputs, tmp_path):
+    from test_sources_tum import write_tum
+
+    from envs.sources import TumRgbd
+
+    folder = write_tum(tmp_path / "tum")
+    out = tmp_path / "pred"
+    predict("--checkpoint", inputs["checkpoint"], "--data", "tum", "--root", folder.parent, "--test", folder.name,
+            "--out", out)  # fmt: skip
+    source = TumRgbd(folder)
+    poses, stamps = read_trajectory(out / "trajectories" / f"{source.name}.txt", fmt="tum")
+    assert poses.shape == (len(source), 4, 4)
+    np.testing.assert_allclose(stamps, source.timestamps, rtol=0, atol=1e-9)
+    gt, _ = read_trajectory(out / "trajectories" / f"{source.name}_gt.txt", fmt="tum")
+    assert json.loads((out / "metrics.json").read_text())[source.name]["num_poses"] == len(gt)
