@@ -7,7 +7,8 @@
     DIR/plots/<seq>_3d.png          the same paths in 3-D; with ground truth both plots show the
                                     estimate Sim(3)-aligned to it (monocular VO has no scale)
     DIR/depth/<seq>/<frame>.npy     float32 [H, W] sigmoid disparity of the depth net at the
-                                    working size (--save-depth)
+                                    working size (--save-depth); <frame> is the frame's position
+                                    in the streamed sequence (after --stride), 6 digits
     DIR/depth/<seq>/<frame>.png     the same, colour-mapped (magma, per-frame range up to the 95th
                                     percentile, as Monodepth2 shows it)
     DIR/videos/<seq>.mp4            env.render() of every frame: the frame beside the top-down path
