@@ -90,6 +90,9 @@ def test_the_config_records_the_real_source_and_root(shared_data):
         (["--camera", "7"], "--camera"),
         (["--fov-deg", "-5"], "--fov-deg"),
         (["--fov-deg", "inf"], "--fov-deg"),
+        (["--max-diff", "inf"], "--max-diff: expected"),
+        (["--max-diff", "-1"], "--max-diff: expected a positive number of seconds"),
+        (["--max-diff", "0"], "--max-diff"),
         (["--devices", "two"], "--devices"),
         (["--devices", "0"], "--devices"),
         (["--accelerator", "quantum"], "--accelerator: expected one of auto, cpu, gpu"),
@@ -174,3 +177,13 @@ def test_every_recipe_has_a_main_behind_the_guard():
             continue
         text = path.read_text()
         assert "def main(" in text and 'if __name__ == "__main__":\n    run_main(main)' in text, path.name
+
+
+def test_other_variants_take_the_command_lines_changes_and_keep_their_names(tmp_path):
+    path = tmp_path / "c.yaml"
+    path.write_text(yaml.safe_dump({"name": "mine", "loss": {"alpha": 0.5}}))
+    args = parse("--config", str(path), "--optim.epochs", "3", "--seed", "2", recipe="ablations")
+    assert args.config.name == "mine"
+    no_memory = args.variant_config("no_memory")
+    assert no_memory.name == "no_memory-tiny" and not no_memory.model.use_memory
+    assert (no_memory.loss.alpha, no_memory.optim.epochs, no_memory.optim.seed) == (0.5, 3, 2)

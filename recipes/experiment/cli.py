@@ -73,6 +73,10 @@ class TrainerOptions:
     devices: int | str = 1
     strategy: str = "auto"
     quiet: bool = False
+    #: ``"csv"`` or ``"tensorboard"`` (the CSV log and TensorBoard event files with images).
+    logger: str = "csv"
+    #: TensorBoard's training steps between two image logs (build_trainer's LOG_IMAGES_EVERY).
+    log_images_every: int = 100
 
     @property
     def device(self) -> torch.device:
@@ -103,6 +107,7 @@ class RecipeArgs:
     gt_dir: Path | None = None
     camera: int = 2
     fov_deg: float | None = None
+    max_diff: float = 0.02
     preset: str = "tiny"
     out: Path = Path("runs")
     trainer: TrainerOptions = field(default_factory=TrainerOptions)
@@ -137,8 +142,9 @@ class RecipeArgs:
         return self.trainer.device
 
     def variant_config(self, variant: str) -> ExperimentConfig:
-        """The preset of another ``variant`` with this command line's changes."""
-        return with_overrides(experiment_preset(variant, self.preset), self.overrides)
+        """The preset of another ``variant`` with this command line's changes (its own name kept)."""
+        changes = {k: v for k, v in self.overrides.items() if k != "name"}
+        return with_overrides(experiment_preset(variant, self.preset), changes)
 
 
 def usage_error(message: str) -> NoReturn:
@@ -261,6 +267,9 @@ class RecipeParser:
         data.add_argument("--camera", type=int, default=2, help="KITTI camera index (0/1 grey, 2/3 colour)")
         data.add_argument("--fov-deg", type=float | None, default=None, help="horizontal field of view of a video")
         data.add_argument(
+            "--max-diff", type=float, default=0.02, help="TUM: largest image/ground-truth stamp difference (s)"
+        )
+        data.add_argument(
             "--stride", type=int | None, default=None, help="use every N-th frame (the preset's data.stride otherwise)"
         )
         run = parser.add_argument_group("run")
@@ -276,6 +285,12 @@ class RecipeParser:
             run.add_argument("--config", type=str | None, default=None, help="config file (YAML/JSON) over the preset")
             run.add_argument("--print-config", action="store_true", help="print the configuration as YAML and exit")
             run.add_argument("--seed", type=int | None, default=None, help="optim.seed, over every other layer")
+            run.add_argument(
+                "--logger", type=Literal["csv", "tensorboard"], default="csv", help="csv; tensorboard: also images"
+            )
+            run.add_argument(
+                "--log-images-every", type=int, default=100, help="tensorboard: steps between image logs (0: none)"
+            )
             run.add_argument(
                 "--resume", action="store_true", help="continue the run in --out (its settings must be this run's)"
             )
@@ -517,8 +532,13 @@ def parse_recipe_args(parser: RecipeParser, recipe: str, argv: Sequence[str] | N
         usage_error(f"--camera: expected 0, 1, 2 or 3 (KITTI's cameras), got {ns.camera}")
     if ns.fov_deg is not None and not (math.isfinite(ns.fov_deg) and 0 < ns.fov_deg < 180):
         usage_error(f"--fov-deg: expected an angle in (0, 180) degrees, got {ns.fov_deg}")
+    if not (math.isfinite(ns.max_diff) and ns.max_diff > 0):
+        usage_error(f"--max-diff: expected a positive number of seconds, got {ns.max_diff}")
     if ns.gt_dir is not None and not Path(ns.gt_dir).is_dir():
         usage_error(f"--gt-dir: {ns.gt_dir} is not a folder")
+    if getattr(ns, "log_images_every", 0) < 0:
+        usage_error(f"--log-images-every: expected a step count >= 0, got {ns.log_images_every}")
+    logging = {"logger": getattr(ns, "logger", "csv"), "log_images_every": getattr(ns, "log_images_every", 100)}
     resume = bool(getattr(ns, "resume", False))
     if resume and ns.overwrite:
         usage_error("--resume and --overwrite exclude each other (continue the run, or replace it)")
@@ -540,9 +560,12 @@ def parse_recipe_args(parser: RecipeParser, recipe: str, argv: Sequence[str] | N
         gt_dir=None if ns.gt_dir is None else Path(ns.gt_dir),
         camera=ns.camera,
         fov_deg=ns.fov_deg,
+        max_diff=ns.max_diff,
         preset=preset_name,
         out=out,
-        trainer=TrainerOptions(accelerator=ns.accelerator, devices=devices, strategy=ns.strategy, quiet=ns.quiet),
+        trainer=TrainerOptions(
+            accelerator=ns.accelerator, devices=devices, strategy=ns.strategy, quiet=ns.quiet, **logging
+        ),
         resume=resume,
         overwrite=ns.overwrite,
         depth=ns.depth,

@@ -103,22 +103,22 @@ def _kitti_raw(root: Path, name: str, camera: int) -> Source:
     return KittiRaw(root, date, int(drive), camera)
 
 
-def _tum(root: Path, name: str) -> Source:
+def _tum(root: Path, name: str, max_diff: float) -> Source:
     for candidate in (root / name, root / f"rgbd_dataset_{name}", root / f"rgbd_dataset_freiburg{name}"):
         if candidate.is_dir():
-            return TumRgbd(candidate)
+            return TumRgbd(candidate, max_diff=max_diff)
     raise LtmvoError(f"TUM sequence {name!r}: no folder {root / name} (nor rgbd_dataset_{name})")
 
 
-def _one(kind: str, root: Path | None, name: str, camera: int) -> Source:
+def _one(kind: str, root: Path | None, name: str, args: RecipeArgs) -> Source:
     if root is None:
         raise LtmvoError(f"--data {kind} needs --root (the dataset's location)")
     if kind == "kitti_odometry":
-        return KittiOdometry(root, name, camera)
+        return KittiOdometry(root, name, args.camera)
     if kind == "kitti_raw":
-        return _kitti_raw(root, name, camera)
+        return _kitti_raw(root, name, args.camera)
     if kind == "tum":
-        return _tum(root, name)
+        return _tum(root, name, args.max_diff)
     raise LtmvoError(f"--data {kind}: unknown kind")
 
 
@@ -175,8 +175,8 @@ def _build_data(args: RecipeArgs, data: DataConfig) -> ExperimentData:
             train_names, test_names = KITTI_ODOMETRY_DEFAULT["train"], KITTI_ODOMETRY_DEFAULT["test"]
         if not test_names:
             raise LtmvoError(f"--data {data.source}: no test sequences (give --test or --split)")
-        train = [_one(data.source, root, n, args.camera) for n in train_names]
-        test = [_with_gt_dir(_one(data.source, root, n, args.camera), n, args.gt_dir) for n in test_names]
+        train = [_one(data.source, root, n, args) for n in train_names]
+        test = [_with_gt_dir(_one(data.source, root, n, args), n, args.gt_dir) for n in test_names]
     if stride > 1:
         # strided before resizing, so the geometric baseline (native frames) sees the same frames
         train, test = ([Strided(s, stride, name=f"{s.name}-every{stride}") for s in group] for group in (train, test))

@@ -20,6 +20,8 @@ import os
 import torch
 import torch.distributed as dist
 
+from ltmvo.errors import ArgumentError
+
 __all__ = ["is_global_zero", "process_device", "rank_and_world_size", "wait_for_all_ranks"]
 
 
@@ -48,12 +50,13 @@ def process_device(accelerator: str) -> torch.device:
     set by Lightning's launcher), anything else the CPU.
 
     Raises:
-        ValueError: ``accelerator`` asks for a GPU and CUDA is not available.
+        ArgumentError: ``accelerator`` asks for a GPU and CUDA is not available (an
+            :class:`~ltmvo.errors.LtmvoError` and a ``ValueError``).
     """
     name = str(accelerator).lower()
     wants_gpu = name in ("gpu", "cuda") or (name == "auto" and torch.cuda.is_available())
     if not wants_gpu:
         return torch.device("cpu")
     if not torch.cuda.is_available():
-        raise ValueError(f"--accelerator {accelerator}: CUDA is not available on this machine")
+        raise ArgumentError(f"--accelerator {accelerator}: CUDA is not available on this machine")
     return torch.device("cuda", int(os.environ.get("LOCAL_RANK", 0)) % torch.cuda.device_count())
