@@ -9,20 +9,26 @@ returns the next frame. So :func:`evaluate_agent` hands the agent I_0 through ``
 with a zero action (at t = 0 the env ignores it: I_0 has no predecessor), and from then on steps
 with the agent's answer to each frame the env returned, until the env terminates after the answer
 to the last frame. The env chains, rewards and scores exactly the agent's answers.
+
+Progress: :func:`frame_bar` is the one bar over frames (with frames/s, on stderr) that the streaming
+validation, the evaluation and the feature cache show; pass its ``update`` as ``on_frame``.
 """
 
 from __future__ import annotations
 
 import math
+import sys
+from collections.abc import Callable
 from typing import Any, Protocol
 
 import numpy as np
+from tqdm import tqdm
 
 from envs.sources.base import Source
 from envs.vo_sequence import VOSequenceEnv
 from ltmvo.evaluation.scoring import Lengths, score_trajectory
 
-__all__ = ["Agent", "evaluate_agent", "trajectory_metrics"]
+__all__ = ["Agent", "evaluate_agent", "episode_frames", "frame_bar", "trajectory_metrics"]
 
 
 class Agent(Protocol):
@@ -31,6 +37,21 @@ class Agent(Protocol):
     def reset(self, observation: dict[str, np.ndarray]) -> Any: ...
 
     def act(self, observation: dict[str, np.ndarray]) -> np.ndarray: ...
+
+
+def frame_bar(total: int, desc: str, *, disable: bool = False, leave: bool = True) -> tqdm:
+    """A progress bar over ``total`` frames, showing frames/s, written to ``sys.stderr``.
+
+    stdout stays free for what a recipe prints (its results table). ``disable``: no output at all
+    (``--quiet``, ranks other than 0).
+    """
+    return tqdm(total=total, desc=desc, unit="frame", file=sys.stderr, disable=disable, leave=leave, dynamic_ncols=True)
+
+
+def episode_frames(source: Source, start: int = 0, length: int | None = None) -> int:
+    """How many frames :func:`evaluate_agent` streams for ``start`` and ``length`` (what the env plays)."""
+    available = max(len(source) - start, 0)
+    return available if length is None else min(length, available)
 
 
 def trajectory_metrics(gt: np.ndarray, est: np.ndarray, *, lengths: Lengths = "auto", step: int = 10) -> dict[str, Any]:
@@ -57,6 +78,7 @@ def evaluate_agent(
     length: int | None = None,
     lengths: Lengths = "auto",
     step: int = 10,
+    on_frame: Callable[[int], object] | None = None,
 ) -> tuple[np.ndarray, np.ndarray | None, dict[str, Any]]:
     """Stream ``agent`` through one episode of :class:`VOSequenceEnv` on ``source``.
 
@@ -69,6 +91,8 @@ def evaluate_agent(
         length: frames of the episode (None: to the end of the source).
         lengths: segment lengths (m) of the relative errors, see :func:`trajectory_metrics`.
         step: frames between segment starts of the relative errors.
+        on_frame: called as ``on_frame(1)`` after each frame the env returned (I_0 included), e.g.
+            a :func:`frame_bar`'s ``update``; it sees :func:`episode_frames` calls in all.
 
     Returns:
         ``(trajectory, gt, metrics)``: the chained estimate ``[N, 4, 4]`` (P_0 = I, the env's
@@ -86,6 +110,8 @@ def evaluate_agent(
             options["length"] = length
         obs, _ = env.reset(options=options)
         agent.reset(obs)
+        if on_frame is not None:
+            on_frame(1)
         action = np.zeros(6, np.float32)  # the first step answers I_0, which has no predecessor: ignored
         terminated, rewards, info = False, [], {}
         while not terminated:
@@ -93,6 +119,8 @@ def evaluate_agent(
             rewards.append(reward)
             if not terminated:
                 action = np.asarray(agent.act(obs))
+                if on_frame is not None:
+                    on_frame(1)
     finally:
         env.close()
     trajectory = info["trajectory"]

@@ -20,6 +20,9 @@ whose numbers are then not the KITTI figures.
 The model runs in eval mode under ``torch.inference_mode`` on the module's device; afterwards every
 submodule gets back the train/eval mode it had (a frozen, eval-mode part stays in eval mode). Under
 DDP the global-zero rank evaluates and broadcasts the numbers, so every rank logs the same values.
+
+While it runs, one bar over the frames of all sources (frames/s, on stderr) shows its progress;
+by default it follows the trainer: none when the trainer has no progress bar (``quiet``).
 """
 
 from __future__ import annotations
@@ -30,7 +33,7 @@ from typing import Any, Literal
 
 import pytorch_lightning as pl
 
-from envs.evaluate import evaluate_agent
+from envs.evaluate import episode_frames, evaluate_agent, frame_bar
 from envs.sources.base import Source
 from ltmvo.agent import StreamingVO
 from ltmvo.config import ExperimentConfig, config_from_dict
@@ -58,6 +61,8 @@ class StreamingValidation(pl.Callback):
         lengths: KITTI segment lengths (m) or ``"auto"``, see the module docstring.
         step: frames between segment starts.
         prefix: metric name prefix.
+        progress: show a bar over the frames while evaluating; None: when the trainer shows its
+            progress bar.
 
     The module's experiment config is taken from a ``config`` attribute holding an
     :class:`~ltmvo.config.ExperimentConfig`, or from ``hparams["config"]`` (its ``to_dict()``).
@@ -80,6 +85,7 @@ class StreamingValidation(pl.Callback):
         lengths: Lengths = "auto",
         step: int = 10,
         prefix: str = "val",
+        progress: bool | None = None,
     ) -> None:
         super().__init__()
         sources = list(sources)
@@ -106,6 +112,7 @@ class StreamingValidation(pl.Callback):
         self.lengths = lengths if lengths is None or isinstance(lengths, str) else tuple(lengths)
         self.step = step
         self.prefix = prefix
+        self.progress = progress
         self.results: dict[str, dict[str, Any]] = {}
 
     # -- Lightning hooks ----------------------------------------------------------------------------
@@ -122,7 +129,8 @@ class StreamingValidation(pl.Callback):
 
     def evaluate(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> dict[str, float]:
         """Evaluate now and log; returns the logged name -> value (finite values only)."""
-        results = self.run_sequences(pl_module) if trainer.is_global_zero else None
+        show = trainer.progress_bar_callback is not None if self.progress is None else self.progress
+        results = self.run_sequences(pl_module, progress=show) if trainer.is_global_zero else None
         results = trainer.strategy.broadcast(results, src=0)
         self.results = results
         logged = self.summarise(results)
@@ -130,8 +138,11 @@ class StreamingValidation(pl.Callback):
             pl_module.log(name, value, on_step=False, on_epoch=True)
         return logged
 
-    def run_sequences(self, pl_module: pl.LightningModule) -> dict[str, dict[str, float]]:
-        """Stream the module's model over every source; source name -> metrics. Restores the modes."""
+    def run_sequences(self, pl_module: pl.LightningModule, *, progress: bool = False) -> dict[str, dict[str, float]]:
+        """Stream the module's model over every source; source name -> metrics. Restores the modes.
+
+        ``progress``: one bar over the frames of all sources, on stderr.
+        """
         model = getattr(pl_module, "model", None)
         if not isinstance(model, VOModel):
             got = type(model).__name__
@@ -140,13 +151,20 @@ class StreamingValidation(pl.Callback):
         snippet_length = self.snippet_length or (config.data.snippet_length if config else 7)
         image_size = self.image_size or ((config.data.height, config.data.width) if config else None)
         modes = {module: module.training for module in model.modules()}
+        total = sum(episode_frames(source, length=self.length) for source in self.sources)
+        # below the training bar, and gone when done: the epoch's line stays the training bar's
+        bar = frame_bar(total, f"{self.prefix}: streaming", disable=not progress, leave=False)
         try:
             agent = StreamingVO(model, snippet_length=snippet_length, image_size=image_size, device=None)
             results = {}
             for source in self.sources:
-                _, _, metrics = evaluate_agent(agent, source, length=self.length, lengths=self.lengths, step=self.step)
+                bar.set_postfix_str(source.name, refresh=False)
+                _, _, metrics = evaluate_agent(
+                    agent, source, length=self.length, lengths=self.lengths, step=self.step, on_frame=bar.update
+                )
                 results[source.name] = metrics
         finally:
+            bar.close()
             for module, training in modes.items():
                 module.train(training)
         return results

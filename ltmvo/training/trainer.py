@@ -11,7 +11,14 @@ A run directory ``out_dir`` gets:
   the same files;
 - ``logs/version_<k>/metrics.csv`` (and ``hparams.yaml``): every logged term, written atomically; a
   resumed run continues its version without the rows past the checkpoint
-  (:mod:`ltmvo.training.run_log`).
+  (:mod:`ltmvo.training.run_log`);
+- with ``logger="tensorboard"``, also ``tensorboard/version_<k>/``: TensorBoard event files of the
+  same terms and, for stage 1, every ``log_images_every`` steps the images of
+  :class:`~ltmvo.training.image_log.ImageLog` (``tensorboard --logdir out_dir/tensorboard``). The
+  CSV log is kept beside it: it is what a resumed run continues and what ``losses.png`` plots.
+
+Progress: unless ``quiet``, Lightning's bar goes to stderr
+(:class:`~ltmvo.training.progress.StderrProgressBar`), so a script's stdout holds only what it prints.
 
 Seeding: :func:`build_trainer` calls ``pl.seed_everything(config.optim.seed, workers=True)``, so
 call it before building the model to make the initialisation reproducible, and
@@ -38,6 +45,7 @@ dataloaders.
 from __future__ import annotations
 
 import hashlib
+import importlib.util
 import os
 import random
 import re
@@ -48,16 +56,30 @@ from typing import Any
 import numpy as np
 import pytorch_lightning as pl
 import torch
-from pytorch_lightning.callbacks import Callback, ModelCheckpoint, TQDMProgressBar
+from pytorch_lightning.callbacks import Callback, ModelCheckpoint
 from pytorch_lightning.loggers import Logger
 from pytorch_lightning.plugins.io import TorchCheckpointIO
 from pytorch_lightning.utilities.rank_zero import rank_zero_only
 
 from ltmvo.config import ExperimentConfig, save_config
 from ltmvo.files import atomic_write
+from ltmvo.training.progress import StderrProgressBar
 from ltmvo.training.run_log import ContinueLog, RunLog
 
-__all__ = ["AtomicCheckpointIO", "ReseedEachStep", "build_trainer", "checkpoint_dir", "last_checkpoint"]
+__all__ = [
+    "LOGGERS",
+    "LOG_IMAGES_EVERY",
+    "AtomicCheckpointIO",
+    "ReseedEachStep",
+    "build_trainer",
+    "checkpoint_dir",
+    "last_checkpoint",
+]
+
+#: The loggers :func:`build_trainer` builds by name (the recipes' ``--logger``).
+LOGGERS = ("csv", "tensorboard")
+#: Training steps between two image logs of the TensorBoard logger (the recipes' ``--log-images-every``).
+LOG_IMAGES_EVERY = 100
 
 _EPOCH_CHECKPOINT = re.compile(r"^epoch=(\d+)-step=(\d+)\.ckpt$")
 
@@ -134,7 +156,8 @@ def build_trainer(
     steps_per_epoch: int | None = None,
     callbacks: Iterable[Callback] = (),
     quiet: bool = False,
-    logger: bool | Logger | Iterable[Logger] = True,
+    logger: bool | str | Logger | Iterable[Logger] = True,
+    log_images_every: int = LOG_IMAGES_EVERY,
 ) -> pl.Trainer:
     """A seeded ``Trainer`` that checkpoints and logs into ``out_dir``.
 
@@ -149,14 +172,18 @@ def build_trainer(
         steps_per_epoch: training batches per epoch (None: the whole loader; stage 1 passes
             ``config.optim.steps_per_epoch``, stage 2 ``config.stage2.steps_per_epoch``).
         callbacks: more callbacks (streaming validation, ...), after the checkpointing one.
-        quiet: no progress bar and no model summary (tests, CI).
-        logger: True: a :class:`~ltmvo.training.run_log.RunLog` (CSV) into ``out_dir/logs``; False:
+        quiet: no progress bar and no model summary (tests, CI); otherwise the bar is on stderr.
+        logger: True or ``"csv"``: a :class:`~ltmvo.training.run_log.RunLog` (CSV) into
+            ``out_dir/logs``; ``"tensorboard"``: that and a ``TensorBoardLogger`` into
+            ``out_dir/tensorboard``, with an :class:`~ltmvo.training.image_log.ImageLog`; False:
             none; or Lightning loggers.
+        log_images_every: with ``"tensorboard"``, training steps between two image logs (0: none).
 
     Returns:
         the ``Trainer``; ``trainer.checkpoint_callback.dirpath`` is ``out_dir/checkpoints``.
     """
     out_dir = Path(out_dir)
+    logger, more = _loggers(logger, out_dir, log_images_every)  # a bad name fails before anything is written
     pl.seed_everything(config.optim.seed, workers=True, verbose=False)
     if rank_zero_only.rank == 0:  # DDP relaunches this script once per device: write once
         save_config(out_dir / "config.yaml", config)
@@ -166,9 +193,8 @@ def build_trainer(
     )
     all_callbacks: list[Callback] = [checkpointing, ReseedEachStep(config.optim.seed), ContinueLog(), *callbacks]
     if not quiet:
-        all_callbacks.append(TQDMProgressBar())
-    if logger is True:
-        logger = RunLog(out_dir, name="logs")
+        all_callbacks.append(StderrProgressBar())
+    all_callbacks += more
     return pl.Trainer(
         accelerator=accelerator,
         devices=devices,
@@ -185,3 +211,30 @@ def build_trainer(
         num_sanity_val_steps=0,
         log_every_n_steps=1,
     )
+
+
+def _loggers(
+    logger: bool | str | Logger | Iterable[Logger], out_dir: Path, log_images_every: int
+) -> tuple[bool | Logger | Iterable[Logger], list[Callback]]:
+    """The loggers :func:`build_trainer` names by ``logger``, and the callbacks they come with."""
+    if isinstance(log_images_every, bool) or not isinstance(log_images_every, int) or log_images_every < 0:
+        raise ValueError(f"log_images_every: expected a step count >= 0, got {log_images_every!r}")
+    if logger is True or logger == "csv":
+        return RunLog(out_dir, name="logs"), []
+    if logger == "tensorboard":
+        if importlib.util.find_spec("tensorboard") is None and importlib.util.find_spec("tensorboardX") is None:
+            raise ModuleNotFoundError(
+                "logger 'tensorboard': needs the tensorboard package (pip install 'ltmvo[tensorboard]')"
+            )
+        from pytorch_lightning.loggers import TensorBoardLogger
+
+        from ltmvo.training.image_log import ImageLog  # imports stage 1, which imports this module
+
+        loggers = [
+            RunLog(out_dir, name="logs"),
+            TensorBoardLogger(out_dir, name="tensorboard", default_hp_metric=False),
+        ]
+        return loggers, [ImageLog(log_images_every)] if log_images_every else []
+    if isinstance(logger, str):
+        raise ValueError(f"logger: expected one of {', '.join(LOGGERS)}, got {logger!r}")
+    return logger, []

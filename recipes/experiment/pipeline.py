@@ -15,15 +15,17 @@ and an interrupted run continues (``--resume``) where it stopped. Errors are
 from __future__ import annotations
 
 import json
+import math
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, replace
 from pathlib import Path
 
 import numpy as np
 import torch
-from tqdm.auto import tqdm
+from tqdm import tqdm
 
+from envs.evaluate import frame_bar
 from envs.sources.base import Source
 from envs.validation import StreamingValidation
 from ltmvo.config import ExperimentConfig
@@ -44,6 +46,8 @@ from recipes.experiment.run_folder import RunFolder, closing_summary, record_con
 VALIDATION_FRAMES = 300
 # Segment lengths of the validation's relative errors over those frames (not the KITTI figures).
 VALIDATION_LENGTHS = tuple(25.0 * k for k in range(1, 9))
+# Frames per feature-cache chunk (extract's default), which the cache's progress bar counts by.
+CACHE_CHUNK = 60
 
 __all__ = [
     "SourceFrames",
@@ -197,25 +201,37 @@ def run_feature_cache(
     model, _ = load_model(checkpoint)
     model.to(trainer.device)
     sequences = [CacheSequence(source.name, SourceFrames(source), source.K) for source in train]
-    with tqdm(desc="feature cache", unit="chunk", disable=trainer.quiet or rank != 0) as bar:
-
-        def progress(name: str, k: int, total: int) -> None:
-            bar.total = total
-            bar.set_postfix_str(name)
-            bar.n = k
-            bar.refresh()
-
+    mine = [source for i, source in enumerate(train) if i % world_size == rank]  # what extract gives this rank
+    with frame_bar(sum(map(len, mine)), "feature cache", disable=trainer.quiet or rank != 0) as bar:
         extract(
             model.eval(),
             sequences,
             out / "cache",
             snippet_length=config.data.snippet_length,
-            on_chunk=progress,
+            chunk_size=CACHE_CHUNK,
+            on_chunk=_chunk_progress(bar, {source.name: len(source) for source in mine}),
             rank=rank,
             world_size=world_size,
         )
+        bar.update(bar.total - bar.n)  # the chunks an earlier run had cached
     wait_for_all_ranks()
     return out / "cache"
+
+
+def _chunk_progress(bar: tqdm, frames: dict[str, int]) -> Callable[[str, int, int], None]:
+    """``extract``'s ``on_chunk``, advancing ``bar`` by the frames of each chunk written.
+
+    Chunk k of a sequence of n frames in c chunks holds frames k * s .. min((k + 1) * s, n) - 1 with
+    s = ``CACHE_CHUNK`` (or, for a cache that kept another layout, s = ceil(n / c)).
+    """
+
+    def on_chunk(name: str, k: int, count: int) -> None:
+        n = frames[name]
+        size = CACHE_CHUNK if math.ceil(n / CACHE_CHUNK) == count else math.ceil(n / count)
+        bar.set_postfix_str(name, refresh=False)
+        bar.update(min((k + 1) * size, n) - k * size)
+
+    return on_chunk
 
 
 def run_stage2(

@@ -23,15 +23,15 @@ from __future__ import annotations
 import csv
 import json
 import math
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TypeVar
 
 import numpy as np
 import torch
-from tqdm.auto import tqdm
 
-from envs.evaluate import evaluate_agent
+from envs.evaluate import evaluate_agent, frame_bar
 from envs.sources.base import Resized, Source
 from envs.sources.kitti import KittiRaw
 from envs.sources.tum import TumRgbd
@@ -59,6 +59,7 @@ __all__ = [
 ]
 
 GEOMETRIC = "geometric_baseline"
+T = TypeVar("T")
 
 
 @dataclass
@@ -96,18 +97,23 @@ def evaluate_model(
     depth: bool = False,
     device: str | torch.device = "cpu",
 ) -> list[SequenceResult]:
-    """Stream a trained model through ``VOSequenceEnv`` on every test source and score it (on ``device``)."""
+    """Stream a trained model through ``VOSequenceEnv`` on every test source and score it (on ``device``).
+
+    Unless ``quiet``, one bar over the frames of all sources (frames/s) is shown on stderr.
+    """
     if not is_global_zero():
         return []
     model, config = load_model(checkpoint)
     agent = StreamingVO.from_model_and_config(model, config, device=device)
     results = []
-    for source in tqdm(sources, desc=f"evaluate {method}", disable=quiet):
-        trajectory, gt, metrics = evaluate_agent(agent, source)
-        result = _score(method, source, trajectory, gt, metrics)
-        if depth and source.has_depth:
-            result.metrics["depth"] = _depth_metrics(agent, source, config.loss)
-        results.append(result)
+    with frame_bar(sum(len(source) for source in sources), f"evaluate {method}", disable=quiet) as bar:
+        for source in sources:
+            bar.set_postfix_str(source.name, refresh=False)
+            trajectory, gt, metrics = evaluate_agent(agent, source, on_frame=bar.update)
+            result = _score(method, source, trajectory, gt, metrics)
+            if depth and source.has_depth:
+                result.metrics["depth"] = _depth_metrics(agent, source, config.loss)
+            results.append(result)
     return results
 
 
@@ -141,14 +147,23 @@ def evaluate_geometric(sources: Sequence[Source], *, quiet: bool = False) -> lis
     if not is_global_zero():
         return []
     results = []
-    for source in tqdm(sources, desc="evaluate geometric baseline", disable=quiet):
-        native = source.source if isinstance(source, Resized) else source
-        motions = GeometricVO().run((frame.image, frame.K) for frame in native)
-        gt = source.poses
-        if gt is not None:
-            gt = np.linalg.inv(gt[0]) @ gt  # in the first camera's frame, as the env reports it
-        results.append(_score(GEOMETRIC, source, chain(motions), gt))
+    with frame_bar(sum(len(source) for source in sources), "evaluate geometric baseline", disable=quiet) as bar:
+        for source in sources:
+            bar.set_postfix_str(source.name, refresh=False)
+            native = source.source if isinstance(source, Resized) else source
+            motions = GeometricVO().run(_counted(((frame.image, frame.K) for frame in native), bar.update))
+            gt = source.poses
+            if gt is not None:
+                gt = np.linalg.inv(gt[0]) @ gt  # in the first camera's frame, as the env reports it
+            results.append(_score(GEOMETRIC, source, chain(motions), gt))
     return results
+
+
+def _counted(items: Iterable[T], on_item: Callable[[int], object]) -> Iterator[T]:
+    """``items``, calling ``on_item(1)`` as each is taken (a progress bar's ``update``)."""
+    for item in items:
+        yield item
+        on_item(1)
 
 
 def write_report(out: Path, results: Sequence[SequenceResult], *, primary: str) -> dict:
