@@ -3,7 +3,11 @@ file, the auto-mask image as the loss defines it, and training unchanged by the 
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
 from dataclasses import replace
+from pathlib import Path
 
 import pytest
 import torch
@@ -19,7 +23,9 @@ from ltmvo.nn.vo_model import VOModel
 from ltmvo.training.image_log import IMAGE_NAMES, ImageLog, view_images
 from ltmvo.training.stage1 import Stage1System
 from ltmvo.training.trainer import LOG_IMAGES_EVERY, build_trainer
-from recipes.experiment.cli import TrainerOptions
+from recipes.experiment.cli import TrainerOptions, parse_recipe_args, recipe_parser
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def _config():
@@ -112,3 +118,36 @@ def test_options_are_checked_before_anything_is_written_and_the_recipes_default_
     assert not (tmp_path / "run").exists()
     assert TrainerOptions().log_images_every == LOG_IMAGES_EVERY
     assert TrainerOptions().logger == "csv"
+
+
+def test_the_recipes_take_logger_and_log_images_every(tmp_path, capsys):
+    parser = recipe_parser("t")
+    argv = ["--preset", "smoke", "--out", str(tmp_path / "D"), "--logger", "tensorboard", "--log-images-every", "5"]
+    args, _ = parse_recipe_args(parser, "baseline", argv)
+    assert args.trainer.as_kwargs()["logger"] == "tensorboard" and args.trainer.log_images_every == 5
+    args, _ = parse_recipe_args(recipe_parser("t"), "baseline", ["--preset", "smoke", "--out", str(tmp_path / "D")])
+    assert (args.trainer.logger, args.trainer.log_images_every) == ("csv", LOG_IMAGES_EVERY)
+    for bad, option in ((["--logger", "wandb"], "--logger"), (["--log-images-every", "-1"], "--log-images-every")):
+        with pytest.raises(SystemExit) as stopped:
+            parse_recipe_args(recipe_parser("t"), "baseline", ["--preset", "smoke", *bad])
+        assert stopped.value.code == 2 and option in capsys.readouterr().err
+
+
+def test_a_two_stage_smoke_run_logs_images_in_stage_1_and_scalars_in_stage_2(tmp_path):
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONWARNINGS": "ignore"}
+    out = tmp_path / "D"
+    command = [sys.executable, str(ROOT / "recipes" / "two_stage.py"), "--preset", "smoke", "--out", str(out)]
+    command += ["--logger", "tensorboard", "--log-images-every", "2", "--quiet"]
+    proc = subprocess.run(command, cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    boards = {}
+    for stage in ("stage1", "stage2"):
+        (folder,) = (out / stage / "tensorboard").glob("version_*")
+        boards[stage] = EventAccumulator(str(folder), size_guidance={"images": 0, "scalars": 0})
+        boards[stage].Reload()
+    stage1, stage2 = (boards[stage].Tags() for stage in ("stage1", "stage2"))
+    assert set(stage1["images"]) == {f"images/{name}" for name in IMAGE_NAMES}
+    assert [image.step for image in boards["stage1"].Images("images/target")] == [0, 2, 4]  # smoke: 6 steps
+    assert "train/total" in stage1["scalars"] and "val/ate_m" in stage1["scalars"]
+    assert "train/long" in stage2["scalars"]  # L_long, stage 2's objective
+    assert stage2["images"] == []
