@@ -15,7 +15,8 @@ A run directory ``out_dir`` gets:
 - with ``logger="tensorboard"``, also ``tensorboard/version_<k>/``: TensorBoard event files of the
   same terms and, for stage 1, every ``log_images_every`` steps the images of
   :class:`~ltmvo.training.image_log.ImageLog` (``tensorboard --logdir out_dir/tensorboard``). The
-  CSV log is kept beside it: it is what a resumed run continues and what ``losses.png`` plots.
+  CSV log is kept beside it: it is what a resumed run continues and what ``losses.png`` plots (a
+  resumed run's TensorBoard events go to a new version, which TensorBoard shows beside the first).
 
 Progress: unless ``quiet``, Lightning's bar goes to stderr
 (:class:`~ltmvo.training.progress.StderrProgressBar`), so a script's stdout holds only what it prints.

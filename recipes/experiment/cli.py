@@ -286,7 +286,10 @@ class RecipeParser:
             run.add_argument("--print-config", action="store_true", help="print the configuration as YAML and exit")
             run.add_argument("--seed", type=int | None, default=None, help="optim.seed, over every other layer")
             run.add_argument(
-                "--logger", type=Literal["csv", "tensorboard"], default="csv", help="csv; tensorboard: also images"
+                "--logger",
+                type=Literal["csv", "tensorboard"],
+                default="csv",
+                help="csv: DIR/<stage>/logs; tensorboard: also DIR/<stage>/tensorboard, stage 1 with images",
             )
             run.add_argument(
                 "--log-images-every", type=int, default=100, help="tensorboard: steps between image logs (0: none)"
