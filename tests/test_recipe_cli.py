@@ -187,3 +187,15 @@ def test_other_variants_take_the_command_lines_changes_and_keep_their_names(tmp_
     no_memory = args.variant_config("no_memory")
     assert no_memory.name == "no_memory-tiny" and not no_memory.model.use_memory
     assert (no_memory.loss.alpha, no_memory.optim.epochs, no_memory.optim.seed) == (0.5, 3, 2)
+
+
+def test_every_config_field_has_help_from_its_docstring():
+    import dataclasses
+
+    from ltmvo.config import DataConfig, LossConfig, ModelConfig, OptimConfig, Stage2Config
+    from recipes.experiment.cli import _attribute_docs
+
+    for cls in (ModelConfig, DataConfig, LossConfig, OptimConfig, Stage2Config):
+        docs = _attribute_docs(cls)
+        for f in dataclasses.fields(cls):
+            assert len(docs.get(f.name, "")) > 10, (cls.__name__, f.name)
