@@ -23,6 +23,7 @@ from ltmvo.pretraining import FlyingShapes, cached_pretrained_encoder, held_out_
 from ltmvo.pretraining.checkpoint import checkpoint_metadata, save_pretrained
 from recipes.experiment import pipeline
 from recipes.experiment.cli import parse_recipe_args, recipe_parser
+from recipes.experiment.run_folder import open_run
 
 ROOT = Path(__file__).resolve().parents[1]
 SMOKE = experiment_preset("baseline", "smoke")  # 64 x 64, width 0.0625
@@ -131,9 +132,10 @@ def test_pose_init_option_is_recorded_and_loaded_by_stage1(tmp_path, monkeypatch
     source = pretrained_file(tmp_path / "p.pt", seed=3)
     argv = ["--preset", "smoke", "--out", str(tmp_path / "run"), "--pose-init", str(tmp_path / "p.pt")]
     args, _ = parse_recipe_args(recipe_parser("test"), "baseline", argv)
-    config, out = pipeline.prepare_run(SMOKE, args)
+    config = args.config
     assert config.model.pose_init == str((tmp_path / "p.pt").resolve())
-    assert yaml.safe_load((out / "config.yaml").read_text())["model"]["pose_init"] == config.model.pose_init
+    run = open_run(args.out, config, resume=False, overwrite=False)
+    assert yaml.safe_load((run.path / "config.yaml").read_text())["model"]["pose_init"] == config.model.pose_init
     assert VOModel.from_config(config.model)  # building the networks reads no file
 
     trained = []
@@ -144,14 +146,13 @@ def test_pose_init_option_is_recorded_and_loaded_by_stage1(tmp_path, monkeypatch
         def fit(self, system, **kwargs):
             trained.append(system.model)
 
-    monkeypatch.setattr(pipeline, "build_trainer", lambda *a, **k: Trainer())
-    pipeline.run_stage1(config, [], [], out, args)
+    monkeypatch.setattr("ltmvo.training.stage1.build_trainer", lambda *a, **k: Trainer())
+    pipeline.run_stage1(config, [], [], run.path, args.trainer)
     encoder = trained[0].pose_net.encoder
     assert all(torch.equal(v, source.encoder.state_dict()[k]) for k, v in encoder.state_dict().items())
 
     trained.clear()
-    plain, _ = parse_recipe_args(recipe_parser("test"), "baseline", ["--preset", "smoke", "--out", str(out)])
-    pipeline.run_stage1(replace(config, model=replace(config.model, pose_init=None)), [], [], out, plain)
+    pipeline.run_stage1(replace(config, model=replace(config.model, pose_init=None)), [], [], run.path, args.trainer)
     assert not torch.equal(trained[0].pose_net.encoder.conv1[0].weight, source.encoder.conv1[0].weight)
 
 

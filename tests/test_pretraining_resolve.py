@@ -35,3 +35,44 @@ def test_a_path_or_none_is_returned_as_is(monkeypatch):
 def test_procedural_at_a_size_of_no_preset_names_the_sizes():
     with pytest.raises(ConfigError, match="model.pose_init: 'procedural'.*got 96x160, width 0.125"):
         resolve_pose_init(ModelConfig(width=0.125, pose_init=PROCEDURAL), 96, 160)
+
+
+def test_the_tiny_preset_starts_every_variant_from_the_procedural_pretraining():
+    from ltmvo.config import VARIANTS, without_deviations
+
+    for variant in VARIANTS:
+        assert experiment_preset(variant, "tiny").model.pose_init == PROCEDURAL
+        assert experiment_preset(variant, "paper").model.pose_init is None
+        assert experiment_preset(variant, "smoke").model.pose_init is None
+    assert without_deviations(experiment_preset("two_stage", "tiny")).model.pose_init is None
+
+
+@pytest.mark.parametrize(("value", "expected"), [("procedural", PROCEDURAL), ("none", None), ("None", None)])
+def test_the_pose_init_option_takes_procedural_and_none(value, expected):
+    from recipes.experiment.cli import parse_recipe_args, recipe_parser
+
+    args, _ = parse_recipe_args(recipe_parser("test"), "two_stage", ["--pose-init", value])
+    assert args.config.model.pose_init == expected
+
+
+def test_stage1_starts_from_the_resolved_procedural_checkpoint(tmp_path, monkeypatch):
+    import torch
+
+    from ltmvo.nn.flownet_decoder import FlowNetS
+    from ltmvo.pretraining.checkpoint import save_pretrained
+    from recipes.experiment.pipeline import starting_model
+
+    torch.manual_seed(5)
+    source = FlowNetS.of_width(0.0625)
+    save_pretrained(tmp_path / "smoke.pt", source, {"preset": "smoke", "width": 0.0625, "steps": 0})
+    asked = []
+    monkeypatch.setattr(
+        train_module,
+        "cached_pretrained_encoder",
+        lambda preset, **kwargs: asked.append(preset) or tmp_path / f"{preset}.pt",
+    )
+    config = experiment_preset("two_stage", "smoke")
+    model = starting_model(replace(config, model=replace(config.model, pose_init=PROCEDURAL)))
+    assert asked == ["smoke"]
+    state = model.pose_net.encoder.state_dict()
+    assert all(torch.equal(v, source.encoder.state_dict()[k]) for k, v in state.items())

@@ -24,6 +24,7 @@ from ltmvo.config.presets import (
 )
 from ltmvo.config.schema import (
     DATA_SOURCES,
+    PROCEDURAL_POSE_INIT,
     ConfigError,
     DataConfig,
     ExperimentConfig,
@@ -38,6 +39,7 @@ from ltmvo.config.schema import (
 __all__ = [
     "ConfigError",
     "DATA_SOURCES",
+    "PROCEDURAL_POSE_INIT",
     "ModelConfig",
     "SizePreset",
     "SIZE_PRESETS",

@@ -9,6 +9,7 @@ from __future__ import annotations
 from dataclasses import replace
 
 from ltmvo.config.schema import (
+    PROCEDURAL_POSE_INIT,
     ConfigError,
     DataConfig,
     ExperimentConfig,
@@ -84,6 +85,8 @@ _STRIDE = {"paper": 1, "tiny": 3, "smoke": 1}
 DEVIATIONS: tuple[tuple[str, str, object], ...] = (
     ("model", "first_layer_skip", False),
     ("model", "second_layer_residual", False),
+    # the paper's FlyingChairs weights cannot be had here: without this deviation PEnc starts random
+    ("model", "pose_init", None),
     ("data", "stride", 1),
     ("loss", "automask_from_step", 0),
 )
@@ -109,8 +112,10 @@ def experiment_preset(variant: str, size: str = "tiny") -> ExperimentConfig:
     Sizes: ``"paper"`` (640 x 192, full width, the paper's schedule), ``"tiny"`` and ``"smoke"``
     (CPU sizes: fewer epochs, higher learning rates; ``"tiny"`` takes every third frame, see
     :attr:`DataConfig.stride`, starts auto-masking after 300 stage-1 steps, see
-    :attr:`LossConfig.automask_from_step`, and gives the recurrent nets' g1 the skip path of
-    :attr:`ModelConfig.first_layer_skip`; ``"smoke"`` also uses batch 1 and
+    :attr:`LossConfig.automask_from_step`, gives the recurrent nets' g1 the skip path of
+    :attr:`ModelConfig.first_layer_skip` and g2 the residual of
+    :attr:`ModelConfig.second_layer_residual`, and starts PEnc from the procedural pretraining,
+    :attr:`ModelConfig.pose_init`; ``"smoke"`` also uses batch 1 and
     M = 2 snippets unless the variant fixes M).
 
     Example:
@@ -128,6 +133,8 @@ def experiment_preset(variant: str, size: str = "tiny") -> ExperimentConfig:
         model = replace(model, first_layer_skip=True)  # see ModelConfig.first_layer_skip
     if size == "tiny" and variant not in ("baseline", "one_layer"):  # a second layer
         model = replace(model, second_layer_residual=True)  # see ModelConfig.second_layer_residual
+    if size == "tiny":  # every variant alike, as the paper starts every PEnc from FlowNet-S weights
+        model = replace(model, pose_init=PROCEDURAL_POSE_INIT)  # see ModelConfig.pose_init
     loss = LossConfig(automask_from_step=_AUTOMASK_FROM_STEP[size])
     if variant in ("baseline", "one_layer"):
         model = replace(model, variant=variant)

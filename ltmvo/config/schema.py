@@ -21,6 +21,7 @@ from ltmvo.errors import LtmvoError
 __all__ = [
     "ConfigError",
     "DATA_SOURCES",
+    "PROCEDURAL_POSE_INIT",
     "ModelConfig",
     "SizePreset",
     "DataConfig",
@@ -36,6 +37,8 @@ MemoryQuery = Literal["prev_second_layer", "current_first_layer"]
 DataSource = Literal["synthetic", "kitti_odometry", "kitti_raw", "tum", "video"]
 # The frame sources ``envs`` provides, by the name a config records (ltmvo itself never reads frames).
 DATA_SOURCES: tuple[str, ...] = typing.get_args(DataSource)
+#: :attr:`ModelConfig.pose_init` naming the built-in procedural pretraining (:mod:`ltmvo.pretraining`).
+PROCEDURAL_POSE_INIT = "procedural"
 
 
 class ConfigError(LtmvoError, ValueError):
@@ -83,10 +86,12 @@ class ModelConfig:
             adds; the chained poses are held constant, so the first layer learns from L_A alone. The
             paper's g2 regresses T^_{0->t} itself (False).
         depth_layers: ResNet depth of the depth encoder (18 or 34).
-        pose_init: path of a FlowNet-S checkpoint (FlowNetPytorch's FlyingChairs weights or this
-            project's procedural pretraining, :mod:`ltmvo.pretraining`) loaded into PEnc before
-            stage 1; ``None``: PEnc starts from FlowNet's initialisation. The paper starts PEnc from
-            FlyingChairs FlowNet-S. Building the networks never reads it; the recipes' stage 1 does.
+        pose_init: a deviation from the paper where it is ``"procedural"``: PEnc starts from FlowNet-S
+            pretrained on procedurally generated flow (:mod:`ltmvo.pretraining`, trained on first
+            use and cached; :func:`ltmvo.pretraining.resolve_pose_init`). A file path: a FlowNet-S
+            checkpoint (FlowNetPytorch's FlyingChairs weights, the paper's initialisation, which
+            cannot be downloaded here, or a pretraining checkpoint). ``None``: FlowNet's random
+            initialisation. Building the networks never reads it; the recipes' stage 1 does.
     """
 
     variant: Variant = "two_layer"

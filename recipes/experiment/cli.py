@@ -29,6 +29,7 @@ from typing import TYPE_CHECKING, Any, Literal, NoReturn
 
 from ltmvo.config import (
     DATA_SOURCES,
+    PROCEDURAL_POSE_INIT,
     VARIANTS,
     ConfigError,
     ExperimentConfig,
@@ -299,7 +300,11 @@ class RecipeParser:
             )
             run.add_argument("--init", type=str | None, default=None, help="start from this ltmvo checkpoint's weights")
             run.add_argument(
-                "--pose-init", type=str | None, default=None, help="model.pose_init: a FlowNet-S checkpoint for PEnc"
+                "--pose-init",
+                type=str | None,
+                default=None,
+                help="model.pose_init: a FlowNet-S checkpoint for PEnc, 'procedural' (the built-in pretraining, "
+                "cached after its first run) or 'none' (FlowNet's random initialisation)",
             )
             run.add_argument(
                 "--depth-init", type=str | None, default=None, help="torchvision ResNet weights for the depth encoder"
@@ -402,6 +407,14 @@ def _check_accelerator(accelerator: str) -> None:
             usage_error(f"--accelerator {accelerator}: CUDA is not available on this machine (use cpu or auto)")
 
 
+def _pose_init(value: str) -> str | None:
+    if value == PROCEDURAL_POSE_INIT:
+        return value
+    if value.lower() == "none":
+        return None
+    return str(_existing_file("--pose-init", value).resolve())
+
+
 def _existing_file(option: str, value: str | None) -> Path | None:
     if value is None:
         return None
@@ -474,7 +487,7 @@ def _layered_config(variant: str, preset: str, config_file: str | None, ns: Any,
     if ns.seed is not None:
         overrides["optim.seed"] = ns.seed
     if ns.pose_init is not None:
-        overrides["model.pose_init"] = str(_existing_file("--pose-init", ns.pose_init).resolve())
+        overrides["model.pose_init"] = _pose_init(ns.pose_init)
     root = overrides.get("data.root")
     if root is not None:
         if not Path(root).exists():

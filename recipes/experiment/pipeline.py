@@ -32,6 +32,7 @@ from ltmvo.config import ExperimentConfig
 from ltmvo.nn.resnet import load_torchvision_weights
 from ltmvo.nn.vo_model import VOModel
 from ltmvo.pretraining.checkpoint import load_pose_init
+from ltmvo.pretraining.train import resolve_pose_init
 from ltmvo.training.checkpoints import CheckpointError, load_model
 from ltmvo.training.feature_cache import CacheSequence, extract
 from ltmvo.training.stage1 import train_stage1
@@ -103,15 +104,17 @@ def starting_model(config: ExperimentConfig, *, init: Path | None = None, depth_
     """The model stage 1 starts from, seeded by ``config.optim.seed``.
 
     ``init`` (an ltmvo checkpoint) gives every weight; otherwise the networks start fresh, with PEnc
-    from ``config.model.pose_init`` and the depth encoder DEnc from the torchvision ResNet weights
-    ``depth_init`` where given (a width-1.0 encoder of the file's depth).
+    from ``config.model.pose_init`` (``"procedural"``: the built-in pretraining, trained on first use
+    and cached, :func:`ltmvo.pretraining.resolve_pose_init`) and the depth encoder DEnc from the
+    torchvision ResNet weights ``depth_init`` where given (a width-1.0 encoder of the file's depth).
     """
     torch.manual_seed(config.optim.seed)
     if init is not None:
         return initial_model(init, config)
     model = VOModel.from_config(config.model)
-    if config.model.pose_init is not None:
-        load_pose_init(model, config.model.pose_init)
+    pose_init = resolve_pose_init(config.model, config.data.height, config.data.width)
+    if pose_init is not None:
+        load_pose_init(model, pose_init)
     if depth_init is not None:
         load_torchvision_weights(model.depth_net.encoder, depth_init)
     return model
