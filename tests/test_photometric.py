@@ -47,7 +47,7 @@ def test_ssim_matches_monodepth2_formula(shape, seed):
 
 @given(shape=sizes, seed=seeds)
 def test_ssim_statistics_equal_kornia_box_blur(shape, seed):
-    """The pooled statistics are kornia's 3x3 reflect box blur (the building block design.md names)."""
+    """The pooled statistics are kornia's 3x3 reflect box blur (the SSIM of docs/design.md)."""
     from kornia.filters import box_blur
 
     x, y = images(shape, seed, count=2)

@@ -126,7 +126,7 @@ def test_compose_broadcasts_leading_dimensions():
 
 @given(p=six_vectors(st.just((3,))), t=six_vectors(st.just((3,))))
 def test_relative_recovers_the_motion_between_trajectory_poses(p, t):
-    """P_b = P_a T_{a->b}^{-1} (design.md), so relative(P_a, P_b) must return T_{a->b}."""
+    """P_b = P_a T_{a->b}^{-1} (docs/design.md), so relative(P_a, P_b) must return T_{a->b}."""
     P_a = se3.from_vec(as_tensor(p, torch.float64))
     T = se3.from_vec(as_tensor(t, torch.float64))
     torch.testing.assert_close(se3.relative(P_a, P_a @ se3.inverse(T)), T, atol=1e-10, rtol=0)

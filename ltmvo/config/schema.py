@@ -57,7 +57,7 @@ def _positive(name: str, value: float) -> None:
 
 @dataclass(frozen=True)
 class ModelConfig:
-    """The pose and depth networks (Zou et al., Sec. 3.2; sizes the paper omits per design.md).
+    """The pose and depth networks (Zou et al., Sec. 3.2; sizes the paper omits: docs/design.md).
 
     Channel counts are at width 1.0; every network multiplies them by ``width``.
 
@@ -236,7 +236,7 @@ class DataConfig:
 
 @dataclass(frozen=True)
 class LossConfig:
-    """The objectives' settings (paper eqs. 2, 8-10; choices the paper leaves open per design.md).
+    """The objectives' settings (paper eqs. 2, 8-10; choices the paper leaves open: docs/design.md).
 
     Attributes:
         alpha: SSIM weight in rho (0.85).

@@ -9,7 +9,7 @@ The loss warps I_t into the anchor with the anchor's cached disparity:
 
     L_long = 1/(M(N-1)) sum_m sum_t rho(I_a, I_{t->a}).
 
-Memory (design.md, "Stage-2 memory"): the recurrent chain is run once with its graph, producing the
+Memory (docs/design.md, "Stage-2 memory"): the recurrent chain is run once with its graph, producing the
 6-vectors of every T^_{a->t}; each frame's warping loss is then back-propagated to a detached leaf
 copy of its 6-vector only (its image graph is freed at once), and finally the collected pose
 gradients go through the recurrent chain in one ``backward(poses, grads)``. The gradients are those
