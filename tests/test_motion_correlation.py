@@ -71,3 +71,15 @@ def test_mismatched_or_too_short_trajectories_are_errors():
         motion_correlation(gt, gt[:9])
     with pytest.raises(ShapeError, match="at least 3"):
         motion_correlation(gt[:2], gt[:2])
+
+
+def test_every_lazy_name_of_the_package_is_its_object_even_after_its_module_is_imported():
+    import importlib
+
+    import ltmvo.evaluation as evaluation
+
+    lazy = evaluation._LAZY
+    for name, module_name in lazy.items():
+        importlib.import_module(module_name)  # importing a submodule sets it as a package attribute
+    for name, module_name in lazy.items():
+        assert getattr(evaluation, name) is getattr(importlib.import_module(module_name), name), name

@@ -17,7 +17,7 @@ streaming validation's logs and ``python -m ltmvo.evaluation --json`` hold, key 
 ``still_camera_ate_m`` the ATE of a camera that never leaves the true mean position: the score of
                        an estimate that knows nothing, which an ATE has to beat
 ``motion_correlation`` ``{"rotation", "translation"}``: correlation of the per-frame motion with the
-                       truth's (:mod:`~ltmvo.evaluation.motion_correlation`)
+                       truth's (:mod:`~ltmvo.evaluation.correlation`)
 =====================  ==========================================================================
 
 Relative-error lengths (``lengths="auto"``, the default): the KITTI benchmark's 100..800 m when the
@@ -59,7 +59,7 @@ from ltmvo.evaluation.metrics import (
     snippet_ate,
     trajectory_distances,
 )
-from ltmvo.evaluation.motion_correlation import motion_correlation
+from ltmvo.evaluation.correlation import motion_correlation
 from ltmvo.evaluation.trajectory import check_poses
 
 __all__ = [
