@@ -79,7 +79,7 @@ def test_every_lazy_name_of_the_package_is_its_object_even_after_its_module_is_i
     import ltmvo.evaluation as evaluation
 
     lazy = evaluation._LAZY
-    for name, module_name in lazy.items():
+    for module_name in lazy.values():
         importlib.import_module(module_name)  # importing a submodule sets it as a package attribute
     for name, module_name in lazy.items():
         assert getattr(evaluation, name) is getattr(importlib.import_module(module_name), name), name

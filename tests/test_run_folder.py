@@ -117,3 +117,14 @@ def test_written_lists_only_what_this_run_wrote(tmp_path, config):
     (tmp_path / "run" / "plots" / "a.png").write_bytes(b"")
     assert run.written() == ["config.yaml", "plots/"]
     run.release()
+
+
+def test_resume_refuses_other_data_naming_it(config, tmp_path):
+    selection = {"train": ["synthetic-000"], "test": ["synthetic-009", "synthetic-010"], "camera": 2}
+    run = open_run(tmp_path / "run", config, resume=False, overwrite=False, selection=selection)
+    run.release()
+    assert yaml.safe_load((tmp_path / "run" / "data_selection.yaml").read_text()) == selection
+    other = {**selection, "test": ["synthetic-010"]}
+    with pytest.raises(RunFolderError, match=r"other data: test \(\['synthetic-009', 'synthetic-010'\] there"):
+        open_run(tmp_path / "run", config, resume=True, overwrite=False, selection=other)
+    open_run(tmp_path / "run", config, resume=True, overwrite=False, selection=selection).release()

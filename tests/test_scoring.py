@@ -22,8 +22,8 @@ from envs.vo_sequence import VOSequenceEnv
 from ltmvo.agent import StreamingVO
 from ltmvo.config import experiment_preset
 from ltmvo.evaluation.__main__ import main
-from ltmvo.evaluation.metrics import KITTI_LENGTHS, ate, kitti_relative_errors, snippet_ate
 from ltmvo.evaluation.correlation import motion_correlation
+from ltmvo.evaluation.metrics import KITTI_LENGTHS, ate, kitti_relative_errors, snippet_ate
 from ltmvo.evaluation.scoring import SCORE_KEYS, relative_error_lengths, score_trajectory, scores_to_json
 from ltmvo.evaluation.trajectory import read_trajectory, write_trajectory
 from ltmvo.nn.vo_model import VOModel

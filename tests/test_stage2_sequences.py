@@ -49,3 +49,22 @@ def test_a_sequence_missing_from_the_cache_is_named(stage1_and_cache, tmp_path):
     stage1, cache = stage1_and_cache
     with pytest.raises(CacheError, match="no cached sequence other"):
         train_stage2(stage1, cache, tmp_path / "run", sequences=["seq", "other"], **QUIET)
+
+
+def test_a_resumed_stage2_verifies_the_cache_first(stage1_and_cache, tmp_path):
+    from recipes.experiment.cli import TrainerOptions
+    from recipes.experiment.pipeline import run_stage2
+
+    stage1, cache = stage1_and_cache
+    damaged = tmp_path / "cache"
+    shutil.copytree(cache, damaged)
+    chunk = sorted((damaged / "seq").glob("c00000.first_hidden.npy"))[0]
+    data = bytearray(chunk.read_bytes())
+    data[-1] ^= 0xFF  # one bit pattern of the last value: the file's sha256 no longer matches
+    chunk.write_bytes(bytes(data))
+    config = experiment_preset("two_stage", "smoke")
+    with pytest.raises(CacheError, match="c00000.first_hidden.npy"):
+        run_stage2(
+            stage1, damaged, config, tmp_path / "run", TrainerOptions(quiet=True), sequences=["seq"], resume=True
+        )
+    assert not (tmp_path / "run" / "stage2").exists()  # refused before any training

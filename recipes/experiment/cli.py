@@ -181,7 +181,16 @@ def open_experiment(parser: RecipeParser, recipe: str, argv: Sequence[str] | Non
     from recipes.experiment.run_folder import open_run
 
     data = build_data(args, args.config.data)
-    return args, ns, data, open_run(args.out, args.config, resume=args.resume, overwrite=args.overwrite)
+    selection = {
+        "train": [source.name for source in data.train],
+        "test": [source.name for source in data.test],
+        "camera": args.camera,
+        "fov_deg": args.fov_deg,
+        "max_diff": args.max_diff,
+        "gt_dir": None if args.gt_dir is None else str(Path(args.gt_dir).resolve()),
+    }
+    run = open_run(args.out, args.config, resume=args.resume, overwrite=args.overwrite, selection=selection)
+    return args, ns, data, run
 
 
 def with_overrides(config: ExperimentConfig, overrides: dict[str, Any]) -> ExperimentConfig:

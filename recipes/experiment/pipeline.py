@@ -248,7 +248,14 @@ def run_stage2(
     resume: bool = False,
 ) -> Path:
     """Stage 2: only the second layer, with L_long, on the cached ``sequences`` (the run's own
-    training sequences; nothing else under ``cache`` is read)."""
+    training sequences; nothing else under ``cache`` is read). A resumed stage 2 first verifies
+    every file of the cache against its sha256 once (``python bench/run.py --only cache_verify``
+    gives the cost against the extraction's), rather than trusting chunks never read back."""
+    if resume:
+        from ltmvo.training.cache_reader import verify_cache
+
+        verify_cache(cache)
+        say(f"stage 2: verified the feature cache {cache}")
     resume_from = last_checkpoint(out / "stage2") if resume else None
     if resume_from is not None:
         say(f"stage 2: resuming from {resume_from}")

@@ -5,8 +5,9 @@
 - a folder that holds an earlier run (its ``config.yaml``, checkpoints, cache or metrics) is
   refused, before anything is written, unless ``--resume`` (continue it) or ``--overwrite``
   (clear its outputs first) is given;
-- ``--resume`` compares this run's configuration with the folder's ``config.yaml`` and refuses any
-  difference that changes results, naming the fields; the file is never rewritten on resume (a
+- ``--resume`` compares this run's configuration with the folder's ``config.yaml``, and the data
+  it selects (sequences, camera, association tolerance) with ``data_selection.yaml``, and refuses
+  any difference that changes results, naming the fields; the file is never rewritten on resume (a
   hand edit stays as it is); the earlier session's evaluation outputs are cleared, as the run
   writes them again at its end;
 - a lock file (``DIR/.run.lock``, holding the writer's process id) keeps a second run out of a
@@ -26,15 +27,27 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import yaml
+
 from ltmvo.config import ExperimentConfig, load_config, save_config
 from ltmvo.errors import LtmvoError
+from ltmvo.files import atomic_write
 
-__all__ = ["RunFolderError", "RunFolder", "open_run", "record_config", "result_differences", "closing_summary"]
+__all__ = [
+    "RunFolderError",
+    "RunFolder",
+    "open_run",
+    "record_config",
+    "record_selection",
+    "result_differences",
+    "closing_summary",
+]
 
 LOCK = ".run.lock"
 # What a run writes at its top level (ablations: also one such folder per variant).
 OUTPUTS = (
     "config.yaml",
+    "data_selection.yaml",
     "stage1",
     "stage1.pt",
     "cache",
@@ -88,6 +101,33 @@ def record_config(folder: Path, config: ExperimentConfig, *, resume: bool) -> Pa
             )
         return path
     return save_config(path, config)
+
+
+def record_selection(folder: Path, selection: dict, *, resume: bool) -> Path:
+    """Write ``folder/data_selection.yaml`` (what the configuration does not hold: the training and
+    test sequences, the camera, the association tolerance), or on ``resume`` check the one there.
+
+    Raises:
+        RunFolderError: on resume, the recorded selection differs (the keys named).
+    """
+    path = folder / "data_selection.yaml"
+    if resume and path.is_file():
+        try:
+            recorded = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
+        except (OSError, UnicodeDecodeError, yaml.YAMLError) as error:
+            raise RunFolderError(f"--resume: {path}: unreadable ({error})") from None
+        differ = [
+            f"{key} ({recorded.get(key)!r} there, {selection.get(key)!r} here)"
+            for key in sorted(set(recorded) | set(selection))
+            if recorded.get(key) != selection.get(key)
+        ]
+        if differ:
+            raise RunFolderError(
+                f"--resume: {path} was made with other data: {'; '.join(differ)}; resume with the same "
+                "data, or pass --overwrite to replace the run"
+            )
+        return path
+    return atomic_write(path, yaml.safe_dump(selection, sort_keys=True))
 
 
 def _process_alive(pid: int) -> bool:
@@ -171,7 +211,14 @@ def _remove(path: Path) -> None:
         path.unlink()
 
 
-def open_run(path: Path, config: ExperimentConfig | None, *, resume: bool, overwrite: bool) -> RunFolder:
+def open_run(
+    path: Path,
+    config: ExperimentConfig | None,
+    *,
+    resume: bool,
+    overwrite: bool,
+    selection: dict | None = None,
+) -> RunFolder:
     """Open ``path`` for this run: refuse another run's folder, lock it, record ``config``.
 
     Args:
@@ -180,6 +227,8 @@ def open_run(path: Path, config: ExperimentConfig | None, *, resume: bool, overw
             nothing, such as an evaluation).
         resume: continue the run in ``path`` (its ``config.yaml`` must agree with ``config``).
         overwrite: clear an earlier run's outputs first.
+        selection: the data the run selects beyond its configuration (plain values), recorded in
+            ``data_selection.yaml`` and compared on resume; None records nothing.
 
     Raises:
         RunFolderError: ``path`` holds an earlier run and neither flag is given, another run holds
@@ -200,10 +249,14 @@ def open_run(path: Path, config: ExperimentConfig | None, *, resume: bool, overw
     try:
         if resume and config is not None:
             record_config(run.path, config, resume=True)  # refuses other settings before anything changes
+        if resume and selection is not None:
+            record_selection(run.path, selection, resume=True)
         for name in earlier if overwrite else EVALUATION_OUTPUTS if resume else ():
             _remove(run.path / name.rstrip("/"))
         if config is not None:
             record_config(run.path, config, resume=resume)
+        if selection is not None:
+            record_selection(run.path, selection, resume=resume)
     except BaseException:
         run.release()
         raise
