@@ -22,7 +22,7 @@ from typing import Any
 
 import pytorch_lightning as pl
 import yaml
-from lightning_fabric.loggers.logger import rank_zero_experiment
+from pytorch_lightning.loggers.logger import rank_zero_experiment
 from pytorch_lightning.callbacks import Callback
 from pytorch_lightning.loggers import CSVLogger
 from pytorch_lightning.loggers.csv_logs import ExperimentWriter
