@@ -22,10 +22,10 @@ from typing import Any
 
 import pytorch_lightning as pl
 import yaml
-from pytorch_lightning.loggers.logger import rank_zero_experiment
 from pytorch_lightning.callbacks import Callback
 from pytorch_lightning.loggers import CSVLogger
 from pytorch_lightning.loggers.csv_logs import ExperimentWriter
+from pytorch_lightning.loggers.logger import rank_zero_experiment
 
 from ltmvo.files import atomic_write
 
