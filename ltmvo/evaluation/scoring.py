@@ -50,6 +50,7 @@ from typing import Any, Literal
 import numpy as np
 
 from ltmvo.errors import DataError
+from ltmvo.evaluation.correlation import motion_correlation
 from ltmvo.evaluation.metrics import (
     KITTI_LENGTHS,
     Align,
@@ -59,7 +60,6 @@ from ltmvo.evaluation.metrics import (
     snippet_ate,
     trajectory_distances,
 )
-from ltmvo.evaluation.correlation import motion_correlation
 from ltmvo.evaluation.trajectory import check_poses
 
 __all__ = [
