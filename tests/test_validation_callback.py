@@ -128,9 +128,9 @@ class Counting(StreamingValidation):
         super().__init__(*args, **kwargs)
         self.runs = 0
 
-    def run_sequences(self, pl_module):
+    def run_sequences(self, pl_module, **kwargs):
         self.runs += 1
-        return super().run_sequences(pl_module)
+        return super().run_sequences(pl_module, **kwargs)
 
 
 def _trainer(epochs: int, **kwargs) -> pl.Trainer:
