@@ -1,0 +1,97 @@
+"""The depth net alone, trained with L_A and the true poses: how far it gets at the tiny preset.
+
+An experiment script behind RESULTS.md. The tiny preset's depth net, its snippets (every third
+frame, 7 frames, batch 2, augmentation), its loss settings (L_A with auto-masking from step 300,
+L_S) and its stage-1 learning rate, for the stage-1 budget of steps; the poses of the warps are
+the ground truth's (their translations scaled by ``--trans-scale``, a global scale that median
+scaling removes), so only the depth can be wrong. Every ``--eval-every`` steps it prints the depth
+metrics on the recipes' test frames (every 10th frame of test sequences 09 and 10, median scaling,
+the exact depth, as ``recipes.experiment.report``), beside one constant depth per image.
+
+    PYTHONPATH=. python docs/results/diagnosis/depth_with_true_poses.py [--steps 1500] [--trans-scale 0.05]
+"""
+
+import argparse
+import json
+import time
+from dataclasses import replace
+
+import numpy as np
+import torch
+
+from envs.snippets import SnippetDataset
+from envs.sources import synthetic_split
+from envs.sources.base import Strided
+from ltmvo.config import experiment_preset
+from ltmvo.evaluation.depth import evaluate_depth, resize_depth
+from ltmvo.losses.objectives import full_objective
+from ltmvo.nn.depth_net import disp_to_depth
+from ltmvo.nn.vo_model import VOModel
+
+parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+parser.add_argument("--steps", type=int, default=1500)
+parser.add_argument("--eval-every", type=int, default=300)
+parser.add_argument("--threads", type=int, default=2)
+parser.add_argument("--seed", type=int, default=0)
+# the true translations in metres, against a depth net that starts near 0.2 m (sigmoid 0.5): scaled
+# down so that the warps start within the image; median scaling removes the global scale
+parser.add_argument("--trans-scale", type=float, default=0.05)
+args = parser.parse_args()
+torch.set_num_threads(args.threads)
+torch.manual_seed(args.seed)
+
+config = experiment_preset("baseline", "tiny")
+data, loss = config.data, replace(config.loss, use_abs_appearance=False, use_cycle=False)
+split = synthetic_split()
+train = [Strided(s.source(data.height, data.width), data.stride) for s in split.train]
+dataset = SnippetDataset(train, data.snippet_length, height=data.height, width=data.width, augment=True)
+tests = [s.source(data.height, data.width) for s in split.test]
+model = VOModel.from_config(config.model)
+optimizer = torch.optim.Adam(model.depth_net.parameters(), config.optim.lr)
+
+
+def depth_metrics() -> dict[str, dict[str, float]]:
+    model.eval()
+    out = {}
+    with torch.inference_mode():
+        for source in tests:
+            gts, preds, blind = [], [], []
+            for index in range(0, len(source) // data.stride, 10):
+                frame = index * data.stride
+                image = torch.from_numpy(source.image(frame)).permute(2, 0, 1).float().div(255.0)[None, None]
+                disps, _ = model.depth(image)
+                _, depth = disp_to_depth(disps[0][0, 0, 0], loss.min_depth, loss.max_depth)
+                gt = source.depth(frame)
+                gts.append(gt)
+                preds.append(resize_depth(depth.numpy(), gt.shape))
+                blind.append(np.ones_like(gt))
+            learned, constant = evaluate_depth(gts, preds).mean, evaluate_depth(gts, blind).mean
+            out[source.name] = {
+                "abs_rel": round(learned.abs_rel, 3),
+                "a1": round(learned.a1, 3),
+                "blind_abs_rel": round(constant.abs_rel, 3),
+                "blind_a1": round(constant.a1, 3),
+            }
+    model.train()
+    return out
+
+
+rng = np.random.default_rng(args.seed)
+start = time.time()
+for step in range(1, args.steps + 1):
+    items = [dataset[int(i)] for i in rng.integers(0, len(dataset), data.batch_size)]
+    frames = torch.stack([item["frames"] for item in items]).contiguous()
+    inputs = torch.stack([item["frames_aug"] for item in items]).contiguous()
+    K = torch.stack([item["K"] for item in items]).float()
+    world = torch.stack([item["poses"] for item in items]).double()  # P_t: camera t to camera 0
+    rel = (torch.linalg.inv(world[:, 1:]) @ world[:, :-1]).float()  # T_{t-1->t}
+    rel[..., :3, 3] *= args.trans_scale
+    disps, _ = model.depth(inputs)
+    weights = loss if step > loss.automask_from_step else replace(loss, automask=False)
+    terms = full_objective(frames, disps, {"rel": rel}, K, weights)
+    optimizer.zero_grad()
+    terms["total"].backward()
+    optimizer.step()
+    if step % args.eval_every == 0:
+        report = {"step": step, "loss": round(float(terms["total"].detach()), 5), "s": round(time.time() - start)}
+        print(json.dumps({**report, **depth_metrics()}), flush=True)
