@@ -3,7 +3,8 @@
 An experiment script behind RESULTS.md:
 ``PYTHONPATH=. python docs/results/diagnosis/second_layer_windows.py CKPT [TEST_INDEX]``
 (TEST_INDEX 0: synthetic sequence 09, 1: 10). Correlations are of per-frame rotation angles and
-translation norms with the ground truth's.
+translation norms with the ground truth's. Last, the first layer alone over the whole sequence
+with its state reset every K frames, from every window to never.
 """
 
 import sys
@@ -14,6 +15,7 @@ from scipy.spatial.transform import Rotation
 
 from envs.sources import synthetic_split
 from ltmvo.agent import StreamingVO
+from ltmvo.geometry import se3
 from ltmvo.training.checkpoints import load_model
 
 torch.set_num_threads(1)
@@ -51,3 +53,16 @@ print("windows from zero state: layer 1 rel", corr(rel1), " layer 2 (abs -> rel)
 agent = StreamingVO.from_model_and_config(model, cfg)
 traj = agent.run(torch.stack(imgs))
 print("streaming agent:", corr([np.asarray(t) for t in traj]), flush=True)
+
+pose_net = model.pose_net
+with torch.inference_mode():
+    feats = [pose_net.encoder(imgs[i][None], imgs[i + 1][None]) for i in range(T)]
+    for reset in (n - 1, 24, 48, 96, None):
+        mats, state = [], None
+        for i, feat in enumerate(feats):
+            if reset is not None and i % reset == 0:
+                state = None
+            vec, state = pose_net.first.step(feat, state)
+            mats.append(se3.from_vec(vec)[0].double().numpy())
+        when = "never" if reset is None else f"every {reset} frames"
+        print(f"layer 1, state reset {when}:", corr(mats), flush=True)
