@@ -8,7 +8,7 @@ scaling removes), so only the depth can be wrong. Every ``--eval-every`` steps i
 metrics on the recipes' test frames (every 10th frame of test sequences 09 and 10, median scaling,
 the exact depth, as ``recipes.experiment.report``), beside one constant depth per image.
 
-    PYTHONPATH=. python docs/results/diagnosis/depth_with_true_poses.py [--steps 1500] [--trans-scale 0.05]
+    PYTHONPATH=. python docs/results/diagnosis/depth_with_true_poses.py [--trans-scale 0.05] [--learn-scale]
 """
 
 import argparse
@@ -36,6 +36,9 @@ parser.add_argument("--seed", type=int, default=0)
 # the true translations in metres, against a depth net that starts near 0.2 m (sigmoid 0.5): scaled
 # down so that the warps start within the image; median scaling removes the global scale
 parser.add_argument("--trans-scale", type=float, default=0.05)
+# the translations' scale as one learned parameter (from --trans-scale), as a pose net's would follow
+# the depth net's scale in joint training; the true rotations and translation directions stay fixed
+parser.add_argument("--learn-scale", action="store_true")
 args = parser.parse_args()
 torch.set_num_threads(args.threads)
 torch.manual_seed(args.seed)
@@ -47,7 +50,9 @@ train = [Strided(s.source(data.height, data.width), data.stride) for s in split.
 dataset = SnippetDataset(train, data.snippet_length, height=data.height, width=data.width, augment=True)
 tests = [s.source(data.height, data.width) for s in split.test]
 model = VOModel.from_config(config.model)
-optimizer = torch.optim.Adam(model.depth_net.parameters(), config.optim.lr)
+log_scale = torch.tensor(float(np.log(args.trans_scale)), requires_grad=args.learn_scale)
+params = [*model.depth_net.parameters(), *([log_scale] if args.learn_scale else [])]
+optimizer = torch.optim.Adam(params, config.optim.lr)
 
 
 def depth_metrics() -> dict[str, dict[str, float]]:
@@ -85,7 +90,8 @@ for step in range(1, args.steps + 1):
     K = torch.stack([item["K"] for item in items]).float()
     world = torch.stack([item["poses"] for item in items]).double()  # P_t: camera t to camera 0
     rel = (torch.linalg.inv(world[:, 1:]) @ world[:, :-1]).float()  # T_{t-1->t}
-    rel[..., :3, 3] *= args.trans_scale
+    top = torch.cat([rel[..., :3, :3], rel[..., :3, 3:] * log_scale.exp()], dim=-1)
+    rel = torch.cat([top, rel[..., 3:, :]], dim=-2)
     disps, _ = model.depth(inputs)
     weights = loss if step > loss.automask_from_step else replace(loss, automask=False)
     terms = full_objective(frames, disps, {"rel": rel}, K, weights)
@@ -94,4 +100,5 @@ for step in range(1, args.steps + 1):
     optimizer.step()
     if step % args.eval_every == 0:
         report = {"step": step, "loss": round(float(terms["total"].detach()), 5), "s": round(time.time() - start)}
+        report["trans_scale"] = round(float(log_scale.exp()), 4)
         print(json.dumps({**report, **depth_metrics()}), flush=True)
