@@ -169,10 +169,8 @@ def pretrain_flownet(
     return PretrainResult(model, epe, zero, float(running), seconds)
 
 
-def pretrained_metadata(
-    preset: str, result: PretrainResult, *, steps: int, seed: int, lr: float, batch: int
-) -> dict[str, Any]:
-    """The plain entries a pretraining checkpoint records beside its weights."""
+def _setting(preset: str, *, steps: int, seed: int, lr: float, batch: int) -> dict[str, Any]:
+    """Everything that determines a pretraining's weights, as plain values."""
     size = size_preset(preset)
     return {
         "preset": preset,
@@ -183,6 +181,15 @@ def pretrained_metadata(
         "lr": lr,
         "batch": batch,
         "generator_version": GENERATOR_VERSION,
+    }
+
+
+def pretrained_metadata(
+    preset: str, result: PretrainResult, *, steps: int, seed: int, lr: float, batch: int
+) -> dict[str, Any]:
+    """The plain entries a pretraining checkpoint records beside its weights."""
+    return {
+        **_setting(preset, steps=steps, seed=seed, lr=lr, batch=batch),
         "held_out_epe": result.held_out_epe,
         "zero_flow_epe": result.zero_flow_epe,
         "train_seconds": result.seconds,
@@ -219,17 +226,7 @@ def cached_pretrained_encoder(
         or set it as ``ModelConfig.pose_init``).
     """
     size = size_preset(preset)
-    key = {
-        "generator_version": GENERATOR_VERSION,
-        "preset": preset,
-        "width": size.width_multiplier,
-        "image_size": [size.height, size.width],
-        "steps": steps,
-        "seed": seed,
-        "lr": lr,
-        "batch": batch,
-        "held_out": HELD_OUT_PAIRS,
-    }
+    key = {**_setting(preset, steps=steps, seed=seed, lr=lr, batch=batch), "held_out": HELD_OUT_PAIRS}
     digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:12]
     folder = Path(cache_dir) if cache_dir is not None else Path.home() / ".cache" / "ltmvo" / "pretraining"
     path = folder / f"flownets-{preset}-{steps}steps-seed{seed}-{digest}.pt"

@@ -8,7 +8,7 @@
 - ``--resume`` compares this run's configuration with the folder's ``config.yaml``, and the data
   it selects (sequences, camera, association tolerance) with ``data_selection.yaml``, and refuses
   any difference that changes results, naming the fields; the file is never rewritten on resume (a
-  hand edit stays as it is); the earlier session's evaluation outputs are cleared, as the run
+  hand edit stays as it is); the evaluation outputs of the earlier invocation are cleared, as the run
   writes them again at its end;
 - a lock file (``DIR/.run.lock``, holding the writer's process id) keeps a second run out of a
   folder while the first writes into it; a lock whose process is gone is taken over.
@@ -58,7 +58,7 @@ OUTPUTS = (
     "trajectories",
     "plots",
 )
-# Written again at the end of every session: cleared when a run resumes.
+# Written again at the end of every invocation: cleared when a run resumes.
 EVALUATION_OUTPUTS = ("metrics.json", "results.md", "trajectories", "plots")
 # Settings that change how a run is executed, never its results.
 NOT_RESULTS = ("name", "data.num_workers")
