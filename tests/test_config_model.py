@@ -63,6 +63,7 @@ def test_defaults_are_the_design_sizes():
         ("memory_query", "h_t"),
         ("depth_layers", 50),
         ("width", 0.0),
+        ("depth_width", -0.25),
         ("memory_capacity", 0),
         ("kernel_size", 4),
         ("use_memory", "yes"),

@@ -32,3 +32,14 @@ def test_depth_features_reach_the_second_layer():
     torch.testing.assert_close(features, out.depth_features)
     abs_other = model.pose_net(frames, features + 1.0)["abs"]
     assert not torch.allclose(abs_other, out.poses["abs"])
+
+
+def test_depth_width_widens_the_depth_net_alone_and_the_second_layer_reads_its_channels():
+    size = size_preset("smoke")
+    narrow = VOModel.from_config(ModelConfig(variant="two_layer", width=size.width_multiplier))
+    wide = VOModel.from_config(ModelConfig(variant="two_layer", width=size.width_multiplier, depth_width=0.25))
+    assert wide.depth_net.feature_channels == 4 * narrow.depth_net.feature_channels == 128
+    pose_params = [p.shape for p in narrow.pose_net.encoder.parameters()]
+    assert [p.shape for p in wide.pose_net.encoder.parameters()] == pose_params  # PEnc keeps ``width``
+    out = wide(torch.rand(1, 3, 3, size.height, size.width))
+    assert out.depth_features.shape[2] == 128 and out.poses["abs"].shape == (1, 2, 4, 4)

@@ -76,6 +76,10 @@ _SIZE_OPTIM: dict[str, tuple[OptimConfig, Stage2Config, int]] = {
 # Masking from step 0 made the tiny pose net learn motion away from the true one (LossConfig.automask_from_step).
 _AUTOMASK_FROM_STEP = {"paper": 0, "tiny": 300, "smoke": 0}
 
+# At twice the pose net's width the depth net left the constant depth's plateau within 300 steps
+# (ModelConfig.depth_width).
+_TINY_DEPTH_WIDTH = 0.25
+
 # Every third frame at 64 x 128 moves about as many pixels as consecutive frames at 640 x 192 (DataConfig.stride).
 _STRIDE = {"paper": 1, "tiny": 3, "smoke": 1}
 
@@ -87,6 +91,7 @@ DEVIATIONS: tuple[tuple[str, str, object], ...] = (
     ("model", "second_layer_residual", False),
     # the paper's FlyingChairs weights cannot be had here: without this deviation PEnc starts random
     ("model", "pose_init", None),
+    ("model", "depth_width", None),
     ("data", "stride", 1),
     ("loss", "automask_from_step", 0),
 )
@@ -114,9 +119,9 @@ def experiment_preset(variant: str, size: str = "tiny") -> ExperimentConfig:
     :attr:`DataConfig.stride`, starts auto-masking after 300 stage-1 steps, see
     :attr:`LossConfig.automask_from_step`, gives the recurrent nets' g1 the skip path of
     :attr:`ModelConfig.first_layer_skip` and g2 the residual of
-    :attr:`ModelConfig.second_layer_residual`, and starts PEnc from the procedural pretraining,
-    :attr:`ModelConfig.pose_init`; ``"smoke"`` also uses batch 1 and
-    M = 2 snippets unless the variant fixes M).
+    :attr:`ModelConfig.second_layer_residual`, starts PEnc from the procedural pretraining,
+    :attr:`ModelConfig.pose_init`, and widens the depth net, :attr:`ModelConfig.depth_width`;
+    ``"smoke"`` also uses batch 1 and M = 2 snippets unless the variant fixes M).
 
     Example:
         >>> cfg = experiment_preset("no_memory", "smoke")
@@ -135,6 +140,7 @@ def experiment_preset(variant: str, size: str = "tiny") -> ExperimentConfig:
         model = replace(model, second_layer_residual=True)  # see ModelConfig.second_layer_residual
     if size == "tiny":  # every variant alike, as the paper starts every PEnc from FlowNet-S weights
         model = replace(model, pose_init=PROCEDURAL_POSE_INIT)  # see ModelConfig.pose_init
+        model = replace(model, depth_width=_TINY_DEPTH_WIDTH)  # see ModelConfig.depth_width
     loss = LossConfig(automask_from_step=_AUTOMASK_FROM_STEP[size])
     if variant in ("baseline", "one_layer"):
         model = replace(model, variant=variant)

@@ -86,6 +86,11 @@ class ModelConfig:
             adds; the chained poses are held constant, so the first layer learns from L_A alone. The
             paper's g2 regresses T^_{0->t} itself (False).
         depth_layers: ResNet depth of the depth encoder (18 or 34).
+        depth_width: a deviation from the paper where it is set: the channel multiplier of the depth
+            net (DEnc and its decoder) alone, in place of ``width``. The paper's networks share one
+            width (1.0); at width 0.125 the decoder's finest maps have 2 channels, and the depth
+            net sits at the level of one constant depth per image for about 1000 steps (RESULTS.md,
+            "Depth learns"). ``None``: ``width``, as the paper.
         pose_init: a deviation from the paper where it is ``"procedural"``: PEnc starts from FlowNet-S
             pretrained on procedurally generated flow (:mod:`ltmvo.pretraining`, trained on first
             use and cached; :func:`ltmvo.pretraining.resolve_pose_init`). A file path: a FlowNet-S
@@ -110,7 +115,13 @@ class ModelConfig:
     first_layer_skip: bool = False
     second_layer_residual: bool = False
     depth_layers: int = 18
+    depth_width: float | None = None
     pose_init: str | None = None
+
+    @property
+    def depth_net_width(self) -> float:
+        """The depth net's channel multiplier: :attr:`depth_width`, or :attr:`width` when that is None."""
+        return self.width if self.depth_width is None else self.depth_width
 
     def __post_init__(self) -> None:
         _choice("variant", self.variant, ("baseline", "one_layer", "two_layer"))
@@ -136,6 +147,8 @@ class ModelConfig:
             "fusion_channels",
         ):
             _positive(name, getattr(self, name))
+        if self.depth_width is not None:
+            _positive("depth_width", self.depth_width)
         if self.kernel_size < 1 or self.kernel_size % 2 == 0:
             raise ConfigError(f"kernel_size: expected an odd positive integer, got {self.kernel_size!r}")
         if (

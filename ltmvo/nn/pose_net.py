@@ -383,7 +383,7 @@ def build_pose_net(cfg: ModelConfig) -> PairPoseNet | RecurrentPoseNet:
         memory_query=cfg.memory_query,
         memory_capacity=cfg.memory_capacity,
         memory_temperature=cfg.memory_temperature,
-        depth_channels=scaled_channels(512, cfg.width),
+        depth_channels=scaled_channels(512, cfg.depth_net_width),
         reduce_channels=cfg.reduce_channels,
         hidden_channels=cfg.hidden_channels,
         second_hidden_channels=cfg.second_hidden_channels,
