@@ -69,10 +69,12 @@ def test_stage1_starts_from_the_resolved_procedural_checkpoint(tmp_path, monkeyp
     monkeypatch.setattr(
         train_module,
         "cached_pretrained_encoder",
-        lambda preset, **kwargs: asked.append(preset) or tmp_path / f"{preset}.pt",
+        lambda preset, **kwargs: asked.append((preset, kwargs["progress"])) or tmp_path / f"{preset}.pt",
     )
     config = experiment_preset("two_stage", "smoke")
-    model = starting_model(replace(config, model=replace(config.model, pose_init=PROCEDURAL)))
-    assert asked == ["smoke"]
+    config = replace(config, model=replace(config.model, pose_init=PROCEDURAL))
+    model = starting_model(config)
+    starting_model(config, quiet=True)  # --quiet: the pretraining runs without its bar
+    assert asked == [("smoke", True), ("smoke", False)]
     state = model.pose_net.encoder.state_dict()
     assert all(torch.equal(v, source.encoder.state_dict()[k]) for k, v in state.items())

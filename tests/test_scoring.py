@@ -22,6 +22,7 @@ from envs.vo_sequence import VOSequenceEnv
 from ltmvo.agent import StreamingVO
 from ltmvo.config import experiment_preset
 from ltmvo.evaluation.__main__ import main
+from ltmvo.evaluation.blind import STRAIGHT_LINE, straight_line
 from ltmvo.evaluation.correlation import motion_correlation
 from ltmvo.evaluation.metrics import KITTI_LENGTHS, ate, kitti_relative_errors, snippet_ate
 from ltmvo.evaluation.scoring import SCORE_KEYS, relative_error_lengths, score_trajectory, scores_to_json
@@ -71,7 +72,7 @@ def test_auto_lengths_are_kitti_past_100_m_and_a_share_of_shorter_paths(kitti00)
 
 def test_nan_policy():
     gt = np.tile(np.eye(4), (30, 1, 1))
-    gt[:, 2, 3] = np.arange(30.0)  # 29 m ahead, on a bend (collinear positions have no Sim(3) alignment)
+    gt[:, 2, 3] = np.arange(30.0)  # 29 m ahead, on a bend
     gt[:, 0, 3] = 0.01 * np.arange(30.0) ** 2
     still = score_trajectory(gt, np.tile(np.eye(4), (30, 1, 1)))
     assert tuple(still) == SCORE_KEYS
@@ -146,7 +147,10 @@ def test_env_evaluate_agent_validation_report_and_cli_carry_the_same_scores(tmp_
     assert scores_to_json(fresh.metrics) == scores_to_json(reused.metrics) == expected
     written = write_report(tmp_path / "run", [reused], primary="model")
     on_disk = json.loads((tmp_path / "run" / "metrics.json").read_text())
-    assert on_disk[source.name] == written[source.name] == expected
+    assert on_disk == written
+    line = on_disk[source.name].pop(STRAIGHT_LINE)  # the blind estimate beside the model's scores
+    assert on_disk[source.name] == expected and set(line) == set(SCORE_KEYS)
+    assert line == scores_to_json(score_trajectory(gt, straight_line(gt)))
 
     # 5. python -m ltmvo.evaluation --json, on the two trajectories written to files
     gt_path = write_trajectory(tmp_path / "gt.txt", gt)

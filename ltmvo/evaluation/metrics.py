@@ -14,6 +14,13 @@ Alignment modes (``align``), all through evo's Umeyama implementation on the pos
   ``correct_only_scale``).
 - ``"none"``: the estimate as it is.
 
+Where the estimated positions lie on one line (a constant forward motion, as a pose net that
+collapsed to one motion or the blind straight line gives), evo's Umeyama refuses (its covariance
+is rank 1). The least-squares similarity still exists and is found in closed form: the line is
+mapped onto the least-squares line through the true positions, parametrised as the estimate's is.
+The rotation about that line is then arbitrary; no score depends on it (ATE sees positions, the
+relative errors are invariant to a global rigid motion).
+
 The aligned estimate is [R_a R_i | s R_a t_i + t_a]: the scale goes to the translations and the
 rotations stay orthonormal. (Applying the 4x4 matrix [sR_a | t_a] instead would cancel the scale
 inside every relative pose.)
@@ -120,7 +127,10 @@ def align_trajectory(gt: Any, est: Any, *, align: Align = "sim3") -> tuple[np.nd
         try:
             rot, trans, scale = umeyama_alignment(est_arr[:, :3, 3].T, gt_arr[:, :3, 3].T, align in ("sim3", "scale"))
         except GeometryException as exc:
-            raise DataError(f"cannot align est to gt ({align}): {exc}") from None
+            line = _align_collinear(gt_arr[:, :3, 3], est_arr[:, :3, 3], with_scale=align in ("sim3", "scale"))
+            if line is None:
+                raise DataError(f"cannot align est to gt ({align}): {exc}") from None
+            rot, trans, scale = line
         if not np.isfinite(scale) or scale <= 0:
             raise DataError(f"cannot align est to gt ({align}): the estimated positions do not move")
         if align == "scale":
@@ -128,6 +138,50 @@ def align_trajectory(gt: Any, est: Any, *, align: Align = "sim3") -> tuple[np.nd
         else:
             alignment = Alignment(rot, trans, float(scale))
     return alignment.apply(est_arr), alignment
+
+
+def _align_collinear(
+    gt: np.ndarray, est: np.ndarray, *, with_scale: bool
+) -> tuple[np.ndarray, np.ndarray, float] | None:
+    """The least-squares similarity of estimated positions ``[N, 3]`` on one line, or None.
+
+    With e_i = c + u_i d (|d| = 1), s R e_i + t = a + u_i b for b = s R d: a and b are the linear
+    least-squares fit of the true positions on u (|b| = 1 without scale, the same direction), R is
+    the smallest rotation taking d to b / |b|. None where the estimate does not lie on a line, does
+    not move, or the true positions do not vary along it.
+    """
+    centred = est - est.mean(0)
+    _, singular, vt = np.linalg.svd(centred, full_matrices=False)
+    if singular[0] <= 1e-12 or singular[1] > 1e-9 * singular[0]:
+        return None
+    d = vt[0]
+    u = centred @ d
+    g = gt - gt.mean(0)
+    b = (u @ g) / (u @ u)
+    norm = float(np.linalg.norm(b))
+    if norm <= 1e-12:
+        return None
+    rot = _rotation_between(d, b / norm)
+    scale = norm if with_scale else 1.0
+    trans = gt.mean(0) - scale * rot @ est.mean(0)
+    return rot, trans, scale
+
+
+def _rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The smallest rotation taking the unit vector ``a`` to the unit vector ``b`` (Rodrigues)."""
+    axis = np.cross(a, b)
+    sin, cos = float(np.linalg.norm(axis)), float(a @ b)
+    if sin < 1e-12:
+        if cos > 0:
+            return np.eye(3)
+        # a half turn about any axis orthogonal to a
+        other = np.eye(3)[int(np.argmin(np.abs(a)))]
+        axis = np.cross(a, other)
+        axis /= np.linalg.norm(axis)
+        return 2.0 * np.outer(axis, axis) - np.eye(3)
+    k = axis / sin
+    cross = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + sin * cross + (1 - cos) * cross @ cross
 
 
 def ate(gt: Any, est: Any, *, align: Align = "sim3") -> float:

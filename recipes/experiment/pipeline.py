@@ -100,19 +100,22 @@ def initial_model(path: Path, config: ExperimentConfig) -> VOModel:
     return model.train()
 
 
-def starting_model(config: ExperimentConfig, *, init: Path | None = None, depth_init: Path | None = None) -> VOModel:
+def starting_model(
+    config: ExperimentConfig, *, init: Path | None = None, depth_init: Path | None = None, quiet: bool = False
+) -> VOModel:
     """The model stage 1 starts from, seeded by ``config.optim.seed``.
 
     ``init`` (an ltmvo checkpoint) gives every weight; otherwise the networks start fresh, with PEnc
     from ``config.model.pose_init`` (``"procedural"``: the built-in pretraining, trained on first use
     and cached, :func:`ltmvo.pretraining.resolve_pose_init`) and the depth encoder DEnc from the
     torchvision ResNet weights ``depth_init`` where given (a width-1.0 encoder of the file's depth).
+    ``quiet``: no progress bar for a pretraining that runs.
     """
     torch.manual_seed(config.optim.seed)
     if init is not None:
         return initial_model(init, config)
     model = VOModel.from_config(config.model)
-    pose_init = resolve_pose_init(config.model, config.data.height, config.data.width)
+    pose_init = resolve_pose_init(config.model, config.data.height, config.data.width, progress=not quiet)
     if pose_init is not None:
         load_pose_init(model, pose_init)
     if depth_init is not None:
@@ -167,7 +170,7 @@ def run_stage1(
         num_workers=config.data.num_workers,
         augment=config.data.augment,
     )
-    model = starting_model(config, init=init, depth_init=depth_init)
+    model = starting_model(config, init=init, depth_init=depth_init, quiet=trainer.quiet)
     heads = validation_sources(validation)
     callbacks = [StreamingValidation(heads, on="train", prefix="val", lengths=VALIDATION_LENGTHS)] if heads else []
     resume_from = last_checkpoint(out / "stage1") if resume else None

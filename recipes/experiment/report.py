@@ -3,7 +3,9 @@
     DIR/metrics.json                  per test sequence and method: the scores of
                                       ltmvo.evaluation.score_trajectory (ate_m, t_rel_percent,
                                       r_rel_deg_per_m, snippet_ate, ...; NaN as null), + depth
-                                      where depth ground truth exists
+                                      where depth ground truth exists; beside them the blind
+                                      estimates' (ltmvo.evaluation.blind): "straight_line", and
+                                      "constant_depth" inside "depth"
     DIR/results.md                    the table in the paper's layout (methods x sequences)
     DIR/trajectories/<seq>.txt        the estimate (KITTI format; TUM format for TUM sources)
     DIR/trajectories/<seq>_gt.txt     the ground truth, when known
@@ -37,6 +39,7 @@ from envs.sources.kitti import KittiRaw
 from envs.sources.tum import TumRgbd
 from ltmvo.agent import StreamingVO
 from ltmvo.config import LossConfig
+from ltmvo.evaluation.blind import STRAIGHT_LINE, constant_depth, straight_line
 from ltmvo.evaluation.depth import evaluate_depth, resize_depth
 from ltmvo.evaluation.geometric_baseline import GeometricVO
 from ltmvo.evaluation.metrics import align_trajectory
@@ -120,6 +123,8 @@ def evaluate_model(
 def _depth_metrics(agent: StreamingVO, source: Source, loss: LossConfig, every: int = 10) -> dict[str, float]:
     """Single-view depth (median scaling, 1e-3..80 m) on every ``every``-th frame with depth ground truth.
 
+    The scores, and under ``"constant_depth"`` those of one depth per image (the blind estimate).
+
     KITTI raw ground truth (projected velodyne scans) is scored inside the Garg crop, as the KITTI
     depth tables are; the synthetic source's exact depth covers the whole image and is scored there.
     """
@@ -135,7 +140,9 @@ def _depth_metrics(agent: StreamingVO, source: Source, loss: LossConfig, every: 
             gt = native.depth(index)  # full-resolution ground truth; the prediction is upsampled
             gts.append(gt)
             preds.append(resize_depth(depth.cpu().numpy(), gt.shape))
-    return evaluate_depth(gts, preds, crop=crop).mean.as_dict()
+    scores = evaluate_depth(gts, preds, crop=crop).mean.as_dict()
+    scores["constant_depth"] = evaluate_depth(gts, constant_depth(gts), crop=crop).mean.as_dict()
+    return scores
 
 
 def evaluate_geometric(sources: Sequence[Source], *, quiet: bool = False) -> list[SequenceResult]:
@@ -184,6 +191,7 @@ def write_report(out: Path, results: Sequence[SequenceResult], *, primary: str) 
     (out / "plots").mkdir(parents=True, exist_ok=True)
     metrics: dict[str, dict] = {}
     by_sequence: dict[str, list[SequenceResult]] = {}
+    blind_rows: list[ResultRow | None] = []
     for result in results:
         by_sequence.setdefault(result.source.name, []).append(result)
     for name, seq_results in by_sequence.items():
@@ -206,12 +214,15 @@ def write_report(out: Path, results: Sequence[SequenceResult], *, primary: str) 
                 aligned[result.method] = align_trajectory(gt, result.trajectory, align="sim3")[0]
         if gt is not None:
             plot_trajectories(out / "plots" / f"{name}.png", gt, aligned, title=f"{name} (Sim(3)-aligned)")
+            line = _score(STRAIGHT_LINE, source, straight_line(gt), gt)
+            entry[STRAIGHT_LINE] = line.metrics
+            blind_rows.append(line.row)
         metrics[name] = entry
     metrics = scores_to_json(metrics)
     atomic_write(out / "metrics.json", json.dumps(metrics, indent=2, sort_keys=True) + "\n")
     rows = [r.row for r in results if r.row is not None]
     if rows:
-        write_results_markdown(out / "results.md", rows)
+        write_results_markdown(out / "results.md", rows + [row for row in blind_rows if row is not None])
         depth = depth_markdown(results)
         if depth:
             atomic_write(out / "results.md", (out / "results.md").read_text(encoding="utf-8") + "\n" + depth)
@@ -238,6 +249,10 @@ def depth_markdown(results: Sequence[SequenceResult]) -> str:
     for r in rows:
         cells = " | ".join(f"{r.metrics['depth'][k]:.3f}" for k in DEPTH_COLUMNS)
         lines.append(f"| {r.method} | {r.source.name} | {cells} |")
+    blind = {r.source.name: r for r in rows if "constant_depth" in r.metrics["depth"]}
+    for name, r in blind.items():
+        cells = " | ".join(f"{r.metrics['depth']['constant_depth'][k]:.3f}" for k in DEPTH_COLUMNS)
+        lines.append(f"| constant depth (blind) | {name} | {cells} |")
     return "\n".join(lines) + "\n"
 
 
