@@ -94,7 +94,8 @@ def test_validation_step_logs_the_snippet_objective(tmp_path, source):
 
 def test_auto_masking_starts_at_the_configured_step(monkeypatch):
     config = experiment_preset("two_layer", "tiny")
-    assert config.loss.automask and config.loss.automask_from_step == 300
+    assert not config.loss.automask and config.loss.automask_from_step == 300  # the tiny preset does not mask
+    config = replace(config, loss=replace(config.loss, automask=True))
     system = Stage1System(VOModel.from_config(config.model), config)
     seen = []
     monkeypatch.setattr(

@@ -73,7 +73,8 @@ _SIZE_OPTIM: dict[str, tuple[OptimConfig, Stage2Config, int]] = {
     ),
 }
 
-# Masking from step 0 made the tiny pose net learn motion away from the true one (LossConfig.automask_from_step).
+# Masking from step 0 made the tiny pose net learn motion away from the true one (LossConfig.automask_from_step);
+# the tiny preset masks not at all (LossConfig.automask), and from step 300 where masking is turned on.
 _AUTOMASK_FROM_STEP = {"paper": 0, "tiny": 300, "smoke": 0}
 
 # At twice the pose net's width the depth net left the constant depth's plateau within 300 steps
@@ -94,6 +95,7 @@ DEVIATIONS: tuple[tuple[str, str, object], ...] = (
     ("model", "depth_width", None),
     ("data", "stride", 1),
     ("loss", "automask_from_step", 0),
+    ("loss", "automask", True),
 )
 
 
@@ -116,9 +118,9 @@ def experiment_preset(variant: str, size: str = "tiny") -> ExperimentConfig:
 
     Sizes: ``"paper"`` (640 x 192, full width, the paper's schedule), ``"tiny"`` and ``"smoke"``
     (CPU sizes: fewer epochs, higher learning rates; ``"tiny"`` takes every third frame, see
-    :attr:`DataConfig.stride`, starts auto-masking after 300 stage-1 steps, see
-    :attr:`LossConfig.automask_from_step`, gives the recurrent nets' g1 the skip path of
-    :attr:`ModelConfig.first_layer_skip` and g2 the residual of
+    :attr:`DataConfig.stride`, does not auto-mask, see :attr:`LossConfig.automask` (and where
+    masking is turned on, starts it after 300 stage-1 steps, :attr:`LossConfig.automask_from_step`),
+    gives the recurrent nets' g1 the skip path of :attr:`ModelConfig.first_layer_skip` and g2 the residual of
     :attr:`ModelConfig.second_layer_residual`, starts PEnc from the procedural pretraining,
     :attr:`ModelConfig.pose_init`, and widens the depth net, :attr:`ModelConfig.depth_width`;
     ``"smoke"`` also uses batch 1 and M = 2 snippets unless the variant fixes M).
@@ -141,7 +143,7 @@ def experiment_preset(variant: str, size: str = "tiny") -> ExperimentConfig:
     if size == "tiny":  # every variant alike, as the paper starts every PEnc from FlowNet-S weights
         model = replace(model, pose_init=PROCEDURAL_POSE_INIT)  # see ModelConfig.pose_init
         model = replace(model, depth_width=_TINY_DEPTH_WIDTH)  # see ModelConfig.depth_width
-    loss = LossConfig(automask_from_step=_AUTOMASK_FROM_STEP[size])
+    loss = LossConfig(automask=size != "tiny", automask_from_step=_AUTOMASK_FROM_STEP[size])  # LossConfig.automask
     if variant in ("baseline", "one_layer"):
         model = replace(model, variant=variant)
         loss = replace(loss, use_abs_appearance=False, use_cycle=False)

@@ -256,7 +256,12 @@ class LossConfig:
         norm: ``"l1"`` or ``"l2"``, the pixel term of rho (the paper: L2; Monodepth2: L1).
         smoothness_weight: lambda_1 (1e-3).
         cycle_weight: lambda_2 (1e-3).
-        automask: Monodepth2's auto-masking on/off.
+        automask: Monodepth2's auto-masking on/off. The paper masks (True). Off, a deviation from
+            the paper: in the tiny preset on the synthetic scenes (a static world, a camera that
+            always moves, nothing that moves with it, so nothing that masking is for), masking
+            from step 300 turned the two-layer net's motion into a pitch of 5.6 deg a frame
+            within 150 steps; without it the net kept following the motion (RESULTS.md, "Depth
+            learns").
         automask_from_step: stage 1 masks from this optimiser step on; before it every pixel
             enters the minimum. Trained from scratch (no ImageNet encoders), auto-masking from the
             first step keeps only the pixels that the initial random motion happens to explain and
