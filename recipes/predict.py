@@ -1,5 +1,7 @@
 """Run a trained checkpoint on your own frames: trajectory, plots, disparities, a video.
 
+Without --checkpoint it runs the model that ships with the package (ltmvo.shipped: the tiny
+two-stage model trained on the synthetic scenes, with its command, commit and scores beside it).
 Streams every frame of the source through VOSequenceEnv with the checkpoint as a StreamingVO
 agent (a progress bar with frames/s on stderr) and writes into --out:
 
@@ -17,6 +19,7 @@ the camera's intrinsics given by exactly one of --K fx,fy,cx,cy (pixels of the s
 camera_matrix or K) or --fov-deg. KITTI, TUM and the synthetic scenes bring their own
 calibration and ground truth.
 
+    python recipes/predict.py --data video --root clip.mp4 --K 718.9,718.9,607.2,185.2 --out pred
     python recipes/predict.py --checkpoint CKPT --data video --root clip.mp4 --K 718.9,718.9,607.2,185.2 --out pred
     python recipes/predict.py --checkpoint CKPT --data video --root frames/ --fov-deg 90 --save-depth --video
     python recipes/predict.py --checkpoint CKPT --data kitti_odometry --root KITTI --test 09 --out pred09
@@ -29,7 +32,12 @@ from recipes.experiment.cli import parse_recipe_args, recipe_parser, run_main, u
 
 def main(argv: list[str] | None = None) -> None:
     parser = recipe_parser(__doc__, config=False)
-    parser.add_argument("--checkpoint", type=str, required=True, help="an ltmvo checkpoint (.pt) or a Lightning .ckpt")
+    parser.add_argument(
+        "--checkpoint",
+        type=str | None,
+        default=None,
+        help="an ltmvo checkpoint (.pt) or a Lightning .ckpt (default: the shipped tiny model, ltmvo.shipped)",
+    )
     parser.add_argument(
         "--K", type=str | None, default=None, metavar="FX,FY,CX,CY", help="intrinsics in pixels (--data video)"
     )
@@ -53,9 +61,12 @@ def main(argv: list[str] | None = None) -> None:
         intrinsics = resolve_intrinsics(args.data, K=ns.K, calib=ns.calib, fov_deg=args.fov_deg, camera=args.camera)
     except ArgumentError as error:
         usage_error(str(error))
-    checkpoint = Path(ns.checkpoint)
-    if not checkpoint.is_file():
-        usage_error(f"--checkpoint: {checkpoint} is not a file")
+    if ns.checkpoint is None:
+        checkpoint = _shipped(args.quiet)
+    else:
+        checkpoint = Path(ns.checkpoint)
+        if not checkpoint.is_file():
+            usage_error(f"--checkpoint: {checkpoint} is not a file")
 
     from ltmvo.agent import StreamingVO
     from ltmvo.training.checkpoints import load_model
@@ -98,6 +109,26 @@ def main(argv: list[str] | None = None) -> None:
         written.append(metrics)
     print(table or "(no ground truth: no metrics)")
     print(_summary(run.path, written))
+
+
+def _shipped(quiet: bool) -> Path:
+    """The shipped checkpoint, and on stderr a line on what it is (unless ``quiet``)."""
+    import sys
+
+    from ltmvo.errors import CheckpointError
+    from ltmvo.shipped import provenance, shipped_checkpoint
+
+    try:
+        path, record = shipped_checkpoint(), provenance()
+    except CheckpointError as error:
+        usage_error(f"--checkpoint not given, and the shipped checkpoint cannot be used: {error}")
+    if not quiet:
+        print(
+            f"--checkpoint not given: the shipped model ({record.get('preset')}, trained on the synthetic scenes "
+            f"at commit {str(record.get('commit'))[:10]}; its provenance: {path.with_suffix('.json')})",
+            file=sys.stderr,
+        )
+    return path
 
 
 def _remove_tree(path: Path) -> None:

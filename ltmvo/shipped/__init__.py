@@ -1,0 +1,72 @@
+"""The checkpoint that ships with the package: a tiny two-stage model trained on the synthetic scenes.
+
+``recipes/predict.py`` runs it when no ``--checkpoint`` is given, so that a trajectory from one's
+own video takes one command. Its weights are stored in float16 (about half the bytes of float32;
+:func:`ltmvo.training.checkpoints.load_model` loads them into the float32 networks), and beside them
+a provenance file records where they come from::
+
+    {"command": the recipe command that trained them, "commit": the tree it ran on,
+     "source_sha256": the trained checkpoint's state-dict hash, "sha256": the shipped one's,
+     "metrics": {sequence: scores of the shipped weights}, "blind": {sequence: blind estimates'},
+     "wall_time_s": the training's wall time, "machine": where it ran}
+
+:func:`shipped_checkpoint` returns the file (checked against the provenance's hash), and
+:func:`provenance` the record. ``python -m ltmvo.shipped RUN_DIR ...`` writes both from a finished
+run folder (:mod:`ltmvo.shipped.build`).
+
+The model is a CPU-size model (64 x 128, the ``tiny`` preset) trained on rendered scenes: on real
+video it gives a trajectory to look at, not a measurement (README, "Real frames").
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+from ltmvo.errors import CheckpointError
+
+__all__ = ["SHIPPED_CHECKPOINT", "SHIPPED_PROVENANCE", "provenance", "shipped_checkpoint"]
+
+#: the shipped weights (an ltmvo checkpoint, float16 state dict)
+SHIPPED_CHECKPOINT = Path(__file__).with_name("tiny_two_stage.pt")
+#: where they come from (JSON)
+SHIPPED_PROVENANCE = Path(__file__).with_name("tiny_two_stage.json")
+
+
+def provenance() -> dict[str, Any]:
+    """The shipped checkpoint's provenance record (see the module's docstring).
+
+    Raises:
+        CheckpointError: the record is missing or not a JSON object.
+    """
+    try:
+        data = json.loads(SHIPPED_PROVENANCE.read_text())
+    except FileNotFoundError:
+        raise CheckpointError(f"{SHIPPED_PROVENANCE}: the shipped checkpoint's provenance is missing") from None
+    except json.JSONDecodeError as error:
+        raise CheckpointError(f"{SHIPPED_PROVENANCE}: line {error.lineno}: not valid JSON ({error.msg})") from None
+    if not isinstance(data, dict):
+        raise CheckpointError(f"{SHIPPED_PROVENANCE}: expected a JSON object, got {type(data).__name__}")
+    return data
+
+
+def shipped_checkpoint() -> Path:
+    """The shipped checkpoint's path, after checking its weights against the provenance's hash.
+
+    Raises:
+        CheckpointError: the file or its provenance is missing, or the weights differ from the ones
+            the provenance describes.
+    """
+    from ltmvo.training.checkpoints import load_checkpoint, state_dict_hash
+
+    record = provenance()
+    if not SHIPPED_CHECKPOINT.is_file():
+        raise CheckpointError(f"{SHIPPED_CHECKPOINT}: the shipped checkpoint is missing from this installation")
+    digest = state_dict_hash(load_checkpoint(SHIPPED_CHECKPOINT).state_dict)
+    if digest != record.get("sha256"):
+        raise CheckpointError(
+            f"{SHIPPED_CHECKPOINT}: its weights (sha256 {digest[:12]}) are not the ones {SHIPPED_PROVENANCE.name} "
+            f"describes ({str(record.get('sha256'))[:12]})"
+        )
+    return SHIPPED_CHECKPOINT
