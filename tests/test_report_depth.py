@@ -52,11 +52,14 @@ def test_kitti_raw_velodyne_depth_is_scored_in_the_garg_crop(tmp_path: Path, age
     source = Resized(KittiRaw(root, "2011_09_26", 1, camera=2), 64, 64)
     crops = _record_crops(monkeypatch)
     metrics = report._depth_metrics(agent, source, LossConfig(), every=1)
-    assert crops == ["garg"]
+    assert crops == ["garg", "garg"]  # the model's depth and the blind constant depth, on the same pixels
     assert np.isfinite(metrics["abs_rel"]) and 0.0 <= metrics["a1"] <= 1.0
+    assert 0.0 <= metrics["constant_depth"]["a1"] <= 1.0
 
 
 def test_synthetic_exact_depth_is_scored_over_the_whole_image(agent, monkeypatch) -> None:
     crops = _record_crops(monkeypatch)
     metrics = report._depth_metrics(agent, SyntheticSource(0, 3, 64, 64), LossConfig(), every=1)
-    assert crops == [None] and np.isfinite(metrics["rmse"])
+    assert crops == [None, None] and np.isfinite(metrics["rmse"])
+    # beside the model's scores, the blind one depth per image
+    assert np.isfinite(metrics["constant_depth"]["abs_rel"]) and metrics["constant_depth"]["abs_rel"] > 0
