@@ -35,6 +35,7 @@ from typing import Any, Literal
 
 import numpy as np
 from evo.core.geometry import GeometryException, umeyama_alignment
+from scipy.spatial.transform import Rotation
 
 from ltmvo.errors import DataError, ShapeError
 from ltmvo.evaluation.trajectory import associate, check_poses
@@ -161,27 +162,10 @@ def _align_collinear(
     norm = float(np.linalg.norm(b))
     if norm <= 1e-12:
         return None
-    rot = _rotation_between(d, b / norm)
+    rot = Rotation.align_vectors((b / norm)[None], d[None])[0].as_matrix()  # the smallest rotation, d -> b
     scale = norm if with_scale else 1.0
     trans = gt.mean(0) - scale * rot @ est.mean(0)
     return rot, trans, scale
-
-
-def _rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """The smallest rotation taking the unit vector ``a`` to the unit vector ``b`` (Rodrigues)."""
-    axis = np.cross(a, b)
-    sin, cos = float(np.linalg.norm(axis)), float(a @ b)
-    if sin < 1e-12:
-        if cos > 0:
-            return np.eye(3)
-        # a half turn about any axis orthogonal to a
-        other = np.eye(3)[int(np.argmin(np.abs(a)))]
-        axis = np.cross(a, other)
-        axis /= np.linalg.norm(axis)
-        return 2.0 * np.outer(axis, axis) - np.eye(3)
-    k = axis / sin
-    cross = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + sin * cross + (1 - cos) * cross @ cross
 
 
 def ate(gt: Any, est: Any, *, align: Align = "sim3") -> float:

@@ -70,8 +70,9 @@ def build_shipped(
 
     loaded = load_checkpoint(source)
     model, config = load_model(source)
+    model.half()
     out_dir = Path(out_dir)
-    checkpoint = save_checkpoint(out_dir / f"{name}.pt", model.half(), config, stage=loaded.stage)
+    checkpoint = save_checkpoint(out_dir / f"{name}.pt", model, config, stage=loaded.stage)
     record: dict[str, Any] = {
         "command": command,
         "commit": commit,
@@ -81,7 +82,7 @@ def build_shipped(
         "stage": loaded.stage,
         "dtype": "float16",
         "source_sha256": state_dict_hash(loaded.state_dict),
-        "sha256": state_dict_hash(load_checkpoint(checkpoint).state_dict),
+        "sha256": state_dict_hash(model.state_dict()),  # what save_checkpoint wrote
         "metrics": {},
         "blind": {},
     }
