@@ -271,6 +271,12 @@ class LossConfig:
         min_depth: the depth range of ``disp_to_depth``, near end (metres).
         max_depth: the depth range of ``disp_to_depth``, far end (metres).
         use_abs_appearance: include L_{A,abs} (two-layer variants; dropped anyway without T^_{0->t}).
+        abs_appearance_depth_gradient: whether L_{A,abs}'s gradient reaches the depth net through
+            frame 0's disparity. The paper trains every term end to end (True). False, a deviation:
+            L_{A,abs} then trains the pose net only, and the depth learns from L_A and L_S alone.
+            Trained from scratch at the tiny preset, the long-range warps with chained
+            translations that fall short pulled the depth net to ``min_depth`` on every pixel
+            (RESULTS.md, "Depth learns").
         use_cycle: include L_P (two-layer variants, not "w/o cycle consistency").
         scales: how many of the finest scales enter L_A and L_S (4: scales 0..3, as Monodepth2);
             when fewer disparities are given, all of them are used.
@@ -285,12 +291,13 @@ class LossConfig:
     min_depth: float = 0.1
     max_depth: float = 100.0
     use_abs_appearance: bool = True
+    abs_appearance_depth_gradient: bool = True
     use_cycle: bool = True
     scales: int = 4
 
     def __post_init__(self) -> None:
         _choice("norm", self.norm, ("l1", "l2"))
-        for name in ("automask", "use_abs_appearance", "use_cycle"):
+        for name in ("automask", "use_abs_appearance", "abs_appearance_depth_gradient", "use_cycle"):
             _choice(name, getattr(self, name), (True, False))
         if not 0.0 <= self.alpha <= 1.0:
             raise ConfigError(f"alpha: expected a value in [0, 1], got {self.alpha!r}")

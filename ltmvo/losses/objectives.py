@@ -238,10 +238,11 @@ def full_objective(
     if with_abs_appearance:
         # L_{A,abs}: target 0 from every later frame t; jobs ordered (scale, t)
         later = frames[:, 1:]
+        anchor_disp = full[:, :1] if weights.abs_appearance_depth_gradient else full[:, :1].detach()
         anchor_jobs = _TargetJobs(
             frames[:, 0],
             later[:, None].expand(-1, count, -1, -1, -1, -1).reshape(batch, count * (n - 1), *later.shape[2:]),
-            full[:, :1].transpose(1, 2).expand(-1, -1, n - 1, -1, -1, -1).reshape(batch, count * (n - 1), 1, *size),
+            anchor_disp.transpose(1, 2).expand(-1, -1, n - 1, -1, -1, -1).reshape(batch, count * (n - 1), 1, *size),
             poses["abs"][:, None].expand(-1, count, -1, -1, -1).reshape(batch, count * (n - 1), 4, 4),
             K,
         )
