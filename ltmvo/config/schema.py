@@ -85,6 +85,10 @@ class ModelConfig:
             second layer starts from the first layer's estimate and learns what long-term context
             adds; the chained poses are held constant, so the first layer learns from L_A alone. The
             paper's g2 regresses T^_{0->t} itself (False).
+        translation_scale: the factor of every pose net's three translation outputs (the rotation's
+            stays 0.01). The paper's pose heads, as SfMLearner's and Monodepth2's, scale all six
+            outputs by 0.01 (0.01 here). Larger, a deviation: the translations start as large as
+            the depth net's first depths need, instead of racing the depth net to them.
         depth_layers: ResNet depth of the depth encoder (18 or 34).
         depth_width: a deviation from the paper where it is set: the channel multiplier of the depth
             net (DEnc and its decoder) alone, in place of ``width``. The paper's networks share one
@@ -114,6 +118,7 @@ class ModelConfig:
     kernel_size: int = 3
     first_layer_skip: bool = False
     second_layer_residual: bool = False
+    translation_scale: float = 0.01
     depth_layers: int = 18
     depth_width: float | None = None
     pose_init: str | None = None
@@ -145,6 +150,7 @@ class ModelConfig:
             "hidden_channels",
             "second_hidden_channels",
             "fusion_channels",
+            "translation_scale",
         ):
             _positive(name, getattr(self, name))
         if self.depth_width is not None:

@@ -5,11 +5,17 @@ One convolution over ``cat([x, h])`` gives the four gates, split as (input, forg
     i, f, o = sigmoid(.), g = tanh(.);  c' = f * c + i * g;  h' = o * tanh(c')
 
 The output O_t of the paper's ConvLSTM is the new hidden state h'.
+
+Over a whole sequence whose inputs are known in advance, the convolution is linear in ``cat([x, h])``,
+so its x half runs once for every step (:meth:`ConvLSTMCell.input_gates`) and only the h half runs
+inside the loop (:meth:`ConvLSTMCell.advance`): the same gates up to float rounding, in fewer and
+larger calls, which is what a small network on a CPU is limited by.
 """
 
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from ltmvo.errors import ShapeError, check_shape
@@ -67,8 +73,31 @@ class ConvLSTMCell(nn.Module):
         want = (x.shape[0], self.hidden_channels, *x.shape[-2:])
         if tuple(h.shape) != want or tuple(c.shape) != want:
             raise ShapeError(f"state: expected h and c of shape {list(want)}, got {list(h.shape)} and {list(c.shape)}")
-        gates = self.conv(torch.cat([x, h], dim=1))
+        return self._update(self.conv(torch.cat([x, h], dim=1)), c)
+
+    def input_gates(self, x: torch.Tensor) -> torch.Tensor:
+        """The x half of the gate convolution, bias included: ``[B', in_channels, H, W] -> [B', 4 C, H, W]``.
+
+        ``B'`` may hold every step of a sequence at once; :meth:`advance` adds the h half.
+        """
+        check_shape(x, ["B", self.in_channels, "H", "W"], "x")
+        weight = self.conv.weight[:, : self.in_channels]
+        return F.conv2d(x, weight, self.conv.bias, padding=self.conv.padding)
+
+    def advance(self, x_gates: torch.Tensor, state: LSTMState | None = None) -> tuple[torch.Tensor, LSTMState]:
+        """:meth:`forward` from the x half of the gates (:meth:`input_gates`), ``[B, 4 C, H, W]``.
+
+        From a zero state (None) the h half is zero and no convolution runs.
+        """
+        check_shape(x_gates, ["B", 4 * self.hidden_channels, "H", "W"], "x_gates")
+        if state is None:
+            return self._update(x_gates, None)
+        h, c = state
+        weight = self.conv.weight[:, self.in_channels :]
+        return self._update(x_gates + F.conv2d(h, weight, padding=self.conv.padding), c)
+
+    def _update(self, gates: torch.Tensor, c: torch.Tensor | None) -> tuple[torch.Tensor, LSTMState]:
         i, f, o, g = torch.split(gates, self.hidden_channels, dim=1)
-        c = torch.sigmoid(f) * c + torch.sigmoid(i) * torch.tanh(g)
+        c = torch.sigmoid(i) * torch.tanh(g) if c is None else torch.sigmoid(f) * c + torch.sigmoid(i) * torch.tanh(g)
         h = torch.sigmoid(o) * torch.tanh(c)
         return h, (h, c)

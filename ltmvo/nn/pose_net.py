@@ -40,6 +40,7 @@ from ltmvo.nn.recurrent_layers import (
     SecondLayer,
     SecondLayerInputs,
     SecondLayerState,
+    output_scale,
     pose_outputs,
 )
 from ltmvo.nn.resnet import scaled_channels
@@ -75,10 +76,12 @@ class PairPoseNet(nn.Module):
     Args:
         width: channel multiplier of encoder and head.
         head_channels: channels of the head at width 1.0.
+        translation_scale: the factor of the translation outputs (see :func:`output_scale`).
     """
 
-    def __init__(self, width: float = 1.0, head_channels: int = 256) -> None:
+    def __init__(self, width: float = 1.0, head_channels: int = 256, translation_scale: float = POSE_SCALE) -> None:
         super().__init__()
+        self.register_buffer("scale", output_scale(translation_scale), persistent=False)
         self.encoder = FlowNetSEncoder(width)
         c = scaled_channels(head_channels, width)
         self.head = nn.Sequential(
@@ -94,7 +97,7 @@ class PairPoseNet(nn.Module):
 
     def pair(self, earlier: torch.Tensor, later: torch.Tensor) -> torch.Tensor:
         """6-vector of T^_{earlier->later}: ``[B, 3, H, W] x 2 -> [B, 6]``."""
-        return self.head(self.encoder(earlier, later)).mean(dim=(2, 3)) * POSE_SCALE
+        return self.head(self.encoder(earlier, later)).mean(dim=(2, 3)) * self.scale
 
     def forward(self, frames: torch.Tensor, depth_features: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
         """Relative poses of a snippet.
@@ -173,6 +176,7 @@ class RecurrentPoseNet(nn.Module):
         kernel_size: ConvLSTM kernels.
         first_layer_skip: g1 also reads the reduced PEnc feature (see :class:`FirstLayer`).
         second_layer_residual: g2 corrects the first layer's chained poses (see :class:`SecondLayer`).
+        translation_scale: the translation factor of g1 and g2 (see :func:`output_scale`).
     """
 
     def __init__(
@@ -194,6 +198,7 @@ class RecurrentPoseNet(nn.Module):
         kernel_size: int = 3,
         first_layer_skip: bool = False,
         second_layer_residual: bool = False,
+        translation_scale: float = POSE_SCALE,
     ) -> None:
         super().__init__()
         if layers not in (1, 2):
@@ -207,6 +212,7 @@ class RecurrentPoseNet(nn.Module):
             hidden,
             kernel_size,
             skip=first_layer_skip,
+            translation_scale=translation_scale,
         )
         self.second: SecondLayer | None = None
         if layers == 2:
@@ -224,6 +230,7 @@ class RecurrentPoseNet(nn.Module):
                 memory_capacity=memory_capacity,
                 memory_temperature=memory_temperature,
                 residual=second_layer_residual,
+                translation_scale=translation_scale,
             )
         # every convolution as the encoder's (see flownet_init_); the linear pose heads keep PyTorch's
         flownet_init_(self.first)
@@ -373,7 +380,7 @@ class RecurrentPoseNet(nn.Module):
 def build_pose_net(cfg: ModelConfig) -> PairPoseNet | RecurrentPoseNet:
     """The pose network a :class:`~ltmvo.config.ModelConfig` describes."""
     if cfg.variant == "baseline":
-        return PairPoseNet(cfg.width, cfg.reduce_channels)
+        return PairPoseNet(cfg.width, cfg.reduce_channels, cfg.translation_scale)
     return RecurrentPoseNet(
         1 if cfg.variant == "one_layer" else 2,
         cfg.width,
@@ -391,4 +398,5 @@ def build_pose_net(cfg: ModelConfig) -> PairPoseNet | RecurrentPoseNet:
         kernel_size=cfg.kernel_size,
         first_layer_skip=cfg.first_layer_skip,
         second_layer_residual=cfg.second_layer_residual,
+        translation_scale=cfg.translation_scale,
     )

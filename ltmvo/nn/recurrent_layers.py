@@ -28,6 +28,7 @@ from ltmvo.nn.memory import MemoryBuffer
 __all__ = [
     "POSE_SCALE",
     "FirstLayer",
+    "output_scale",
     "PoseHead",
     "SecondLayer",
     "SecondLayerInputs",
@@ -44,15 +45,28 @@ def pose_outputs(vec: torch.Tensor, key: str) -> dict[str, torch.Tensor]:
     return {key: se3.from_vec(vec), f"{key}_vec": vec}
 
 
-class PoseHead(nn.Module):
-    """g: global average pooling, a linear layer to 6 values, times 0.01: ``[B, C, h, w] -> [B, 6]``."""
+def output_scale(translation_scale: float = POSE_SCALE) -> torch.Tensor:
+    """The factors of a pose net's raw 6-vector, ``[6]``: 0.01 on the axis-angle, ``translation_scale``
+    on the translation (0.01 as well in the paper, SfMLearner and Monodepth2)."""
+    return torch.tensor([POSE_SCALE] * 3 + [translation_scale] * 3)
 
-    def __init__(self, channels: int) -> None:
+
+class PoseHead(nn.Module):
+    """g: global average pooling, a linear layer to 6 values, times :func:`output_scale`: ``[B, C, h, w] -> [B, 6]``.
+
+    Args:
+        channels: C.
+        translation_scale: the factor of the three translation outputs (see :func:`output_scale`).
+    """
+
+    def __init__(self, channels: int, translation_scale: float = POSE_SCALE) -> None:
         super().__init__()
         self.fc = nn.Linear(channels, 6)
+        # not persistent: a constant of the architecture, so checkpoints keep their keys
+        self.register_buffer("scale", output_scale(translation_scale), persistent=False)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.fc(x.mean(dim=(2, 3))) * POSE_SCALE
+        return self.fc(x.mean(dim=(2, 3))) * self.scale
 
 
 class FirstLayer(nn.Module):
@@ -65,16 +79,24 @@ class FirstLayer(nn.Module):
         kernel_size: ConvLSTM kernel.
         skip: g1 reads GAP(cat(O_t, reduced feature)) instead of GAP(O_t) (a deviation from the paper,
             :attr:`ltmvo.config.ModelConfig.first_layer_skip`); the recurrent state is the same.
+        translation_scale: g1's translation factor (:class:`PoseHead`).
     """
 
     def __init__(
-        self, in_channels: int, reduce_channels: int, hidden_channels: int, kernel_size: int = 3, *, skip: bool = False
+        self,
+        in_channels: int,
+        reduce_channels: int,
+        hidden_channels: int,
+        kernel_size: int = 3,
+        *,
+        skip: bool = False,
+        translation_scale: float = POSE_SCALE,
     ) -> None:
         super().__init__()
         self.skip = skip
         self.reduce = nn.Sequential(nn.Conv2d(in_channels, reduce_channels, 1), nn.ReLU(inplace=True))
         self.lstm = ConvLSTMCell(reduce_channels, hidden_channels, kernel_size)
-        self.head = PoseHead(hidden_channels + (reduce_channels if skip else 0))
+        self.head = PoseHead(hidden_channels + (reduce_channels if skip else 0), translation_scale)
 
     def step(self, feature: torch.Tensor, state: LSTMState | None) -> tuple[torch.Tensor, LSTMState]:
         """``[B, in_channels, h, w]`` -> (6-vector of T^_{t-1->t} ``[B, 6]``, new ``(H_t, C_t)``)."""
@@ -85,13 +107,23 @@ class FirstLayer(nn.Module):
     def forward_sequence(
         self, features: torch.Tensor, state: LSTMState | None = None
     ) -> tuple[torch.Tensor, torch.Tensor, LSTMState]:
-        """Run over ``[B, T, in_channels, h, w]``: (vectors ``[B, T, 6]``, hidden ``[B, T, C1, h, w]``, state)."""
-        vecs, hidden = [], []
-        for t in range(features.shape[1]):
-            vec, state = self.step(features[:, t], state)
-            vecs.append(vec)
-            hidden.append(state[0])
-        return torch.stack(vecs, 1), torch.stack(hidden, 1), state
+        """Run over ``[B, T, in_channels, h, w]``: (vectors ``[B, T, 6]``, hidden ``[B, T, C1, h, w]``, state).
+
+        :meth:`step` at every t, up to float rounding: the reduction, the input half of the cell's
+        gates and g1 run once over all T frames; only the recurrence runs frame by frame.
+        """
+        batch, steps = features.shape[:2]
+        reduced = self.reduce(features.flatten(0, 1))
+        x_gates = self.lstm.input_gates(reduced).unflatten(0, (batch, steps))
+        hidden = []
+        for t in range(steps):
+            out, state = self.lstm.advance(x_gates[:, t], state)
+            hidden.append(out)
+        stacked = torch.stack(hidden, 1)
+        head_input = stacked.flatten(0, 1)
+        if self.skip:
+            head_input = torch.cat([head_input, reduced], dim=1)
+        return self.head(head_input).view(batch, steps, 6), stacked, state
 
 
 @dataclass(frozen=True)
@@ -153,6 +185,7 @@ class SecondLayer(nn.Module):
             T^_{0->t} = exp(g2) T^_{t-1->t} ... T^_{0->1} (a deviation from the paper,
             :attr:`ltmvo.config.ModelConfig.second_layer_residual`), instead of being T^_{0->t}.
             The chained poses are held constant (no gradient reaches the first layer through them).
+        translation_scale: g2's translation factor (:class:`PoseHead`).
     """
 
     def __init__(
@@ -171,6 +204,7 @@ class SecondLayer(nn.Module):
         memory_capacity: int = 7,
         memory_temperature: float = 1.0,
         residual: bool = False,
+        translation_scale: float = POSE_SCALE,
     ) -> None:
         super().__init__()
         self.residual = residual
@@ -201,7 +235,7 @@ class SecondLayer(nn.Module):
         fused += 2 * depth_channels if use_depth_features else 0
         self.fuse = nn.Sequential(nn.Conv2d(fused, fusion_channels, 3, padding=1), nn.ReLU(inplace=True))
         self.lstm = ConvLSTMCell(fusion_channels, hidden_channels, kernel_size)
-        self.head = PoseHead(hidden_channels)
+        self.head = PoseHead(hidden_channels, translation_scale)
 
     def init_state(self) -> SecondLayerState:
         """Zero recurrent state and an empty memory."""
@@ -237,29 +271,55 @@ class SecondLayer(nn.Module):
             ``(vec, weights, state)``: the 6-vector of T^_{0->t} ``[B, 6]``, the memory weights over
             the slots, oldest first, ``[B, S]`` (None without memory), and the new state.
         """
-        vec, weights, state = self._step(first_hidden, state, pose_feature, depth_anchor, depth_current, first_rel_vec)
+        check_shape(first_hidden, ["B", self.first_hidden_channels, "h", "w"], "first_hidden")
+        static = self._static_fusion(first_hidden, pose_feature, depth_anchor, depth_current)
+        vec, weights, state = self._step(first_hidden, state, static, first_rel_vec)
         if self.residual:
             vec = se3.to_vec(se3.from_vec(vec) @ state.chain)
         return vec, weights, state
 
-    def _step(
+    def _static_fusion(
         self,
         first_hidden: torch.Tensor,
-        state: SecondLayerState,
         pose_feature: torch.Tensor | None,
         depth_anchor: torch.Tensor | None,
         depth_current: torch.Tensor | None,
-        first_rel_vec: torch.Tensor | None,
-    ) -> tuple[torch.Tensor, torch.Tensor | None, SecondLayerState]:
-        # g2's raw 6-vector (the correction, for a residual layer), weights, and the new state
-        check_shape(first_hidden, ["B", self.first_hidden_channels, "h", "w"], "first_hidden")
+    ) -> torch.Tensor | None:
+        """The fusion convolution over the inputs that the recurrence does not change, bias included.
+
+        The fusion is linear in ``cat([pose, depth anchor, depth current, readout])`` before its ReLU,
+        so this part can run for every frame of a sequence at once (a batch ``B'`` of frames, shapes
+        as ``first_hidden`` ``[B', C1, h, w]``); :meth:`_step` adds the readout's part. None when
+        nothing but the readout is fused.
+        """
         parts = []
         if self.use_pose_features:
             parts.append(self._required(pose_feature, "pose_feature", self.pose_channels, first_hidden))
         if self.use_depth_features:
             for value, name in ((depth_anchor, "depth_anchor"), (depth_current, "depth_current")):
-                value = self._required(value, name, self.depth_channels, first_hidden, pool=True)
-                parts.append(value)
+                parts.append(self._required(value, name, self.depth_channels, first_hidden, pool=True))
+        if not parts:
+            return None
+        conv = self.fuse[0]
+        static = torch.cat(parts, dim=1) if len(parts) > 1 else parts[0]
+        return F.conv2d(static, conv.weight[:, : static.shape[1]], conv.bias, padding=conv.padding)
+
+    def _fused(self, static: torch.Tensor | None, readout: torch.Tensor) -> torch.Tensor:
+        """ReLU(fusion conv) from :meth:`_static_fusion`'s part and the memory readout ``[B, C1, h, w]``."""
+        conv = self.fuse[0]
+        if static is None:
+            return F.relu(conv(readout))
+        weight = conv.weight[:, conv.in_channels - self.first_hidden_channels :]
+        return F.relu(static + F.conv2d(readout, weight, padding=conv.padding))
+
+    def _step(
+        self,
+        first_hidden: torch.Tensor,
+        state: SecondLayerState,
+        static: torch.Tensor | None,
+        first_rel_vec: torch.Tensor | None,
+    ) -> tuple[torch.Tensor, torch.Tensor | None, SecondLayerState]:
+        # g2's raw 6-vector (the correction, for a residual layer), weights, and the new state
         memory, weights = state.memory, None
         if self.use_memory:
             memory = memory.write(first_hidden)
@@ -270,7 +330,7 @@ class SecondLayer(nn.Module):
             readout, weights = memory.read(query, temperature=self.memory_temperature)
         else:
             readout = first_hidden
-        out, lstm = self.lstm(self.fuse(torch.cat([*parts, readout], dim=1)), state.lstm)
+        out, lstm = self.lstm(self._fused(static, readout), state.lstm)
         chain = None
         if self.residual:
             if first_rel_vec is None:
@@ -297,14 +357,25 @@ class SecondLayer(nn.Module):
         state = self.init_state() if state is None else self.reanchored(state)
         if self.residual and inputs.first_rel_vec is None:
             raise ValueError("first_rel_vec: required by a residual second layer, got None")
+        batch, steps = inputs.first_hidden.shape[:2]
+        # the fusion of the pose and depth features runs once for all T frames
+        anchor = inputs.depth_anchor
+        if anchor is not None:
+            anchor = anchor[:, None].expand(batch, steps, *anchor.shape[1:]).flatten(0, 1)
+        static = self._static_fusion(
+            inputs.first_hidden.flatten(0, 1),
+            None if inputs.pose_features is None else inputs.pose_features.flatten(0, 1),
+            anchor,
+            None if inputs.depth_current is None else inputs.depth_current.flatten(0, 1),
+        )
+        if static is not None:
+            static = static.unflatten(0, (batch, steps))
         vecs, chains, weights = [], [], []
-        for t in range(inputs.first_hidden.shape[1]):
+        for t in range(steps):
             vec, w, state = self._step(
                 inputs.first_hidden[:, t],
                 state,
-                None if inputs.pose_features is None else inputs.pose_features[:, t],
-                inputs.depth_anchor,
-                None if inputs.depth_current is None else inputs.depth_current[:, t],
+                None if static is None else static[:, t],
                 None if inputs.first_rel_vec is None else inputs.first_rel_vec[:, t],
             )
             vecs.append(vec)
