@@ -85,6 +85,12 @@ class ModelConfig:
             second layer starts from the first layer's estimate and learns what long-term context
             adds; the chained poses are held constant, so the first layer learns from L_A alone. The
             paper's g2 regresses T^_{0->t} itself (False).
+        second_layer_input_gradient: whether the second layer's losses (L_{A,abs}, L_P, L_long) train
+            what feeds it: PEnc, the first layer (through H_t) and DEnc (through its maps). The paper
+            trains end to end (True). False, a deviation: the second layer reads them as constants
+            and learns on top of them, while PEnc, the first layer and the depth net learn from L_A
+            and L_S alone, as in the one-layer net, which learns depth where the end-to-end
+            two-layer net does not (RESULTS.md, "Depth learns").
         translation_scale: the factor of every pose net's three translation outputs (the rotation's
             stays 0.01). The paper's pose heads, as SfMLearner's and Monodepth2's, scale all six
             outputs by 0.01 (0.01 here). Larger, a deviation: the translations start as large as
@@ -118,6 +124,7 @@ class ModelConfig:
     kernel_size: int = 3
     first_layer_skip: bool = False
     second_layer_residual: bool = False
+    second_layer_input_gradient: bool = True
     translation_scale: float = 0.01
     depth_layers: int = 18
     depth_width: float | None = None
@@ -140,6 +147,7 @@ class ModelConfig:
             "use_depth_features",
             "first_layer_skip",
             "second_layer_residual",
+            "second_layer_input_gradient",
         ):
             _choice(name, getattr(self, name), (True, False))
         for name in (

@@ -176,6 +176,8 @@ class RecurrentPoseNet(nn.Module):
         kernel_size: ConvLSTM kernels.
         first_layer_skip: g1 also reads the reduced PEnc feature (see :class:`FirstLayer`).
         second_layer_residual: g2 corrects the first layer's chained poses (see :class:`SecondLayer`).
+        second_layer_input_gradient: False passes the second layer its inputs as constants, so that
+            its losses train it alone (:attr:`ltmvo.config.ModelConfig.second_layer_input_gradient`).
         translation_scale: the translation factor of g1 and g2 (see :func:`output_scale`).
     """
 
@@ -198,12 +200,14 @@ class RecurrentPoseNet(nn.Module):
         kernel_size: int = 3,
         first_layer_skip: bool = False,
         second_layer_residual: bool = False,
+        second_layer_input_gradient: bool = True,
         translation_scale: float = POSE_SCALE,
     ) -> None:
         super().__init__()
         if layers not in (1, 2):
             raise ValueError(f"layers: expected 1 or 2, got {layers}")
         self.layers = layers
+        self.second_layer_input_gradient = second_layer_input_gradient
         self.encoder = FlowNetSEncoder(width)
         hidden = scaled_channels(hidden_channels, width)
         self.first = FirstLayer(
@@ -299,7 +303,8 @@ class RecurrentPoseNet(nn.Module):
             check_shape(depth_features, [b, n, self.second.depth_channels, "hd", "wd"], "depth_features")
             anchor_depth, current_depth = depth_features[:, 0], depth_features[:, 1:]
         first_rel = rel_vec if self.second.residual else None
-        return rel_vec, SecondLayerInputs(hidden, pose, anchor_depth, current_depth, first_rel)
+        inputs = SecondLayerInputs(hidden, pose, anchor_depth, current_depth, first_rel)
+        return rel_vec, inputs if self.second_layer_input_gradient else inputs.detached()
 
     def init_state(self, frame: torch.Tensor, depth_feature: torch.Tensor | None = None) -> RecurrentState:
         """Start streaming with ``frame`` (``[B, 3, H, W]``) as I_0; ``depth_feature``: DEnc(I_0)."""
@@ -398,5 +403,6 @@ def build_pose_net(cfg: ModelConfig) -> PairPoseNet | RecurrentPoseNet:
         kernel_size=cfg.kernel_size,
         first_layer_skip=cfg.first_layer_skip,
         second_layer_residual=cfg.second_layer_residual,
+        second_layer_input_gradient=cfg.second_layer_input_gradient,
         translation_scale=cfg.translation_scale,
     )

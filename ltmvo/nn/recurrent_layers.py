@@ -13,7 +13,7 @@ output is a 6-vector (axis-angle, translation) scaled by 0.01, turned into a 4x4
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 from typing import Literal
 
 import torch
@@ -147,6 +147,11 @@ class SecondLayerInputs:
     depth_anchor: torch.Tensor | None = None
     depth_current: torch.Tensor | None = None
     first_rel_vec: torch.Tensor | None = None
+
+    def detached(self) -> SecondLayerInputs:
+        """The same inputs cut from the graph that made them (no gradient flows back through them)."""
+        present = {f.name: getattr(self, f.name) for f in fields(self) if getattr(self, f.name) is not None}
+        return replace(self, **{name: value.detach() for name, value in present.items()})
 
 
 @dataclass(frozen=True)
