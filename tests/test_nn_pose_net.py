@@ -404,3 +404,21 @@ def test_the_residual_chain_passes_no_gradient_to_the_first_layers_poses():
     out["abs"].sum().backward()
     assert rel.grad is None  # the chained first-layer poses are constants to the second layer
     assert hidden.grad is not None and hidden.grad.abs().sum() > 0  # its hidden states are not
+
+
+@pytest.mark.parametrize("input_gradient", [True, False])
+def test_second_layer_input_gradient_decides_whether_its_outputs_train_the_encoder_and_first_layer(input_gradient):
+    torch.manual_seed(0)
+    net = build_pose_net(ModelConfig(width=WIDTH, second_layer_input_gradient=input_gradient))
+    frames, depth = _inputs(2, 5)
+    depth.requires_grad_(True)
+    out = net(frames, depth)
+    upstream = [*net.encoder.parameters(), *net.first.parameters(), depth]
+    params = [*upstream, *net.second.parameters()]
+    grads = torch.autograd.grad(out["abs_vec"].pow(2).sum(), params, allow_unused=True, retain_graph=True)
+    reached = [g is not None and bool(g.abs().sum() > 0) for g in grads]
+    assert all(reached[len(upstream) :])  # the second layer learns from its own outputs either way
+    assert any(reached[: len(upstream)]) == input_gradient
+    # the first layer's poses still train the encoder and the first layer
+    rel_grads = torch.autograd.grad(out["rel_vec"].pow(2).sum(), list(net.encoder.parameters()))
+    assert all(g.abs().sum() > 0 for g in rel_grads)

@@ -96,6 +96,9 @@ DEVIATIONS: tuple[tuple[str, str, object], ...] = (
     ("data", "stride", 1),
     ("loss", "automask_from_step", 0),
     ("loss", "automask", True),
+    ("model", "second_layer_input_gradient", True),
+    ("loss", "abs_appearance_depth_gradient", True),
+    ("model", "translation_scale", 0.01),
 )
 
 
@@ -122,7 +125,9 @@ def experiment_preset(variant: str, size: str = "tiny") -> ExperimentConfig:
     masking is turned on, starts it after 300 stage-1 steps, :attr:`LossConfig.automask_from_step`),
     gives the recurrent nets' g1 the skip path of :attr:`ModelConfig.first_layer_skip` and g2 the residual of
     :attr:`ModelConfig.second_layer_residual`, starts PEnc from the procedural pretraining,
-    :attr:`ModelConfig.pose_init`, and widens the depth net, :attr:`ModelConfig.depth_width`;
+    :attr:`ModelConfig.pose_init`, widens the depth net, :attr:`ModelConfig.depth_width`, and lets
+    the second layer's losses train the second layer alone,
+    :attr:`ModelConfig.second_layer_input_gradient` and :attr:`LossConfig.abs_appearance_depth_gradient`;
     ``"smoke"`` also uses batch 1 and M = 2 snippets unless the variant fixes M).
 
     Example:
@@ -144,6 +149,11 @@ def experiment_preset(variant: str, size: str = "tiny") -> ExperimentConfig:
         model = replace(model, pose_init=PROCEDURAL_POSE_INIT)  # see ModelConfig.pose_init
         model = replace(model, depth_width=_TINY_DEPTH_WIDTH)  # see ModelConfig.depth_width
     loss = LossConfig(automask=size != "tiny", automask_from_step=_AUTOMASK_FROM_STEP[size])  # LossConfig.automask
+    if size == "tiny" and variant not in ("baseline", "one_layer"):
+        # the second layer's losses train the second layer only: see ModelConfig.second_layer_input_gradient
+        # and LossConfig.abs_appearance_depth_gradient
+        model = replace(model, second_layer_input_gradient=False)
+        loss = replace(loss, abs_appearance_depth_gradient=False)
     if variant in ("baseline", "one_layer"):
         model = replace(model, variant=variant)
         loss = replace(loss, use_abs_appearance=False, use_cycle=False)
