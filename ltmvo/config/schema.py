@@ -93,8 +93,9 @@ class ModelConfig:
             two-layer net does not (RESULTS.md, "Depth learns").
         translation_scale: the factor of every pose net's three translation outputs (the rotation's
             stays 0.01). The paper's pose heads, as SfMLearner's and Monodepth2's, scale all six
-            outputs by 0.01 (0.01 here). Larger, a deviation: the translations start as large as
-            the depth net's first depths need, instead of racing the depth net to them.
+            outputs by 0.01 (0.01 here), and every preset keeps it. Larger is a deviation that was
+            measured and dropped: at 0.1 the tiny two-layer net's validation Rel. trans. was 80 % and
+            99 % after 150 and 300 steps, with a flat depth (RESULTS.md, "Depth learns").
         depth_layers: ResNet depth of the depth encoder (18 or 34).
         depth_width: a deviation from the paper where it is set: the channel multiplier of the depth
             net (DEnc and its decoder) alone, in place of ``width``. The paper's networks share one
@@ -288,9 +289,9 @@ class LossConfig:
         abs_appearance_depth_gradient: whether L_{A,abs}'s gradient reaches the depth net through
             frame 0's disparity. The paper trains every term end to end (True). False, a deviation:
             L_{A,abs} then trains the pose net only, and the depth learns from L_A and L_S alone.
-            Trained from scratch at the tiny preset, the long-range warps with chained
-            translations that fall short pulled the depth net to ``min_depth`` on every pixel
-            (RESULTS.md, "Depth learns").
+            The tiny preset sets it with :attr:`ModelConfig.second_layer_input_gradient` False, so
+            that no loss of the second layer reaches the depth net: alone, each left the depth flat
+            or narrow (RESULTS.md, "Depth learns").
         use_cycle: include L_P (two-layer variants, not "w/o cycle consistency").
         scales: how many of the finest scales enter L_A and L_S (4: scales 0..3, as Monodepth2);
             when fewer disparities are given, all of them are used.
