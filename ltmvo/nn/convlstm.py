@@ -98,6 +98,7 @@ class ConvLSTMCell(nn.Module):
 
     def _update(self, gates: torch.Tensor, c: torch.Tensor | None) -> tuple[torch.Tensor, LSTMState]:
         i, f, o, g = torch.split(gates, self.hidden_channels, dim=1)
-        c = torch.sigmoid(i) * torch.tanh(g) if c is None else torch.sigmoid(f) * c + torch.sigmoid(i) * torch.tanh(g)
+        written = torch.sigmoid(i) * torch.tanh(g)
+        c = written if c is None else torch.sigmoid(f) * c + written  # a zero state keeps nothing
         h = torch.sigmoid(o) * torch.tanh(c)
         return h, (h, c)

@@ -150,8 +150,8 @@ class SecondLayerInputs:
 
     def detached(self) -> SecondLayerInputs:
         """The same inputs cut from the graph that made them (no gradient flows back through them)."""
-        present = {f.name: getattr(self, f.name) for f in fields(self) if getattr(self, f.name) is not None}
-        return replace(self, **{name: value.detach() for name, value in present.items()})
+        values = {f.name: getattr(self, f.name) for f in fields(self)}
+        return replace(self, **{name: value.detach() for name, value in values.items() if value is not None})
 
 
 @dataclass(frozen=True)
