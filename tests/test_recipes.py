@@ -225,11 +225,31 @@ def test_ablations_write_the_papers_tables(tmp_path):
         for row in [*rows, "Geometric (OpenCV E + RANSAC)"]:
             assert f"| {row} |" in text, (name, row)
     seeds = (tmp_path / "seeds.md").read_text()
-    assert "Seeds: 3." in seeds and "| synthetic-009 |" in seeds and "±" in seeds
+    for row in tables["table1.md"]:
+        assert f"### {row}\n\nSeeds: 3." in seeds
+    assert "| synthetic-009 |" in seeds and "±" in seeds
     assert "seed: 3" in (tmp_path / "two_stage" / "config.yaml").read_text()
     # variants that share a stage trained it once: two_layer's stage 1 is two_stage's
-    assert (tmp_path / "two_layer" / "stage1.pt").is_file()
+    stage1, stage2 = tmp_path / "two_layer" / "stage1.pt", tmp_path / "two_stage" / "stage2" / "stage2.pt"
+    assert stage1.is_file()
     assert not (tmp_path / "two_stage" / "stage1.pt").exists()
+
+    # Some rows, resumed: finished stages are kept and scored again; a new seed trains its rows.
+    trained = stage1.read_bytes(), stage2.read_bytes()
+    proc = run_recipe(
+        "ablations", "--preset", "smoke", "--quiet", "--out", str(tmp_path), "--seed", "3", "--seeds", "3", "4",
+        "--variants", "baseline", "two_stage", "stage2_49", "--resume", timeout=900,
+    )  # fmt: skip
+    assert_ran(proc)
+    assert (stage1.read_bytes(), stage2.read_bytes()) == trained
+    table8 = (tmp_path / "table8.md").read_text()
+    assert "| 49 frames |" in table8 and "| 97 frames |" in table8 and "| 73 frames |" not in table8
+    seeds = (tmp_path / "seeds.md").read_text()
+    assert "### Baseline\n\nSeeds: 3, 4." in seeds and "### 2-layer + two-stage\n\nSeeds: 3, 4." in seeds
+    assert "1-layer ConvLSTM" not in seeds
+    assert (tmp_path / "baseline_seed4" / "stage1.pt").is_file()
+    assert "synthetic-009" in json.loads((tmp_path / "baseline_seed4" / "metrics.json").read_text())
+    assert (tmp_path / "two_stage_seed4" / "stage2" / "stage2.pt").is_file()
 
 
 def test_a_split_with_missing_sequences_lists_them(shared_data, tmp_path):

@@ -68,3 +68,23 @@ def test_a_resumed_stage2_verifies_the_cache_first(stage1_and_cache, tmp_path):
             stage1, damaged, config, tmp_path / "run", TrainerOptions(quiet=True), sequences=["seq"], resume=True
         )
     assert not (tmp_path / "run" / "stage2").exists()  # refused before any training
+
+
+def test_a_resumed_finished_stage2_is_kept_only_for_its_own_stage1(stage1_and_cache, tmp_path):
+    from recipes.experiment.cli import TrainerOptions
+    from recipes.experiment.pipeline import run_stage2
+
+    stage1, cache = stage1_and_cache
+    config = experiment_preset("two_stage", "smoke")
+    finished = train_stage2(stage1, cache, tmp_path / "run" / "stage2", sequences=["seq"], **QUIET)
+    written = finished.read_bytes()
+    options = TrainerOptions(quiet=True)
+    kept = run_stage2(stage1, cache, config, tmp_path / "run", options, sequences=["seq"], resume=True)
+    assert kept == finished and kept.read_bytes() == written
+    # from other stage-1 weights the finished stage 2 is not this run's: it trains again, and
+    # this cache, made by the first model, is refused for the other
+    torch.manual_seed(1)
+    other = save_checkpoint(tmp_path / "other.pt", VOModel.from_config(config.model).eval(), config, stage=1)
+    with pytest.raises(CacheError, match="does not match this model"):
+        run_stage2(other, cache, config, tmp_path / "run", options, sequences=["seq"], resume=True)
+    assert finished.read_bytes() == written

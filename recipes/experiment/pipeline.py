@@ -33,7 +33,7 @@ from ltmvo.nn.resnet import load_torchvision_weights
 from ltmvo.nn.vo_model import VOModel
 from ltmvo.pretraining.checkpoint import load_pose_init
 from ltmvo.pretraining.train import resolve_pose_init
-from ltmvo.training.checkpoints import CheckpointError, load_model
+from ltmvo.training.checkpoints import CheckpointError, load_checkpoint, load_model, state_dict_hash
 from ltmvo.training.feature_cache import CacheSequence, extract
 from ltmvo.training.stage1 import train_stage1
 from ltmvo.training.stage2 import train_stage2
@@ -251,9 +251,17 @@ def run_stage2(
     resume: bool = False,
 ) -> Path:
     """Stage 2: only the second layer, with L_long, on the cached ``sequences`` (the run's own
-    training sequences; nothing else under ``cache`` is read). A resumed stage 2 first verifies
-    every file of the cache against its sha256 once (``python bench/run.py --only cache_verify``
-    gives the cost against the extraction's), rather than trusting chunks never read back."""
+    training sequences; nothing else under ``cache`` is read).
+
+    With ``resume`` a finished stage 2 (``DIR/stage2/stage2.pt``, written once training ends) is
+    kept when it was trained from this ``checkpoint``'s weights; otherwise a resumed stage 2 first
+    verifies every file of the cache against its sha256 once (``python bench/run.py --only
+    cache_verify`` gives the cost against the extraction's), rather than trusting chunks never
+    read back."""
+    target = out / "stage2" / "stage2.pt"
+    if resume and target.exists() and _trained_from(target, checkpoint):
+        say(f"stage 2: kept {target} (finished earlier)")
+        return target
     if resume:
         from ltmvo.training.cache_reader import verify_cache
 
@@ -275,7 +283,13 @@ def run_stage2(
     return path
 
 
-def _stage1_key(config: ExperimentConfig) -> str:
+def _trained_from(stage2: Path, stage1: Path) -> bool:
+    """Whether the stage-2 checkpoint ``stage2`` records the weights of ``stage1`` as its start."""
+    recorded = load_checkpoint(stage2).extra.get("stage1_state_dict_hash")
+    return recorded == state_dict_hash(load_checkpoint(stage1).state_dict)
+
+
+def stage1_key(config: ExperimentConfig) -> str:
     """What stage 1 depends on: everything but the name and the stage-2 settings."""
     d = config.to_dict()
     d.pop("name", None)
@@ -293,20 +307,25 @@ def run_method(
     resume: bool = False,
     init: Path | None = None,
     depth_init: Path | None = None,
+    stage1_dir: Path | None = None,
 ) -> Path:
     """Train one variant (stage 1, and the cache and stage 2 when it has them) into ``out``.
 
     ``runs`` maps what a stage depends on to a checkpoint already trained in this process, so
     variants that share a stage (two-layer and two-stage share stage 1; the stage-2 lengths share
-    stage 1 and its cache) train it once. Returns the checkpoint to evaluate.
+    stage 1 and its cache) train it once. Stage 1 and the cache go to ``stage1_dir`` (default
+    ``out``): variants that share a stage 1 pass the same folder, so that a resumed run finds it
+    whichever of them it runs. Returns the checkpoint to evaluate.
     """
     out.mkdir(parents=True, exist_ok=True)
     if is_global_zero():
         record_config(out, config, resume=resume)
-    key1 = _stage1_key(config)
+    key1 = stage1_key(config)
     if key1 not in runs:
+        home = out if stage1_dir is None else stage1_dir
+        home.mkdir(parents=True, exist_ok=True)
         runs[key1] = run_stage1(
-            config, data.train, data.test, out, trainer, resume=resume, init=init, depth_init=depth_init
+            config, data.train, data.test, home, trainer, resume=resume, init=init, depth_init=depth_init
         )
     stage1 = runs[key1]
     if not config.stage2.enabled:

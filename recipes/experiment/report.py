@@ -340,34 +340,47 @@ def write_table(path: Path, title: str, results: Sequence[SequenceResult], label
     return text
 
 
-def seed_summary(path: Path, title: str, per_seed: Mapping[int, Sequence[SequenceResult]]) -> str:
-    """Mean +- std over seeds of each sequence's ATE and relative errors (markdown, written to ``path``)."""
+def seed_summary(path: Path, title: str, per_method: Mapping[str, Mapping[int, Sequence[SequenceResult]]]) -> str:
+    """Mean +- std over seeds of each sequence's ATE and relative errors, one table per method
+    (markdown, written to ``path``).
+
+    Args:
+        path: the markdown file to write.
+        title: its heading.
+        per_method: row label -> seed -> that seed's results. The std is the sample standard
+            deviation (ddof 1); with one seed it is shown as "–".
+    """
     if not is_global_zero():
         return ""
     keys = ("ate_m", "t_rel_percent", "r_rel_deg_per_m")
-    sequences = sorted({r.source.name for results in per_seed.values() for r in results})
-    lines = [
-        f"## {title}",
-        "",
-        f"Seeds: {', '.join(str(s) for s in per_seed)}.",
-        "",
-        "| Sequence | RMSE (m) | Rel. trans. (%) | Rel. rot. (deg/m) |",
-        "|:---|---:|---:|---:|",
-    ]
-    for name in sequences:
-        cells = []
-        for key in keys:
-            values = np.array(
-                [
-                    r.metrics.get(key, math.nan)
-                    for results in per_seed.values()
-                    for r in results
-                    if r.source.name == name
-                ],
-                dtype=float,
-            )
-            cells.append(f"{np.nanmean(values):.4g} ± {np.nanstd(values):.2g}" if np.isfinite(values).any() else "–")
-        lines.append(f"| {name} | " + " | ".join(cells) + " |")
-    text = "\n".join(lines) + "\n"
+    lines = [f"## {title}", ""]
+    for label, per_seed in per_method.items():
+        sequences = sorted({r.source.name for results in per_seed.values() for r in results})
+        lines += [
+            f"### {label}",
+            "",
+            f"Seeds: {', '.join(str(s) for s in per_seed)}.",
+            "",
+            "| Sequence | RMSE (m) | Rel. trans. (%) | Rel. rot. (deg/m) |",
+            "|:---|---:|---:|---:|",
+        ]
+        for name in sequences:
+            cells = []
+            for key in keys:
+                values = np.array(
+                    [
+                        r.metrics.get(key, math.nan)
+                        for results in per_seed.values()
+                        for r in results
+                        if r.source.name == name
+                    ],
+                    dtype=float,
+                )
+                values = values[np.isfinite(values)]
+                std = f"{np.std(values, ddof=1):.2g}" if len(values) > 1 else "–"
+                cells.append(f"{np.mean(values):.4g} ± {std}" if len(values) else "–")
+            lines.append(f"| {name} | " + " | ".join(cells) + " |")
+        lines.append("")
+    text = "\n".join(lines)
     atomic_write(path, text)
     return text
