@@ -82,6 +82,11 @@ def main(argv: list[str] | None = None) -> None:
         home = homes[stage1_key(config)]
         return run_method(config, data, folders[variant, seed], args.trainer, runs, stage1_dir=home, **options)
 
+    def score(variant: str, seed: int) -> list:
+        """Train (variant, seed), or keep what a resumed run finished, and stream the test sequences."""
+        checkpoint = train(variant, seed)
+        return evaluate_model(checkpoint, data.test, variant, quiet=args.quiet, device=args.device, depth=True)
+
     per_seed: dict[str, dict[int, list]] = {TABLE_1[v]: {} for v in rows}
 
     def report() -> str:
@@ -100,8 +105,7 @@ def main(argv: list[str] | None = None) -> None:
     # sequences, and rewrite the tables.
     results = evaluate_geometric(data.test, quiet=args.quiet)
     for variant in variants:
-        checkpoint = train(variant, seed0)
-        scored = evaluate_model(checkpoint, data.test, variant, quiet=args.quiet, device=args.device, depth=True)
+        scored = score(variant, seed0)
         results += scored
         if variant in rows:
             per_seed[TABLE_1[variant]][seed0] = scored
@@ -110,8 +114,7 @@ def main(argv: list[str] | None = None) -> None:
     # Table 1's rows over more seeds; each seed's run keeps its own report.
     for seed in seeds[1:]:
         for variant in rows:
-            checkpoint = train(variant, seed)
-            scored = evaluate_model(checkpoint, data.test, variant, quiet=args.quiet, device=args.device, depth=True)
+            scored = score(variant, seed)
             write_report(folders[variant, seed], scored, primary=variant)
             per_seed[TABLE_1[variant]][seed] = scored
             report()

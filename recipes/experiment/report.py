@@ -340,6 +340,16 @@ def write_table(path: Path, title: str, results: Sequence[SequenceResult], label
     return text
 
 
+def _mean_std(values: Sequence[float]) -> str:
+    """Mean ± sample std of the finite ``values`` as a table cell ("–" where it has no value)."""
+    finite = np.array(values, dtype=float)
+    finite = finite[np.isfinite(finite)]
+    if not len(finite):
+        return "–"
+    std = f"{np.std(finite, ddof=1):.2g}" if len(finite) > 1 else "–"
+    return f"{np.mean(finite):.4g} ± {std}"
+
+
 def seed_summary(path: Path, title: str, per_method: Mapping[str, Mapping[int, Sequence[SequenceResult]]]) -> str:
     """Mean +- std over seeds of each sequence's ATE and relative errors, one table per method
     (markdown, written to ``path``).
@@ -365,20 +375,8 @@ def seed_summary(path: Path, title: str, per_method: Mapping[str, Mapping[int, S
             "|:---|---:|---:|---:|",
         ]
         for name in sequences:
-            cells = []
-            for key in keys:
-                values = np.array(
-                    [
-                        r.metrics.get(key, math.nan)
-                        for results in per_seed.values()
-                        for r in results
-                        if r.source.name == name
-                    ],
-                    dtype=float,
-                )
-                values = values[np.isfinite(values)]
-                std = f"{np.std(values, ddof=1):.2g}" if len(values) > 1 else "–"
-                cells.append(f"{np.mean(values):.4g} ± {std}" if len(values) else "–")
+            runs = [r for results in per_seed.values() for r in results if r.source.name == name]
+            cells = [_mean_std([r.metrics.get(key, math.nan) for r in runs]) for key in keys]
             lines.append(f"| {name} | " + " | ".join(cells) + " |")
         lines.append("")
     text = "\n".join(lines)
