@@ -74,7 +74,16 @@ class ModelConfig:
         hidden_channels: layer-1 ConvLSTM hidden channels.
         second_hidden_channels: layer-2 ConvLSTM hidden channels.
         fusion_channels: output of layer 2's 3x3 fusion conv.
-        kernel_size: ConvLSTM kernels.
+        kernel_size: ConvLSTM kernels (the paper's 3). At 64 x 128 the cells work on PEnc's last map,
+            a 1 x 2 grid, where a 3 x 3 kernel reads mostly zero padding; 1 gives each cell a
+            per-pixel LSTM there.
+        lstm_forget_bias: the ConvLSTM cells' forget-gate bias at initialisation. The paper does
+            not say; 0 is PyTorch's, and with FlowNet's initialisation every gate bias starts at 0.
+            Keras and TensorFlow start it at 1 (Jozefowicz et al., 2015), so the cell keeps its
+            state while its gates are untrained.
+        lstm_gate_norm: normalise each ConvLSTM gate's pre-activations (one GroupNorm group per
+            gate, Ba et al., 2016), so that the gates see unit-scale inputs however small PEnc's
+            features are at the start. The paper does not (False).
         first_layer_skip: a deviation from the paper: the first layer's pose head g1 reads
             GAP(cat(O_t, reduce(PEnc(I_{t-1}, I_t)))), the cell's output beside its input, so that the
             motion reaches g1 while the cell's gates are still untrained. The paper's g1 reads GAP(O_t)
@@ -123,6 +132,8 @@ class ModelConfig:
     second_hidden_channels: int = 256
     fusion_channels: int = 256
     kernel_size: int = 3
+    lstm_forget_bias: float = 0.0
+    lstm_gate_norm: bool = False
     first_layer_skip: bool = False
     second_layer_residual: bool = False
     second_layer_input_gradient: bool = True
@@ -149,6 +160,7 @@ class ModelConfig:
             "first_layer_skip",
             "second_layer_residual",
             "second_layer_input_gradient",
+            "lstm_gate_norm",
         ):
             _choice(name, getattr(self, name), (True, False))
         for name in (

@@ -179,6 +179,8 @@ class RecurrentPoseNet(nn.Module):
         second_layer_input_gradient: False passes the second layer its inputs as constants, so that
             its losses train it alone (:attr:`ltmvo.config.ModelConfig.second_layer_input_gradient`).
         translation_scale: the translation factor of g1 and g2 (see :func:`output_scale`).
+        lstm_forget_bias, lstm_gate_norm: both cells' forget-gate bias at initialisation and gate
+            normalisation (:class:`~ltmvo.nn.convlstm.ConvLSTMCell`; the paper's: 0 and off).
     """
 
     def __init__(
@@ -202,6 +204,8 @@ class RecurrentPoseNet(nn.Module):
         second_layer_residual: bool = False,
         second_layer_input_gradient: bool = True,
         translation_scale: float = POSE_SCALE,
+        lstm_forget_bias: float = 0.0,
+        lstm_gate_norm: bool = False,
     ) -> None:
         super().__init__()
         if layers not in (1, 2):
@@ -217,6 +221,8 @@ class RecurrentPoseNet(nn.Module):
             kernel_size,
             skip=first_layer_skip,
             translation_scale=translation_scale,
+            forget_bias=lstm_forget_bias,
+            gate_norm=lstm_gate_norm,
         )
         self.second: SecondLayer | None = None
         if layers == 2:
@@ -235,11 +241,16 @@ class RecurrentPoseNet(nn.Module):
                 memory_temperature=memory_temperature,
                 residual=second_layer_residual,
                 translation_scale=translation_scale,
+                forget_bias=lstm_forget_bias,
+                gate_norm=lstm_gate_norm,
             )
         # every convolution as the encoder's (see flownet_init_); the linear pose heads keep PyTorch's
         flownet_init_(self.first)
         if self.second is not None:
             flownet_init_(self.second)
+        for layer in (self.first, self.second):
+            if layer is not None and lstm_forget_bias:  # flownet_init_ zeroed the gate biases
+                layer.lstm.reset_forget_bias()
 
     @property
     def uses_depth(self) -> bool:
@@ -405,4 +416,6 @@ def build_pose_net(cfg: ModelConfig) -> PairPoseNet | RecurrentPoseNet:
         second_layer_residual=cfg.second_layer_residual,
         second_layer_input_gradient=cfg.second_layer_input_gradient,
         translation_scale=cfg.translation_scale,
+        lstm_forget_bias=cfg.lstm_forget_bias,
+        lstm_gate_norm=cfg.lstm_gate_norm,
     )

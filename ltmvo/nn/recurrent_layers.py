@@ -80,6 +80,7 @@ class FirstLayer(nn.Module):
         skip: g1 reads GAP(cat(O_t, reduced feature)) instead of GAP(O_t) (a deviation from the paper,
             :attr:`ltmvo.config.ModelConfig.first_layer_skip`); the recurrent state is the same.
         translation_scale: g1's translation factor (:class:`PoseHead`).
+        forget_bias, gate_norm: the ConvLSTM cell's options (:class:`~ltmvo.nn.convlstm.ConvLSTMCell`).
     """
 
     def __init__(
@@ -91,11 +92,15 @@ class FirstLayer(nn.Module):
         *,
         skip: bool = False,
         translation_scale: float = POSE_SCALE,
+        forget_bias: float = 0.0,
+        gate_norm: bool = False,
     ) -> None:
         super().__init__()
         self.skip = skip
         self.reduce = nn.Sequential(nn.Conv2d(in_channels, reduce_channels, 1), nn.ReLU(inplace=True))
-        self.lstm = ConvLSTMCell(reduce_channels, hidden_channels, kernel_size)
+        self.lstm = ConvLSTMCell(
+            reduce_channels, hidden_channels, kernel_size, forget_bias=forget_bias, gate_norm=gate_norm
+        )
         self.head = PoseHead(hidden_channels + (reduce_channels if skip else 0), translation_scale)
 
     def step(self, feature: torch.Tensor, state: LSTMState | None) -> tuple[torch.Tensor, LSTMState]:
@@ -191,6 +196,7 @@ class SecondLayer(nn.Module):
             :attr:`ltmvo.config.ModelConfig.second_layer_residual`), instead of being T^_{0->t}.
             The chained poses are held constant (no gradient reaches the first layer through them).
         translation_scale: g2's translation factor (:class:`PoseHead`).
+        forget_bias, gate_norm: the ConvLSTM cell's options (:class:`~ltmvo.nn.convlstm.ConvLSTMCell`).
     """
 
     def __init__(
@@ -210,6 +216,8 @@ class SecondLayer(nn.Module):
         memory_temperature: float = 1.0,
         residual: bool = False,
         translation_scale: float = POSE_SCALE,
+        forget_bias: float = 0.0,
+        gate_norm: bool = False,
     ) -> None:
         super().__init__()
         self.residual = residual
@@ -239,7 +247,9 @@ class SecondLayer(nn.Module):
         fused += pose_channels if use_pose_features else 0
         fused += 2 * depth_channels if use_depth_features else 0
         self.fuse = nn.Sequential(nn.Conv2d(fused, fusion_channels, 3, padding=1), nn.ReLU(inplace=True))
-        self.lstm = ConvLSTMCell(fusion_channels, hidden_channels, kernel_size)
+        self.lstm = ConvLSTMCell(
+            fusion_channels, hidden_channels, kernel_size, forget_bias=forget_bias, gate_norm=gate_norm
+        )
         self.head = PoseHead(hidden_channels, translation_scale)
 
     def init_state(self) -> SecondLayerState:
