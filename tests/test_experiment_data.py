@@ -56,3 +56,17 @@ def test_a_missing_sequence_is_an_exception_not_an_exit(shared_data, tmp_path):
     with pytest.raises(LtmvoError, match="07"):
         build_data(args, args.config.data)
     assert not any(tmp_path.iterdir())  # nothing written before the data is known
+
+
+def test_synthetic_training_frames_are_rendered_natively_and_resized_as_the_test_frames(tmp_path):
+    from recipes.experiment.data import SYNTHETIC_NATIVE
+
+    args, _ = parse_recipe_args(
+        recipe_parser("t"), "two_stage", ["--train", "3", "--test", "9", "--out", str(tmp_path)]
+    )
+    data = build_data(args, args.config.data)
+    size = (args.config.data.height, args.config.data.width)
+    for source in (*data.train, *data.test):
+        assert isinstance(source, Resized) and source.image_size == size
+        assert source.source.image_size == SYNTHETIC_NATIVE  # one image path for both splits
+        assert source.image(0).shape == (*size, 3)
