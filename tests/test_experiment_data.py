@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import yaml
 
-from envs.sources import Resized, Strided
+from envs.sources import FrameCache, Resized, Strided
 from ltmvo.config import experiment_preset
 from ltmvo.errors import LtmvoError
 from recipes.experiment.cli import parse_recipe_args, recipe_parser
@@ -66,7 +66,9 @@ def test_synthetic_training_frames_are_rendered_natively_and_resized_as_the_test
     )
     data = build_data(args, args.config.data)
     size = (args.config.data.height, args.config.data.width)
-    for source in (*data.train, *data.test):
+    (train,), (test,) = data.train, data.test
+    assert isinstance(train, FrameCache)  # training reads its frames many times: each is rendered once
+    for source in (train.source, test):
         assert isinstance(source, Resized) and source.image_size == size
         assert source.source.image_size == SYNTHETIC_NATIVE  # one image path for both splits
-        assert source.image(0).shape == (*size, 3)
+    np.testing.assert_array_equal(train.image(0), train.source.image(0))

@@ -3,10 +3,12 @@ folders of images.
 
 Every source is a finite, indexable sequence of :class:`Frame` (image, intrinsics, timestamp,
 ground-truth camera-to-world pose or ``None``); :class:`Resized` and :class:`Strided` adapt one to
-a working size (scaling K) and frame rate.
+a working size (scaling K) and frame rate; :class:`FrameCache` keeps a source's images in memory
+once read, for training, which reads them many times.
 """
 
 from envs.sources.base import Frame, Resized, Source, Strided
+from envs.sources.cached import FrameCache
 from envs.sources.images import ImageFolder
 from envs.sources.io import read_image
 from envs.sources.kitti import KittiOdometry, KittiRaw, oxts_to_poses, read_calib
@@ -23,6 +25,7 @@ from envs.sources.video import VideoFile
 __all__ = [
     "TUM_CAMERAS",
     "Frame",
+    "FrameCache",
     "ImageFolder",
     "KittiOdometry",
     "KittiRaw",

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from envs.sources import (
+    FrameCache,
     KittiOdometry,
     KittiRaw,
     Resized,
@@ -183,4 +184,5 @@ def _build_data(args: RecipeArgs, data: DataConfig) -> ExperimentData:
         # strided before resizing, so the geometric baseline (native frames) sees the same frames
         train, test = ([Strided(s, stride, name=f"{s.name}-every{stride}") for s in group] for group in (train, test))
     resize = [Resized(s, height, width) if s.image_size != (height, width) else s for s in (*train, *test)]
-    return ExperimentData(resize[: len(train)], resize[len(train) :], skipped)
+    # training draws the same frames for many epochs: each is rendered or decoded once
+    return ExperimentData([FrameCache(s) for s in resize[: len(train)]], resize[len(train) :], skipped)
