@@ -58,7 +58,7 @@ def test_a_missing_sequence_is_an_exception_not_an_exit(shared_data, tmp_path):
     assert not any(tmp_path.iterdir())  # nothing written before the data is known
 
 
-def test_synthetic_training_frames_are_rendered_natively_and_resized_as_the_test_frames(tmp_path):
+def test_training_sources_keep_their_frames_and_test_frames_are_resized_from_the_native_size(tmp_path):
     from recipes.experiment.data import SYNTHETIC_NATIVE
 
     args, _ = parse_recipe_args(
@@ -68,7 +68,6 @@ def test_synthetic_training_frames_are_rendered_natively_and_resized_as_the_test
     size = (args.config.data.height, args.config.data.width)
     (train,), (test,) = data.train, data.test
     assert isinstance(train, FrameCache)  # training reads its frames many times: each is rendered once
-    for source in (train.source, test):
-        assert isinstance(source, Resized) and source.image_size == size
-        assert source.source.image_size == SYNTHETIC_NATIVE  # one image path for both splits
+    assert isinstance(train.source, Strided) and train.image_size == size
+    assert isinstance(test, Resized) and test.source.image_size == SYNTHETIC_NATIVE
     np.testing.assert_array_equal(train.image(0), train.source.image(0))

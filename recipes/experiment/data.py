@@ -33,11 +33,11 @@ from recipes.experiment.cli import RecipeArgs
 
 __all__ = ["ExperimentData", "WithGroundTruth", "build_data", "SMOKE_SYNTHETIC"]
 
-# The synthetic benchmark's sequences are rendered at KITTI's working resolution and resized, as
-# real frames are: the learned methods see the working size, the geometric baseline the native test
-# frames (feature matching fails on 64-pixel-high images). Training frames take the same path: a
-# depth net trained on frames rendered at 64 x 128 scored Abs Rel 0.155 on test frames rendered at
-# that size and 0.179 on the resized ones (RESULTS.md, "Depth").
+# Test sequences of the synthetic benchmark are rendered at KITTI's working resolution and resized,
+# as real frames are: the learned methods see the working size, the geometric baseline the native
+# frames (feature matching fails on 64-pixel-high images). Training sequences are rendered at the
+# working size: trained on resized 192 x 640 renders, the tiny depth net scored Abs Rel 0.238
+# against 0.211 (RESULTS.md, "Depth").
 SYNTHETIC_NATIVE = (192, 640)
 # Tiny synthetic sequences for --preset smoke: recipes run end to end in seconds.
 SMOKE_SYNTHETIC = {"train": ((0, 100), (1, 100)), "test": ((9, 60),)}  # 100: the 97-frame stage-2 windows
@@ -90,7 +90,7 @@ def _synthetic(args: RecipeArgs, height: int, width: int) -> tuple[list[Source],
             return [s.source(*size) for s in default]
         return [SyntheticSource(int(n), lengths.get(int(n), 1000), *size) for n in names]
 
-    return pick(args.train, split.train, SYNTHETIC_NATIVE), pick(args.test, split.test, SYNTHETIC_NATIVE)
+    return pick(args.train, split.train, (height, width)), pick(args.test, split.test, SYNTHETIC_NATIVE)
 
 
 def _kitti_raw(root: Path, name: str, camera: int) -> Source:
