@@ -2,8 +2,8 @@
 
 Training draws random snippets from the same few thousand frames for many epochs; each draw would
 render a synthetic frame again (about 6 ms at 64 x 128 on the 2-core CPU, 80 ms of a tiny stage-1
-step's 14 frames) or decode a PNG, on the training loop's own thread. :class:`FrameCache` keeps the working-size images (24 KB each at
-64 x 128), least recently used first out beyond ``max_bytes``.
+step's 14 frames) or decode a PNG, on the training loop's own thread. :class:`FrameCache` keeps
+the working-size images (24 KB each at 64 x 128), least recently used first out beyond ``max_bytes``.
 """
 
 from __future__ import annotations
