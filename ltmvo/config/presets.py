@@ -99,6 +99,9 @@ DEVIATIONS: tuple[tuple[str, str, object], ...] = (
     ("model", "second_layer_input_gradient", True),
     ("loss", "abs_appearance_depth_gradient", True),
     ("model", "translation_scale", 0.01),
+    # the ConvLSTM cells' options, measured on the tiny preset; no preset sets them
+    ("model", "lstm_forget_bias", 0.0),
+    ("model", "lstm_gate_norm", False),
 )
 
 
