@@ -249,7 +249,7 @@ class RecurrentPoseNet(nn.Module):
         if self.second is not None:
             flownet_init_(self.second)
         for layer in (self.first, self.second):
-            if layer is not None and lstm_forget_bias:  # flownet_init_ zeroed the gate biases
+            if layer is not None:  # flownet_init_ zeroed the gate biases, the forget gate's too
                 layer.lstm.reset_forget_bias()
 
     @property
