@@ -113,6 +113,27 @@ def test_auto_masking_starts_at_the_configured_step(monkeypatch):
         replace(config.loss, automask_from_step=-5)
 
 
+def test_second_layer_losses_join_at_the_configured_step(monkeypatch):
+    config = experiment_preset("two_layer", "tiny")
+    assert config.loss.second_layer_losses_from_step == 0  # no preset warms the first layer up alone
+    config = replace(config, loss=replace(config.loss, second_layer_losses_from_step=500))
+    system = Stage1System(VOModel.from_config(config.model), config)
+    seen = []
+    monkeypatch.setattr(
+        "ltmvo.training.stage1.full_objective",
+        lambda *args: seen.append((args[-1].use_abs_appearance, args[-1].use_cycle)) or {"total": torch.zeros(())},
+    )
+    batch = {"frames": torch.rand(1, 3, 3, 64, 128), "K": torch.eye(3)[None]}
+    for step in (0, 499, 500):
+        monkeypatch.setattr(Stage1System, "global_step", property(lambda self, step=step: step))
+        system._shared_step(batch, "train")
+        system._shared_step(batch, "val")
+    both, neither = (True, True), (False, False)
+    assert seen == [neither, both, neither, both, both, both]
+    with pytest.raises(ConfigError, match="second_layer_losses_from_step"):
+        replace(config.loss, second_layer_losses_from_step=-1)
+
+
 def test_gradient_clipping_comes_from_the_config(tmp_path, source):
     config = _config("baseline", gradient_clip=1e-4)
     trainer = build_trainer(config, tmp_path, max_steps=2, quiet=True, logger=False, callbacks=[norms := _GradNorm()])

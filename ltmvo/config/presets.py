@@ -96,6 +96,8 @@ DEVIATIONS: tuple[tuple[str, str, object], ...] = (
     ("data", "stride", 1),
     ("loss", "automask_from_step", 0),
     ("loss", "automask", True),
+    # a warm start of the first layer, measured on the tiny preset; no preset sets it
+    ("loss", "second_layer_losses_from_step", 0),
     ("model", "second_layer_input_gradient", True),
     ("loss", "abs_appearance_depth_gradient", True),
     ("model", "translation_scale", 0.01),

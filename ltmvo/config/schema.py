@@ -295,6 +295,11 @@ class LossConfig:
             the pose net settles on that motion (lateral drift and roll instead of driving
             forward); the tiny preset starts masking once the motion is learned. 0: from the start,
             as Monodepth2 and the paper (with pretrained encoders).
+        second_layer_losses_from_step: stage 1 adds L_{A,abs} and L_P from this optimiser step
+            on; before it the first layer trains with L_A and L_S alone (a warm start of the
+            first layer, before the terms of the second layer's poses join it). The paper trains
+            every term from the first step (0). Validation scores the objective as configured
+            throughout.
         min_depth: the depth range of ``disp_to_depth``, near end (metres).
         max_depth: the depth range of ``disp_to_depth``, far end (metres).
         use_abs_appearance: include L_{A,abs} (two-layer variants; dropped anyway without T^_{0->t}).
@@ -315,6 +320,7 @@ class LossConfig:
     cycle_weight: float = 1e-3
     automask: bool = True
     automask_from_step: int = 0
+    second_layer_losses_from_step: int = 0
     min_depth: float = 0.1
     max_depth: float = 100.0
     use_abs_appearance: bool = True
@@ -334,12 +340,10 @@ class LossConfig:
         if not self.max_depth > self.min_depth:
             raise ConfigError(f"max_depth: expected > min_depth = {self.min_depth!r}, got {self.max_depth!r}")
         _positive_int("scales", self.scales)
-        if (
-            isinstance(self.automask_from_step, bool)
-            or not isinstance(self.automask_from_step, int)
-            or self.automask_from_step < 0
-        ):
-            raise ConfigError(f"automask_from_step: expected a non-negative integer, got {self.automask_from_step!r}")
+        for name in ("automask_from_step", "second_layer_losses_from_step"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                raise ConfigError(f"{name}: expected a non-negative integer, got {value!r}")
 
 
 @dataclass(frozen=True)

@@ -120,10 +120,15 @@ class Stage1System(pl.LightningModule):
         return terms["total"]
 
     def loss_settings(self, stage: str = "train") -> LossConfig:
-        """``config.loss``, without auto-masking while training before ``automask_from_step``."""
+        """``config.loss`` as training uses it at this step: without auto-masking before
+        ``automask_from_step``, without L_{A,abs} and L_P before ``second_layer_losses_from_step``."""
         loss = self.config.loss
-        if stage == "train" and loss.automask and self.global_step < loss.automask_from_step:
-            return replace(loss, automask=False)
+        if stage != "train":
+            return loss
+        if loss.automask and self.global_step < loss.automask_from_step:
+            loss = replace(loss, automask=False)
+        if self.global_step < loss.second_layer_losses_from_step:
+            loss = replace(loss, use_abs_appearance=False, use_cycle=False)
         return loss
 
     def training_step(self, batch: dict[str, Any], batch_idx: int) -> torch.Tensor:

@@ -8,7 +8,8 @@ scaling removes), so only the depth can be wrong. Every ``--eval-every`` steps i
 metrics on the recipes' test frames (every 10th frame of test sequences 09 and 10, median scaling,
 the exact depth, as ``recipes.experiment.report``), beside one constant depth per image.
 
-    PYTHONPATH=. python docs/results/diagnosis/depth_with_true_poses.py [--trans-scale 0.05] [--learn-scale] [--width W]
+    PYTHONPATH=. python docs/results/diagnosis/depth_with_true_poses.py [--trans-scale 0.05] [--learn-scale] \
+        [--width W] [--lr LR]
 """
 
 import argparse
@@ -41,6 +42,8 @@ parser.add_argument("--trans-scale", type=float, default=0.05)
 parser.add_argument("--learn-scale", action="store_true")
 # the depth net's channel multiplier (the tiny preset's ModelConfig.width when absent)
 parser.add_argument("--width", type=float, default=None)
+# the depth net's learning rate (the tiny preset's stage-1 rate when absent)
+parser.add_argument("--lr", type=float, default=None)
 args = parser.parse_args()
 torch.set_num_threads(args.threads)
 torch.manual_seed(args.seed)
@@ -54,7 +57,7 @@ tests = [s.source(data.height, data.width) for s in split.test]
 model = VOModel.from_config(replace(config.model, width=args.width or config.model.width))
 log_scale = torch.tensor(float(np.log(args.trans_scale)), requires_grad=args.learn_scale)
 params = [*model.depth_net.parameters(), *([log_scale] if args.learn_scale else [])]
-optimizer = torch.optim.Adam(params, config.optim.lr)
+optimizer = torch.optim.Adam(params, args.lr or config.optim.lr)
 
 
 def depth_metrics() -> dict[str, dict[str, float]]:
