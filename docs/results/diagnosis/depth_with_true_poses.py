@@ -105,5 +105,5 @@ for step in range(1, args.steps + 1):
     optimizer.step()
     if step % args.eval_every == 0:
         report = {"step": step, "loss": round(float(terms["total"].detach()), 5), "s": round(time.time() - start)}
-        report["trans_scale"] = round(float(log_scale.exp()), 4)
+        report["trans_scale"] = round(float(log_scale.detach().exp()), 4)
         print(json.dumps({**report, **depth_metrics()}), flush=True)
