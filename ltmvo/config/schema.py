@@ -299,7 +299,8 @@ class LossConfig:
             on; before it the first layer trains with L_A and L_S alone (a warm start of the
             first layer, before the terms of the second layer's poses join it). The paper trains
             every term from the first step (0). Validation scores the objective as configured
-            throughout.
+            throughout. Before that step the second layer gets no gradient, so DDP needs Lightning's
+            ``strategy="ddp_find_unused_parameters_true"``.
         min_depth: the depth range of ``disp_to_depth``, near end (metres).
         max_depth: the depth range of ``disp_to_depth``, far end (metres).
         use_abs_appearance: include L_{A,abs} (two-layer variants; dropped anyway without T^_{0->t}).
