@@ -223,6 +223,11 @@ def _positive_int(name: str, value: object) -> None:
         raise ConfigError(f"{name}: expected a positive integer, got {value!r}")
 
 
+def _non_negative_int(name: str, value: object) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+        raise ConfigError(f"{name}: expected an integer >= 0, got {value!r}")
+
+
 @dataclass(frozen=True)
 class DataConfig:
     """Snippets and sequences drawn from the frame sources (Zou et al., Sec. 4).
@@ -269,8 +274,7 @@ class DataConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 32 or value % 32:
                 raise ConfigError(f"{name}: expected a positive multiple of 32, got {value!r}")
-        if isinstance(self.num_workers, bool) or not isinstance(self.num_workers, int) or self.num_workers < 0:
-            raise ConfigError(f"num_workers: expected an integer >= 0, got {self.num_workers!r}")
+        _non_negative_int("num_workers", self.num_workers)
         _choice("augment", self.augment, (True, False))
 
 
@@ -341,10 +345,8 @@ class LossConfig:
         if not self.max_depth > self.min_depth:
             raise ConfigError(f"max_depth: expected > min_depth = {self.min_depth!r}, got {self.max_depth!r}")
         _positive_int("scales", self.scales)
-        for name in ("automask_from_step", "second_layer_losses_from_step"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-                raise ConfigError(f"{name}: expected a non-negative integer, got {value!r}")
+        _non_negative_int("automask_from_step", self.automask_from_step)
+        _non_negative_int("second_layer_losses_from_step", self.second_layer_losses_from_step)
 
 
 @dataclass(frozen=True)
@@ -394,8 +396,7 @@ class OptimConfig(Schedule):
         super().__post_init__()
         if self.gradient_clip is not None:
             _positive("gradient_clip", self.gradient_clip)
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
-            raise ConfigError(f"seed: expected an integer >= 0, got {self.seed!r}")
+        _non_negative_int("seed", self.seed)
 
 
 @dataclass(frozen=True)
