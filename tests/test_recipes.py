@@ -270,5 +270,9 @@ def test_a_split_with_missing_sequences_lists_them(shared_data, tmp_path):
         str(tmp_path),
     )
     assert proc.returncode != 0
-    for missing in ("00", "05", "07", "09", "10"):
-        assert missing in proc.stderr
+    # The shared folder holds clips of 00 and 06 only: every other sequence of the split is named.
+    missing_line = next(line for line in proc.stderr.splitlines() if "missing" in line.lower())
+    for missing in ("01", "02", "03", "04", "05", "07", "08", "09", "10"):
+        assert missing in missing_line
+    for present in ("00", "06"):
+        assert f"'{present}'" not in missing_line and f" {present}," not in missing_line
