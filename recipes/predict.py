@@ -15,9 +15,9 @@ agent (a progress bar with frames/s on stderr) and writes into --out:
 
 --data video takes a video file or a folder of PNG/JPEG images (sorted by name, one size), with
 the camera's intrinsics given by exactly one of --K fx,fy,cx,cy (pixels of the stored frames),
---calib FILE (a KITTI calib.txt, its P2 row or that of --camera; or an OpenCV YAML/XML file with
-camera_matrix or K) or --fov-deg. KITTI, TUM and the synthetic scenes bring their own
-calibration and ground truth.
+--calib FILE (a KITTI calib.txt, its P2 row or that of --camera, labelled or two to four bare
+rows of 12 numbers from P0 on; or an OpenCV YAML/XML file with camera_matrix or K) or --fov-deg.
+KITTI, TUM and the synthetic scenes bring their own calibration and ground truth.
 
     python recipes/predict.py --data video --root clip.mp4 --K 718.9,718.9,607.2,185.2 --out pred
     python recipes/predict.py --checkpoint CKPT --data video --root clip.mp4 --K 718.9,718.9,607.2,185.2 --out pred

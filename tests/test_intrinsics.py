@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
 from pathlib import Path
 
 import cv2
@@ -77,6 +79,55 @@ def test_a_real_kitti_calib_file(shared_data):
     P0 = next(line for line in calib.read_text().splitlines() if line.startswith("P0:"))
     expected = np.array([float(v) for v in P0.split()[1:]]).reshape(3, 4)[:, :3]
     np.testing.assert_array_equal(read_calib_K(calib, 0), expected)
+
+
+def test_bare_rows_are_read_as_P0_P1_and_so_on(tmp_path):
+    rows = [KITTI_P[0], KITTI_P[0], KITTI_P[2], KITTI_P[2]]
+    for count in (3, 4):
+        path = tmp_path / f"bare{count}.txt"
+        path.write_text("".join(" ".join(f"{v:.12e}" for v in row) + "\n" for row in rows[:count]))
+        np.testing.assert_allclose(read_calib_K(path, 2), np.array(KITTI_P[2]).reshape(3, 4)[:, :3])
+        np.testing.assert_allclose(read_calib_K(path, 0), np.array(KITTI_P[0]).reshape(3, 4)[:, :3])
+    two = tmp_path / "two.txt"
+    two.write_text(" ".join(map(str, KITTI_P[0])) + "\n" + " ".join(map(str, KITTI_P[0])) + "\n")
+    with pytest.raises(ArgumentError, match=r"no 'P2:' row for --camera 2 \(have P0, P1\)"):
+        read_calib_K(two, 2)
+
+
+@pytest.mark.parametrize(
+    "text, says",
+    [
+        ("1 2 3\n", "1 row\\(s\\) without 'key:'.*2 to 4 bare rows of 12 numbers"),
+        ("1 " * 12 + "\n" + "1 " * 11 + "\n", r":2: P1 \(bare row 2\): expected 12 numbers, got 11"),
+        (("1 " * 12 + "\n") * 5, "5 row"),
+        ("1 " * 12 + "\nnan " * 1 + "1 " * 11 + "\n", ":2: P1: NaN or infinite"),
+    ],
+)
+def test_bad_bare_rows_name_the_file_and_line(tmp_path, text, says):
+    path = tmp_path / "calib.txt"
+    path.write_text(text)
+    with pytest.raises(ArgumentError, match=f"^--calib {path}.*{says}"):
+        read_calib_K(path, 0)
+
+
+def test_a_bad_calib_file_is_reported_before_torch_is_imported(tmp_path):
+    """The check runs on numpy alone: predict's --calib error comes without torch's seconds of imports."""
+    bad = tmp_path / "calib.txt"
+    bad.write_text("1 2 3\n")
+    script = (
+        "import sys\n"
+        "from recipes.predict import main\n"
+        "try:\n"
+        f"    main(['--data', 'video', '--root', {str(tmp_path)!r}, '--calib', {str(bad)!r}, '--out', "
+        f"{str(tmp_path / 'out')!r}])\n"
+        "except SystemExit as exit:\n"
+        "    assert exit.code == 2, exit.code\n"
+        "assert 'torch' not in sys.modules, 'torch imported before the --calib check'\n"
+    )
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert "--calib" in done.stderr and "bare rows" in done.stderr
+    assert not (tmp_path / "out").exists()
 
 
 def test_kitti_calib_errors_name_file_and_line(tmp_path):

@@ -157,6 +157,21 @@ def test_malformed_calibration_line_names_file_and_line(tmp_path: Path) -> None:
         KittiOdometry(root, "00", camera=0)
 
 
+def test_bare_calibration_rows_where_the_labels_are_missing(tmp_path: Path) -> None:
+    root = write_odometry(tmp_path)
+    labelled = KittiOdometry(root, "00", camera=2)
+    calib = root / "sequences/00/calib.txt"
+    P1 = P0.copy()
+    P1[0, 3] = -0.54 * 700
+    calib.write_text("".join(_row(P) + "\n" for P in (P0, P1, P2, P2)))
+    bare = KittiOdometry(root, "00", camera=2)
+    np.testing.assert_array_equal(bare.K, labelled.K)
+    np.testing.assert_array_equal(bare.poses, labelled.poses)
+    calib.write_text(_row(P0) + "\n" + _row(P1) + "\n")
+    with pytest.raises(DataError, match=r"calib\.txt: no 'P2:' row \(have P0, P1\)"):
+        KittiOdometry(root, "00", camera=2)
+
+
 def test_pose_file_errors(tmp_path: Path) -> None:
     root = write_odometry(tmp_path)
     pose_file = root / "poses/00.txt"

@@ -17,9 +17,10 @@ import numpy as np
 
 from envs.sources.base import Source
 from envs.sources.io import read_image, read_image_resized, read_lines, require_dir, require_file
+from ltmvo.calibration import read_calib_rows
 from ltmvo.errors import ArgumentError, DataError
 from ltmvo.evaluation.trajectory import read_trajectory
-from ltmvo.evaluation.velodyne import project_velodyne, read_calib_rows, read_velodyne_bin, velo_to_image
+from ltmvo.evaluation.velodyne import project_velodyne, read_velodyne_bin, velo_to_image
 
 __all__ = ["KittiOdometry", "KittiRaw", "oxts_to_poses", "read_calib"]
 
@@ -30,8 +31,10 @@ EARTH_RADIUS = 6378137.0
 def read_calib(path: Path) -> dict[str, tuple[np.ndarray, int]]:
     """A KITTI calibration file (``key: numbers`` a line) -> ``{key: (values, 1-based line)}``.
 
-    Lines whose values are not finite numbers are an error, except ``calib_time`` (a date), and so
-    is a key on two lines (:func:`ltmvo.evaluation.velodyne.read_calib_rows`).
+    A file of two to four bare rows of 12 numbers, without ``key:`` (as many KITTI odometry copies
+    hold ``calib.txt``), gives ``P0``, ``P1``, ... in file order. Lines whose values are not
+    finite numbers are an error, except ``calib_time`` (a date), and so is a key on two lines
+    (:func:`ltmvo.calibration.read_calib_rows`).
     """
     require_file(path, "calibration file")
     return read_calib_rows(path)
@@ -115,7 +118,7 @@ class KittiOdometry(_ImageFiles):
     Layout::
 
         ROOT/sequences/XX/image_{0,1,2,3}/NNNNNN.png   (0, 1 grey; 2, 3 colour)
-        ROOT/sequences/XX/calib.txt                    labelled rows P0..P3 (maybe Tr)
+        ROOT/sequences/XX/calib.txt                    labelled rows P0..P3 (maybe Tr), or bare rows
         ROOT/sequences/XX/times.txt                    seconds, one line per frame
         ROOT/poses/XX.txt                              camera-0-to-world 3x4 poses (00-10 only)
 

@@ -24,8 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ltmvo.errors import DataError, MissingFileError, ShapeError
-from ltmvo.textfiles import read_lines
+from ltmvo.calibration import read_calib_rows
+from ltmvo.errors import DataError, ShapeError
 
 __all__ = [
     "project_velodyne",
@@ -35,9 +35,6 @@ __all__ = [
     "velo_to_image",
     "velodyne_depth_map",
 ]
-
-# values of these keys are text (e.g. "calib_time: 09-Jan-2012 13:57:47"), not numbers
-_TEXT_KEYS = frozenset({"calib_time"})
 
 
 def read_velodyne_bin(path: str | Path) -> np.ndarray:
@@ -86,46 +83,6 @@ def read_calib_file(path: str | Path) -> dict[str, np.ndarray]:
         array([1., 2., 3.])
     """
     return {key: values for key, (values, _) in read_calib_rows(path).items()}
-
-
-def read_calib_rows(path: str | Path) -> dict[str, tuple[np.ndarray, int]]:
-    """:func:`read_calib_file` with the 1-based line of every entry: ``{key: (values, line)}``.
-
-    A repeated key is an error rather than last-one-wins: a second ``P0:`` row (an identity
-    pasted below the real one) would otherwise replace the calibration without a word.
-
-    Raises:
-        MissingFileError: no such file (a ``FileNotFoundError`` too).
-        DataError: a binary or non-UTF-8 file, a line without ``key:``, a key on two lines (both
-            named), a key without numbers, a value that is not a finite number; the message names
-            the file and the 1-based line.
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise MissingFileError(f"{path}: calibration file not found")
-    rows: dict[str, tuple[np.ndarray, int]] = {}
-    first_line: dict[str, int] = {}
-    for lineno, line in read_lines(path):
-        key, sep, value = line.partition(":")
-        key = key.strip()
-        if not sep or not key or " " in key:
-            raise DataError(f"{path}:{lineno}: expected 'key: numbers', got {line[:60]!r}")
-        if key in first_line:
-            raise DataError(f"{path}:{lineno}: key {key!r} appears twice, on lines {first_line[key]} and {lineno}")
-        first_line[key] = lineno
-        if key in _TEXT_KEYS:
-            continue
-        fields = value.split()
-        if not fields:
-            raise DataError(f"{path}:{lineno}: key {key!r} has no numbers")
-        try:
-            numbers = np.array([float(x) for x in fields], dtype=np.float64)
-        except ValueError:
-            raise DataError(f"{path}:{lineno}: {key}: not a list of numbers: {value.strip()[:60]!r}") from None
-        if not np.isfinite(numbers).all():
-            raise DataError(f"{path}:{lineno}: {key}: NaN or infinite value in {value.strip()[:60]!r}")
-        rows[key] = (numbers, lineno)
-    return rows
 
 
 def _entry(calib: dict[str, np.ndarray], key: str, size: int, path: Path) -> np.ndarray:

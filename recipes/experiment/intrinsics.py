@@ -3,7 +3,8 @@
 - ``--K fx,fy,cx,cy``: in pixels of the frames as stored (before any resizing); pixel centres at
   integer coordinates (u = column, v = row).
 - ``--calib FILE``: a KITTI ``calib.txt`` (the left 3x3 block of its ``P{camera}`` row, ``P2`` by
-  default, or of ``P_rect_0{camera}`` in a raw ``calib_cam_to_cam.txt``), or an OpenCV
+  default, or of ``P_rect_0{camera}`` in a raw ``calib_cam_to_cam.txt``; a file of two to four
+  bare rows of 12 numbers, P0 first, as many KITTI copies hold it, is read as P0, P1, ...), or an OpenCV
   ``.yaml``/``.yml``/``.xml``/``.json`` file as ``cv2.FileStorage`` writes it, whose
   ``camera_matrix`` (else ``K``) node is the 3x3 matrix (an ``opencv-matrix``, or a map with
   ``data``, as ROS camera files hold it).
@@ -129,10 +130,11 @@ def _opencv_K(path: Path) -> np.ndarray:
 
 
 def _kitti_K(path: Path, camera: int) -> np.ndarray:
-    from envs.sources.kitti import read_calib
+    # ltmvo.calibration, not envs.sources: a bad file is reported before torch is imported
+    from ltmvo.calibration import read_calib_rows
 
     try:
-        rows = read_calib(path)
+        rows = read_calib_rows(path)
     except LtmvoError as error:
         raise ArgumentError(f"--calib {error}") from None
     for key in (f"P{camera}", f"P_rect_{camera:02d}"):
