@@ -14,8 +14,10 @@ import pytest
 from evo.core import metrics as evo_metrics
 from evo.core import sync
 from evo.tools import file_interface
+from hypothesis import given
+from hypothesis import strategies as st
 
-from ltmvo.evaluation.__main__ import main
+from ltmvo.evaluation.__main__ import main, stride_of
 from ltmvo.evaluation.metrics import ate, kitti_relative_errors, tum_ate
 from ltmvo.evaluation.results import (
     ResultRow,
@@ -209,6 +211,33 @@ def test_cli_errors_name_the_file(kitti_files, tmp_path, capsys):
     assert f"{bad}:2:" in capsys.readouterr().err
     assert main([str(gt_path), str(gt_path), "--format", "tum", "--plot-errors", str(tmp_path / "e.png")]) == 2
     assert "--plot-errors" in capsys.readouterr().err
+
+
+def test_a_strided_estimate_is_named_and_scored_with_stride(shared_data, tmp_path, capsys):
+    gt, _ = read_trajectory(shared_data / "kitti_odometry" / "poses" / "06.txt")
+    gt_path = write_trajectory(tmp_path / "gt.txt", gt[:51])
+    est_path = write_trajectory(tmp_path / "est.txt", gt[:51:3])  # 17 poses: frames 0, 3, ..., 48
+    assert main([str(gt_path), str(est_path)]) == 2
+    err = capsys.readouterr().err
+    assert f"{est_path}: 17 poses, but {gt_path} has 51" in err
+    assert "seems to take every third frame: pass --stride 3" in err
+    assert len(err.strip().splitlines()) == 1
+    assert main([str(gt_path), str(est_path), "--stride", "3", "--json", str(tmp_path / "r.json")]) == 0
+    row = read_results_json(tmp_path / "r.json")[0]
+    assert row.ate_m == pytest.approx(0.0, abs=1e-9)
+    assert main([str(gt_path), str(est_path), "--stride", "2"]) == 2
+    assert "(26 at --stride 2)" in capsys.readouterr().err
+    assert main([str(gt_path), str(est_path), "--format", "tum", "--stride", "3"]) == 2
+    assert "--stride: TUM files" in capsys.readouterr().err
+
+
+@given(st.integers(0, 2000), st.integers(2, 9))
+def test_stride_of_finds_a_stride_that_gives_the_count(extra, stride):
+    n_gt = stride + 1 + extra  # two poses at least in the estimate
+    n_est = len(range(0, n_gt, stride))
+    found = stride_of(n_est, n_gt)
+    assert found is not None and len(range(0, n_gt, found)) == n_est and found <= stride
+    assert stride_of(n_gt, n_gt) is None
 
 
 def test_module_entry_point(kitti_files):

@@ -1,11 +1,12 @@
 """Command line: evaluate trajectory files, print the paper's table and evo's statistics.
 
     python -m ltmvo.evaluation GT EST [EST ...] [--format kitti|tum] [--align sim3] [--sync tum|evo]
-        [--delta 1 --delta-unit f|m] [--json FILE] [--save-results DIR] [--plot out.png]
+        [--stride N] [--delta 1 --delta-unit f|m] [--json FILE] [--save-results DIR] [--plot out.png]
 
 The format is detected from each file (12 numbers a line: KITTI, 8: TUM) unless ``--format``
-says it. KITTI files are matched by line (same number of poses); TUM files are associated by
-timestamp (``--sync``). Each estimate gets the scores of
+says it. KITTI files are matched by line (same number of poses; ``--stride N`` keeps every N-th
+ground-truth pose, for an estimate of every N-th frame, and an error names the stride that a
+count fits); TUM files are associated by timestamp (``--sync``). Each estimate gets the scores of
 :func:`~ltmvo.evaluation.scoring.score_trajectory` (ATE, the KITTI devkit's relative errors on
 KITTI files), evo's APE statistics and evo's RPE. ``--json`` writes ``{sequence: {method:
 scores + "ape", "rpe", "sync"}}``; ``--save-results`` writes the zip files ``evo_res`` reads.
@@ -86,6 +87,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--step", type=_positive_int, default=10, help="frames between segment starts (default 10)")
     parser.add_argument(
+        "--stride",
+        type=_positive_int,
+        default=1,
+        help="KITTI files: score against every N-th ground-truth pose, from the first, for an estimate of "
+        "every N-th frame (default 1)",
+    )
+    parser.add_argument(
         "--sync",
         choices=SYNC_CHOICES,
         help="timestamp association of TUM files: the TUM benchmark's associate.py (default) or evo's",
@@ -144,6 +152,8 @@ def run(args: argparse.Namespace) -> str:
         raise ValueError("--sync, --max-diff, --offset: KITTI files have no timestamps (they are matched by line)")
     if args.plot_errors and fmt != "kitti":
         raise ValueError("--plot-errors: relative errors are computed for KITTI files only")
+    if args.stride > 1 and fmt != "kitti":
+        raise ValueError("--stride: TUM files are associated by timestamp; a subsampled estimate needs no stride")
 
     from ltmvo.errors import DataError
     from ltmvo.evaluation.evo_stats import ape_result, rpe_results, rpe_statistics, save_result, statistics
@@ -157,6 +167,7 @@ def run(args: argparse.Namespace) -> str:
     max_diff = args.max_diff or SYNC_MAX_DIFF[sync]
     lengths = args.lengths or ("auto" if fmt == "kitti" else None)
     gt, gt_stamps = read_trajectory(args.gt, fmt)
+    gt = gt[:: args.stride]  # frames 0, N, 2N, ...: what a run with --stride N estimates
     rows, entries, aligned, per_length, details = [], {}, {}, {}, []
     for name, path in zip(names, args.est):
         est, est_stamps = read_trajectory(path, fmt)
@@ -170,9 +181,7 @@ def run(args: argparse.Namespace) -> str:
             ref, matched, stamps = gt[idx_gt], est[idx_est], est_stamps[idx_est]
         else:
             if est.shape[0] != gt.shape[0]:
-                raise DataError(
-                    f"{path}: {est.shape[0]} poses, but {args.gt} has {gt.shape[0]} (KITTI files match by line)"
-                )
+                raise DataError(_count_mismatch(path, est.shape[0], args.gt, gt.shape[0] * args.stride, args.stride))
             ref, matched, stamps = gt, est, None
             matching = {"method": "index", "pairs": int(gt.shape[0])}
             details.append(f"{name}: {gt.shape[0]} poses matched by line")
@@ -208,6 +217,33 @@ def run(args: argparse.Namespace) -> str:
     if args.markdown:
         write_results_markdown(args.markdown, rows)
     return results_markdown(rows) + "\n" + "\n".join(details) + "\n"
+
+
+def stride_of(n_est: int, n_gt: int) -> int | None:
+    """The stride N > 1 for which every N-th of ``n_gt`` frames, from the first, gives ``n_est``
+    poses (the smallest, where several do), or None."""
+    if n_est < 2:
+        return None
+    for stride in range(2, n_gt // (n_est - 1) + 1):
+        if -(-n_gt // stride) == n_est:
+            return stride
+    return None
+
+
+def _every(stride: int) -> str:
+    """``"every third frame"`` and the like."""
+    ordinal = {2: "second", 3: "third", 4: "fourth", 5: "fifth"}.get(stride, f"{stride}th")
+    return f"every {ordinal} frame"
+
+
+def _count_mismatch(path: Path, n_est: int, gt_path: Path, n_gt: int, stride: int) -> str:
+    """The error for KITTI files of different lengths, with the stride that would match them."""
+    given = f" ({-(-n_gt // stride)} at --stride {stride})" if stride > 1 else ""
+    text = f"{path}: {n_est} poses, but {gt_path} has {n_gt}{given} (KITTI files match by line)"
+    guess = stride_of(n_est, n_gt)
+    if guess is not None and guess != stride:
+        text += f"; the estimate seems to take {_every(guess)}: pass --stride {guess}"
+    return text
 
 
 def _stats(stats: dict[str, float]) -> str:
