@@ -7,11 +7,16 @@ agent (a progress bar with frames/s on stderr) and writes into --out:
 
     trajectories/<seq>.txt         the estimated camera-to-world poses (KITTI format; TUM format
                                    for TUM sources), and <seq>_gt.txt where ground truth exists
+    trajectories/<seq>_frames.txt  per pose: its line, the source frame it belongs to and its time
     plots/<seq>_topdown.png        the path seen from above, and plots/<seq>_3d.png in 3-D (the
                                    estimate Sim(3)-aligned to the ground truth where it exists)
-    depth/<seq>/<frame>.png, .npy  the depth net's disparity per frame (--save-depth)
+    depth/<seq>/<frame>_disp.npy   the depth net's disparity per frame, at the input's size or
+                                   --depth-size HxW (--save-depth); <frame> names the source frame
+                                   (its file's stem, else its index), whatever --stride skips;
+                                   <frame>_disp.png colour-mapped, <frame>_depth.png uint16 x 256
     videos/<seq>.mp4               each frame beside the path so far (--video)
-    metrics.json                   the evaluation's scores, where ground truth exists
+    metrics.json                   the evaluation's scores, where ground truth exists (--gt FILE:
+                                   KITTI or TUM poses of a video's or folder's frames)
 
 --data video takes a video file or a folder of PNG/JPEG images (sorted by name, one size), with
 the camera's intrinsics given by exactly one of --K fx,fy,cx,cy (pixels of the stored frames),
@@ -48,7 +53,23 @@ def main(argv: list[str] | None = None) -> None:
         metavar="FILE",
         help="KITTI calib.txt or OpenCV YAML/XML intrinsics (--data video)",
     )
-    parser.add_argument("--save-depth", action="store_true", help="write each frame's disparity (.png and .npy)")
+    parser.add_argument(
+        "--save-depth", action="store_true", help="write each frame's disparity (.npy, .png) and depth (16-bit .png)"
+    )
+    parser.add_argument(
+        "--depth-size",
+        type=str | None,
+        default=None,
+        metavar="HxW",
+        help="size of the saved maps (default: the input's)",
+    )
+    parser.add_argument(
+        "--gt",
+        type=str | None,
+        default=None,
+        metavar="FILE",
+        help="KITTI or TUM poses of the input's frames (--data video): scores the run into metrics.json",
+    )
     parser.add_argument("--video", action="store_true", help="write an MP4 of each frame beside the path")
     args, ns = parse_recipe_args(parser, "predict", argv)
     # imported once the command line is parsed, so that --help needs neither torch nor Lightning
@@ -61,6 +82,7 @@ def main(argv: list[str] | None = None) -> None:
         intrinsics = resolve_intrinsics(args.data, K=ns.K, calib=ns.calib, fov_deg=args.fov_deg, camera=args.camera)
     except ArgumentError as error:
         usage_error(str(error))
+    depth_size, gt = _depth_size(ns.depth_size), _gt_file(ns.gt, args.data)
     if ns.checkpoint is None:
         checkpoint = _shipped(args.quiet)
     else:
@@ -83,7 +105,7 @@ def main(argv: list[str] | None = None) -> None:
         model, config = load_model(checkpoint)
     except CheckpointError as error:
         usage_error(f"--checkpoint: {error}")
-    sources = predict_sources(args, working_data(args, config.data), intrinsics)
+    sources = predict_sources(args, working_data(args, config.data), intrinsics, gt)
     leftover = [f"{name}/" for name in PREDICT_OUTPUTS if (args.out / name).exists()]
     if leftover and not args.overwrite:
         usage_error(
@@ -95,10 +117,10 @@ def main(argv: list[str] | None = None) -> None:
             for name in PREDICT_OUTPUTS:
                 _remove_tree(run.path / name)
         agent = StreamingVO.from_model_and_config(model, config, device=args.device)
+        depth_range = (config.loss.min_depth, config.loss.max_depth)
+        depth = {"save_depth": ns.save_depth, "depth_size": depth_size, "depth_range": depth_range}
         predictions = [
-            predict_sequence(
-                agent, source, run.path, method=config.name, save_depth=ns.save_depth, video=ns.video, quiet=args.quiet
-            )
+            predict_sequence(agent, source, run.path, method=config.name, **depth, video=ns.video, quiet=args.quiet)
             for source in sources
         ]
         metrics, table = write_metrics(run.path, predictions, config.name)
@@ -109,6 +131,28 @@ def main(argv: list[str] | None = None) -> None:
         written.append(metrics)
     print(table or "(no ground truth: no metrics)")
     print(_summary(run.path, written))
+
+
+def _depth_size(text: str | None) -> tuple[int, int] | None:
+    """``--depth-size HxW`` as ``(H, W)``, else a usage error naming the flag."""
+    if text is None:
+        return None
+    height, _, width = str(text).lower().partition("x")
+    if not (height.strip().isdigit() and width.strip().isdigit() and int(height) > 0 and int(width) > 0):
+        usage_error(f"--depth-size: expected HEIGHTxWIDTH in pixels, e.g. 370x1226, got {text!r}")
+    return int(height), int(width)
+
+
+def _gt_file(text: str | None, data: str) -> Path | None:
+    """``--gt FILE``: a file, and for ``--data video`` only (the datasets bring their own)."""
+    if text is None:
+        return None
+    if data != "video":
+        usage_error(f"--gt: --data {data} brings its own ground truth (--gt is for --data video)")
+    path = Path(text)
+    if not path.is_file():
+        usage_error(f"--gt: {path} is not a file")
+    return path
 
 
 def _shipped(quiet: bool) -> Path:

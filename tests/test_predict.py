@@ -16,7 +16,8 @@ import torch
 from envs.sources import ImageFolder, Resized, SyntheticSource, VideoFile
 from ltmvo.config import experiment_preset
 from ltmvo.evaluation import score_trajectory
-from ltmvo.evaluation.trajectory import read_trajectory
+from ltmvo.evaluation.trajectory import read_trajectory, write_trajectory
+from ltmvo.nn.depth_net import disp_to_depth
 from ltmvo.nn.vo_model import VOModel
 from ltmvo.training.checkpoints import load_model, save_checkpoint
 from recipes.experiment.cli import run_main
@@ -89,19 +90,23 @@ def test_one_pose_per_frame_and_both_plots(video_run):
 def test_save_depth_writes_the_models_disparity_per_frame(video_run, inputs):
     out, _ = video_run
     folder = out / "depth" / "video-clip"
-    assert sorted(p.name for p in folder.glob("*.npy")) == [f"{i:06d}.npy" for i in range(N)]
-    assert sorted(p.name for p in folder.glob("*.png")) == [f"{i:06d}.png" for i in range(N)]
+    assert sorted(p.name for p in folder.glob("*.npy")) == [f"{i:06d}_disp.npy" for i in range(N)]
+    pngs = sorted(f"{i:06d}_{kind}.png" for i in range(N) for kind in ("depth", "disp"))
+    assert sorted(p.name for p in folder.glob("*.png")) == pngs
     model, config = load_model(inputs["checkpoint"])
     source = open_frames(inputs["video"], resolve_intrinsics("video", K=K_TEXT, calib=None, fov_deg=None))
     source = Resized(source, config.data.height, config.data.width)
     for i in (0, N // 2, N - 1):
         image = torch.from_numpy(source.image(i)).permute(2, 0, 1).float()[None, None] / 255.0
         with torch.inference_mode():
-            expected = model.depth(image)[0][0][0, 0, 0].numpy()
-        saved = np.load(folder / f"{i:06d}.npy")
-        assert saved.dtype == np.float32 and saved.shape == (config.data.height, config.data.width)
+            working = model.depth(image)[0][0][0, 0:1]
+        # saved at the input's size, from the working size by bilinear resizing
+        expected = torch.nn.functional.interpolate(working, size=(H, W), mode="bilinear", align_corners=False)
+        expected = expected[0, 0].numpy()
+        saved = np.load(folder / f"{i:06d}_disp.npy")
+        assert saved.dtype == np.float32 and saved.shape == (H, W) != (config.data.height, config.data.width)
         np.testing.assert_allclose(saved, expected, rtol=1e-5, atol=1e-6)
-        colour = cv2.imread(str(folder / f"{i:06d}.png"))
+        colour = cv2.imread(str(folder / f"{i:06d}_disp.png"))
         assert colour.shape == (*saved.shape, 3)
         # the colour map follows the disparity: its brightest pixels sit where the disparity is high
         brightness = colour.astype(float).sum(axis=2)
@@ -130,7 +135,7 @@ def test_the_summary_lists_exactly_the_files_written(video_run):
     listed = [line.strip() for line in stdout.split(f"Written in {out}/:")[1].strip().splitlines()]
     files = {str(p.relative_to(out)) for p in out.rglob("*") if p.is_file() and p.name != ".run.lock"}
     depth = {f for f in files if f.startswith("depth/")}
-    assert f"depth/video-clip/ ({N} .npy, {N} .png)" in listed
+    assert f"depth/video-clip/ ({N} .npy, {2 * N} .png)" in listed
     assert {entry for entry in listed if not entry.startswith("depth/")} == files - depth
     assert "(no ground truth: no metrics)" in stdout
 
@@ -174,6 +179,63 @@ def test_an_image_folder(inputs, tmp_path):
     assert not (tmp_path / "pred" / "depth").exists() and not (tmp_path / "pred" / "videos").exists()
 
 
+@pytest.fixture(scope="module")
+def large_frames(tmp_path_factory) -> tuple[Path, np.ndarray]:
+    """The clip's frames at 80x160 (not the working size) in a folder, and their poses."""
+    folder = tmp_path_factory.mktemp("large") / "frames"
+    folder.mkdir()
+    for i, image in enumerate(frames()):
+        large = cv2.resize(image, (160, 80), interpolation=cv2.INTER_LINEAR)
+        cv2.imwrite(str(folder / f"{i:04d}.png"), cv2.cvtColor(large, cv2.COLOR_RGB2BGR))
+    return folder, SyntheticSource(9, N, H, W).poses
+
+
+def test_outputs_are_named_after_the_source_frames_at_the_inputs_size(inputs, large_frames, tmp_path):
+    folder, poses = large_frames
+    out = tmp_path / "pred"
+    gt_file = write_trajectory(tmp_path / "gt.txt", poses)
+    predict("--checkpoint", inputs["checkpoint"], "--data", "video", "--root", folder, "--fov-deg", 60,
+            "--stride", 3, "--save-depth", "--gt", gt_file, "--out", out)  # fmt: skip
+    kept = [f"{i:04d}" for i in range(0, N, 3)]
+    depth = out / "depth" / "images-frames-every3"
+    assert sorted(p.name for p in depth.glob("*_disp.npy")) == [f"{name}_disp.npy" for name in kept]
+    _, config = load_model(inputs["checkpoint"])
+    for name in (kept[0], kept[-1]):
+        disparity = np.load(depth / f"{name}_disp.npy")
+        assert disparity.shape == (80, 160)
+        stored = cv2.imread(str(depth / f"{name}_depth.png"), cv2.IMREAD_UNCHANGED)
+        assert stored.dtype == np.uint16 and stored.shape == (80, 160)
+        _, expected = disp_to_depth(torch.from_numpy(disparity), config.loss.min_depth, config.loss.max_depth)
+        np.testing.assert_allclose(stored / 256.0, expected.numpy(), atol=1 / 512 + 1e-6)
+    lines = (out / "trajectories" / "images-frames-every3_frames.txt").read_text().splitlines()
+    assert lines[0].startswith("#") and len(lines) == len(kept) + 1
+    assert [line.split()[:2] for line in lines[1:]] == [[str(k), name] for k, name in enumerate(kept)]
+    np.testing.assert_allclose([float(line.split()[2]) for line in lines[1:]], np.arange(0, N, 3) / 10.0)
+    est, _ = read_trajectory(out / "trajectories" / "images-frames-every3.txt", fmt="kitti")
+    metrics = json.loads((out / "metrics.json").read_text())["images-frames-every3"]
+    reference = np.linalg.inv(poses[0]) @ poses[::3]
+    assert metrics["ate_m"] == pytest.approx(score_trajectory(reference, est)["ate_m"], rel=1e-9)
+
+
+def test_gt_in_tum_format_is_matched_by_timestamp_and_depth_size_sets_the_maps(inputs, large_frames, tmp_path):
+    folder, poses = large_frames
+    stamps = np.arange(N) / 10.0  # an image folder's frames are 1/10 s apart
+    tum = write_trajectory(tmp_path / "gt.tum", poses, "tum", stamps)
+    kitti = write_trajectory(tmp_path / "gt.txt", poses)
+    scores = []
+    for gt, out in ((tum, tmp_path / "tum"), (kitti, tmp_path / "kitti")):
+        predict("--checkpoint", inputs["checkpoint"], "--data", "video", "--root", folder, "--fov-deg", 60,
+                "--stride", 2, "--gt", gt, "--out", out, "--save-depth", "--depth-size", "40x50")  # fmt: skip
+        scores.append(json.loads((out / "metrics.json").read_text())["images-frames-every2"]["ate_m"])
+    assert scores[0] == pytest.approx(scores[1], rel=1e-12)
+    assert np.load(tmp_path / "tum" / "depth" / "images-frames-every2" / "0002_disp.npy").shape == (40, 50)
+    short = write_trajectory(tmp_path / "short.txt", poses[:10])
+    with pytest.raises(SystemExit) as caught:
+        predict("--checkpoint", inputs["checkpoint"], "--data", "video", "--root", folder, "--fov-deg", 60,
+                "--gt", short, "--out", tmp_path / "short")  # fmt: skip
+    assert caught.value.code == 2
+
+
 def test_synthetic_with_ground_truth_writes_the_evaluations_metrics(inputs, tmp_path, capsys):
     out = tmp_path / "pred"
     predict("--checkpoint", inputs["checkpoint"], "--data", "synthetic", "--preset", "smoke", "--out", out)
@@ -214,6 +276,10 @@ def _bad_checkpoints(folder: Path) -> dict[str, Path]:
         ({"--checkpoint": "absent.pt"}, "--checkpoint: absent.pt is not a file"),
         ({"--out": "file"}, "--out: "),
         ({"--stride": "0"}, "--stride: expected a positive integer"),
+        ({"--depth-size": "64"}, "--depth-size: expected HEIGHTxWIDTH"),
+        ({"--depth-size": "0x5"}, "--depth-size: expected HEIGHTxWIDTH"),
+        ({"--gt": "missing.txt"}, "--gt: missing.txt is not a file"),
+        ({"--data": "synthetic", "--root": None, "--K": None, "--gt": "file"}, "--gt: --data synthetic brings"),
     ],
 )
 def test_bad_flags_exit_2_with_one_line(inputs, tmp_path, monkeypatch, capsys, change, says):

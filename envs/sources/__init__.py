@@ -7,7 +7,7 @@ a working size (scaling K) and frame rate; :class:`FrameCache` keeps a source's 
 once read, for training, which reads them many times.
 """
 
-from envs.sources.base import Frame, Resized, Source, Strided
+from envs.sources.base import Frame, Resized, Source, Strided, frame_names, origin_frames
 from envs.sources.cached import FrameCache
 from envs.sources.images import ImageFolder
 from envs.sources.io import read_image
@@ -37,7 +37,9 @@ __all__ = [
     "SyntheticSplit",
     "TumRgbd",
     "VideoFile",
+    "frame_names",
     "kitti_like_intrinsics",
+    "origin_frames",
     "oxts_to_poses",
     "read_calib",
     "read_image",

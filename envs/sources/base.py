@@ -13,6 +13,7 @@ from __future__ import annotations
 import abc
 from collections.abc import Iterator
 from dataclasses import dataclass
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -21,7 +22,7 @@ import torch
 from ltmvo.errors import ArgumentError, DataError, ShapeError
 from ltmvo.geometry.camera import scale_intrinsics
 
-__all__ = ["Frame", "Resized", "Source", "Strided"]
+__all__ = ["Frame", "Resized", "Source", "Strided", "frame_names", "origin_frames"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -295,3 +296,30 @@ class Resized(Source):
         shrink = self.scale[0] < 1.0 and self.scale[1] < 1.0
         interpolation = cv2.INTER_AREA if shrink else cv2.INTER_LINEAR
         return self.source.resized_image(index, self.image_size, interpolation)
+
+
+def origin_frames(source: Source) -> tuple[Source, np.ndarray]:
+    """The source under every adapter of ``source``, and where each of ``source``'s frames is in it.
+
+    Adapters hold the source they adapt as ``.source`` (:class:`Resized`, :class:`Strided`, the
+    caches); only :class:`Strided` changes which frames there are.
+
+    Returns:
+        ``(origin, frames)``: the innermost source, and ``[len(source)]`` int64 indices into it.
+    """
+    frames = np.arange(len(source), dtype=np.int64)
+    while isinstance(getattr(source, "source", None), Source):
+        if isinstance(source, Strided):
+            frames = source.frames[frames]
+        source = source.source
+    return source, frames
+
+
+def frame_names(source: Source) -> list[str]:
+    """Each frame's own name in its origin: the image file's stem where frames are files (KITTI's
+    ``000042``, TUM's timestamp, an image folder's names), else its index there, 6 digits."""
+    origin, frames = origin_frames(source)
+    files = getattr(origin, "files", None)
+    if files is not None:
+        return [Path(files[i]).stem for i in frames]
+    return [f"{i:06d}" for i in frames]

@@ -21,16 +21,19 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from envs.sources import ImageFolder, Resized, Source, Strided, TumRgbd, VideoFile
+from envs.sources import ImageFolder, Resized, Source, Strided, TumRgbd, VideoFile, frame_names, origin_frames
 from envs.vo_sequence import VOSequenceEnv
 from ltmvo.agent import StreamingVO
 from ltmvo.config import DataConfig
+from ltmvo.errors import DataError
 from ltmvo.evaluation import score_trajectory
 from ltmvo.evaluation.results import ResultRow, results_markdown
 from ltmvo.evaluation.scoring import scores_to_json
+from ltmvo.evaluation.trajectory import SYNC_MAX_DIFF, associate, detect_format, read_trajectory
 from ltmvo.files import atomic_write
+from ltmvo.nn.depth_net import disp_to_depth
 from recipes.experiment.cli import RecipeArgs
-from recipes.experiment.data import build_data
+from recipes.experiment.data import WithGroundTruth, build_data
 from recipes.experiment.intrinsics import Intrinsics
 from recipes.experiment.predict_outputs import SequenceWriter
 
@@ -40,6 +43,7 @@ __all__ = [
     "open_frames",
     "predict_sequence",
     "predict_sources",
+    "reference_poses",
     "working_data",
     "write_metrics",
 ]
@@ -76,16 +80,51 @@ def open_frames(root: Path, intrinsics: Intrinsics) -> Source:
     return VideoFile(root, **intrinsics.source_kwargs())
 
 
-def predict_sources(args: RecipeArgs, data: DataConfig, intrinsics: Intrinsics | None) -> list[Source]:
+def reference_poses(path: Path, source: Source) -> np.ndarray:
+    """``[len(source), 4, 4]`` camera-to-world poses of ``source``'s frames from a trajectory file.
+
+    A KITTI file holds one pose per frame, frame i on line i (a longer file, e.g. a whole
+    sequence's ``poses/XX.txt`` for its first frames, gives its first ``len(source)``); a TUM
+    file's poses go to the frames by timestamp (the nearest within 0.02 s, every frame matched).
+
+    Raises:
+        DataError: too few poses, or frames without a pose, naming the file.
+    """
+    fmt = detect_format(path)
+    poses, stamps = read_trajectory(path, fmt)
+    n = len(source)
+    if fmt == "kitti":
+        if len(poses) < n:
+            raise DataError(f"{path}: {len(poses)} poses for the {n} frames of {source.name} (one a frame)")
+        return poses[:n]
+    max_diff = SYNC_MAX_DIFF["tum"]
+    idx_ref, idx_frame = associate(stamps, source.timestamps, max_diff, method="tum")
+    if idx_frame.size < n:
+        times = source.timestamps
+        raise DataError(
+            f"{path}: {idx_frame.size} of the {n} frames of {source.name} have a pose within {max_diff:g} s "
+            f"(the frames' timestamps run {times[0]:.3f}..{times[-1]:.3f} s, "
+            f"the file's {stamps[0]:.3f}..{stamps[-1]:.3f})"
+        )
+    return poses[idx_ref[np.argsort(idx_frame)]]
+
+
+def predict_sources(
+    args: RecipeArgs, data: DataConfig, intrinsics: Intrinsics | None, gt: Path | None = None
+) -> list[Source]:
     """The sources to stream, every ``data.stride``-th frame, at ``data``'s working size (K scaled).
 
-    ``--data video`` takes a video file or an image folder (``intrinsics`` describes its camera);
-    the datasets and the synthetic scenes are the recipes' test sources (``--test``, ``--split``).
+    ``--data video`` takes a video file or an image folder (``intrinsics`` describes its camera),
+    with ground truth from ``gt`` (:func:`reference_poses`, of every frame: the stride picks its
+    poses as it picks the frames); the datasets and the synthetic scenes are the recipes' test
+    sources (``--test``, ``--split``).
     """
     if data.source != "video":
         return build_data(args, data).test
     assert intrinsics is not None and data.root is not None  # the command line demands both
     source = open_frames(Path(data.root), intrinsics)
+    if gt is not None:
+        source = WithGroundTruth(source, reference_poses(gt, source), str(gt))
     if data.stride > 1:
         source = Strided(source, data.stride, name=f"{source.name}-every{data.stride}")
     if source.image_size != (data.height, data.width):
@@ -105,12 +144,23 @@ def _fps(stamps: np.ndarray) -> float:
     return rate if math.isfinite(rate) and 1.0 <= rate <= 240.0 else DEFAULT_FPS
 
 
-def _disparity(model: torch.nn.Module, image: np.ndarray, device: torch.device) -> np.ndarray:
-    """The depth net's finest sigmoid disparity ``[H, W]`` of one ``[H, W, 3]`` uint8 frame."""
+def _disparity(model: torch.nn.Module, image: np.ndarray, device: torch.device) -> torch.Tensor:
+    """The depth net's finest sigmoid disparity ``[1, 1, H, W]`` of one ``[H, W, 3]`` uint8 frame."""
     frames = torch.from_numpy(np.ascontiguousarray(image)).to(device).permute(2, 0, 1).float() / 255.0
     with torch.inference_mode():
         disps, _ = model.depth(frames[None, None])
-    return disps[0][0, 0, 0].float().cpu().numpy()
+    return disps[0][0, 0:1].float()
+
+
+def _depth_maps(
+    disparity: torch.Tensor, size: tuple[int, int], depth_range: tuple[float, float]
+) -> tuple[np.ndarray, np.ndarray]:
+    """``[1, 1, h, w]`` disparity -> ``([H, W]`` disparity, ``[H, W]`` depth) at ``size`` (bilinear,
+    pixel-area convention: ``align_corners=False``), depth by :func:`~ltmvo.nn.depth_net.disp_to_depth`."""
+    if tuple(disparity.shape[-2:]) != tuple(size):
+        disparity = torch.nn.functional.interpolate(disparity, size=size, mode="bilinear", align_corners=False)
+    _, depth = disp_to_depth(disparity, *depth_range)
+    return disparity[0, 0].cpu().numpy(), depth[0, 0].cpu().numpy()
 
 
 def predict_sequence(
@@ -120,6 +170,8 @@ def predict_sequence(
     *,
     method: str,
     save_depth: bool = False,
+    depth_size: tuple[int, int] | None = None,
+    depth_range: tuple[float, float] = (0.1, 100.0),
     video: bool = False,
     quiet: bool = False,
 ) -> Prediction:
@@ -133,17 +185,23 @@ def predict_sequence(
         source: the frames, at the agent's working size.
         out: the run folder.
         method: the estimate's label in the plots.
-        save_depth: write every frame's disparity (``.npy`` and colour-mapped ``.png``).
+        save_depth: write every frame's disparity (``.npy`` and colour-mapped ``.png``) and depth
+            (uint16 ``.png``), named after the source frame.
+        depth_size: ``(H, W)`` of the saved maps; default the size of the source's own frames.
+        depth_range: the ``(min_depth, max_depth)`` the model was trained with.
         video: write ``env.render()`` of every frame as ``videos/<seq>.mp4``.
         quiet: no progress bar.
     """
     writer = SequenceWriter(out, source.name)
     env = VOSequenceEnv(source, render_mode="rgb_array" if video else None)
     fps = _fps(source.timestamps)
+    names = frame_names(source)
+    size = depth_size or origin_frames(source)[0].image_size
 
     def seen(observation: dict[str, np.ndarray], index: int) -> None:
         if save_depth:
-            writer.disparity(index, _disparity(agent.model, observation["image"], agent.device))
+            disparity = _disparity(agent.model, observation["image"], agent.device)
+            writer.disparity(names[index], *_depth_maps(disparity, size, depth_range))
 
     bar = tqdm(total=len(source), desc=source.name, unit="frame", file=sys.stderr, disable=quiet, dynamic_ncols=True)
     try:
@@ -174,6 +232,7 @@ def predict_sequence(
         env.close()
     trajectory, gt = info["trajectory"], info.get("gt_trajectory")
     writer.trajectories(trajectory, gt, source.timestamps if _is_tum(source) else None)
+    writer.frames(names, source.timestamps)
     writer.plots(trajectory, gt, method)
     metrics = score_trajectory(gt, trajectory) if gt is not None else {}
     return Prediction(source.name, trajectory, gt, writer.written, metrics)

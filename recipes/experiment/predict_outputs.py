@@ -6,11 +6,19 @@
     DIR/plots/<seq>_topdown.png     x-z view from above (camera axes: x right, z forward)
     DIR/plots/<seq>_3d.png          the same paths in 3-D; with ground truth both plots show the
                                     estimate Sim(3)-aligned to it (monocular VO has no scale)
-    DIR/depth/<seq>/<frame>.npy     float32 [H, W] sigmoid disparity of the depth net at the
-                                    working size (--save-depth); <frame> is the frame's position
-                                    in the streamed sequence (after --stride), 6 digits
-    DIR/depth/<seq>/<frame>.png     the same, colour-mapped (magma, per-frame range up to the 95th
-                                    percentile, as Monodepth2 shows it)
+    DIR/trajectories/<seq>_frames.txt  per pose, in order: its line in <seq>.txt (0-based), the
+                                    source frame it belongs to (<frame>, below) and that frame's
+                                    timestamp in seconds; ``#`` header line
+    DIR/depth/<seq>/<frame>_disp.npy  float32 [H, W] sigmoid disparity of the depth net at the
+                                    input's size (or --depth-size), bilinearly resized from the
+                                    working size (--save-depth); <frame> is the source frame's own
+                                    name: the image file's stem (KITTI's 000042), else its index
+                                    in the video (6 digits), whatever --stride skips
+    DIR/depth/<seq>/<frame>_disp.png  the same, colour-mapped (magma, per-frame range up to the
+                                    95th percentile, as Monodepth2 shows it)
+    DIR/depth/<seq>/<frame>_depth.png  uint16 depth x 256, KITTI's depth-map convention (0 = none),
+                                    in the model's units (monocular: up to a scale; median-scale
+                                    before comparing with metric depth)
     DIR/videos/<seq>.mp4            env.render() of every frame: the frame beside the top-down path
                                     (--video)
 
@@ -33,9 +41,30 @@ from ltmvo.evaluation.plots import plot_trajectories
 from ltmvo.evaluation.trajectory import check_poses, write_trajectory
 from ltmvo.files import atomic_write
 
-__all__ = ["DISPARITY_PERCENTILE", "SequenceWriter", "colour_disparity", "plot_trajectories_3d"]
+__all__ = [
+    "DEPTH_PNG_SCALE",
+    "DISPARITY_PERCENTILE",
+    "SequenceWriter",
+    "colour_disparity",
+    "depth_png",
+    "plot_trajectories_3d",
+]
 
 DISPARITY_PERCENTILE = 95.0
+#: KITTI's depth PNGs: uint16 values of depth x 256 (0 means no depth)
+DEPTH_PNG_SCALE = 256.0
+
+
+def depth_png(depth: np.ndarray) -> np.ndarray:
+    """``[H, W]`` depth -> ``[H, W]`` uint16 depth x 256, rounded and clipped to 1..65535 (KITTI's convention)."""
+    return np.clip(np.round(depth * DEPTH_PNG_SCALE), 1, np.iinfo(np.uint16).max).astype(np.uint16)
+
+
+def _png(path: Path, image: np.ndarray) -> bytes:
+    ok, png = cv2.imencode(".png", image)
+    if not ok:
+        raise DataError(f"{path}: OpenCV could not encode the image")
+    return png.tobytes()
 
 
 def colour_disparity(disparity: np.ndarray) -> np.ndarray:
@@ -91,15 +120,17 @@ class SequenceWriter:
         self.written.append(path)
         return path
 
-    def disparity(self, index: int, disparity: np.ndarray) -> None:
-        """Frame ``index``'s ``[H, W]`` disparity as ``.npy`` (float32) and colour-mapped ``.png``."""
+    def disparity(self, frame: str, disparity: np.ndarray, depth: np.ndarray) -> None:
+        """One frame's ``[H, W]`` disparity (``<frame>_disp.npy``, float32, and colour-mapped
+        ``<frame>_disp.png``) and its ``[H, W]`` depth (``<frame>_depth.png``, uint16 x 256)."""
         folder = self.out / "depth" / self.name
         array = np.ascontiguousarray(disparity, dtype=np.float32)
-        self._done(atomic_write(folder / f"{index:06d}.npy", lambda handle: np.save(handle, array)))
-        ok, png = cv2.imencode(".png", colour_disparity(array))
-        if not ok:
-            raise DataError(f"{folder / f'{index:06d}.png'}: OpenCV could not encode the disparity image")
-        self._done(atomic_write(folder / f"{index:06d}.png", png.tobytes()))
+        self._done(atomic_write(folder / f"{frame}_disp.npy", lambda handle: np.save(handle, array)))
+        for path, image in (
+            (folder / f"{frame}_disp.png", colour_disparity(array)),
+            (folder / f"{frame}_depth.png", depth_png(depth)),
+        ):
+            self._done(atomic_write(path, _png(path, image)))
 
     def video_frame(self, image: np.ndarray, fps: float) -> None:
         """Append ``[H, W, 3]`` uint8 RGB to the sequence's MP4 (opened at the first frame, ``fps``)."""
@@ -132,6 +163,12 @@ class SequenceWriter:
         self._done(write_trajectory(folder / f"{self.name}.txt", trajectory, fmt, stamps))
         if gt is not None:
             self._done(write_trajectory(folder / f"{self.name}_gt.txt", gt, fmt, stamps))
+
+    def frames(self, names: list[str], stamps: np.ndarray) -> None:
+        """``trajectories/<seq>_frames.txt``: per pose its line, its source frame and timestamp (s)."""
+        lines = ["# pose frame timestamp_s"]
+        lines += [f"{i} {name} {stamp:.9f}" for i, (name, stamp) in enumerate(zip(names, stamps))]
+        self._done(atomic_write(self.out / "trajectories" / f"{self.name}_frames.txt", "\n".join(lines) + "\n"))
 
     def plots(self, trajectory: np.ndarray, gt: np.ndarray | None, method: str) -> None:
         """Top-down and 3-D plots; with ground truth, the estimate Sim(3)-aligned to it where it can be."""
