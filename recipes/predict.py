@@ -18,6 +18,24 @@ agent (a progress bar with frames/s on stderr) and writes into --out:
     metrics.json                   the evaluation's scores, where ground truth exists (--gt FILE:
                                    KITTI or TUM poses of a video's or folder's frames)
 
+    adapted/<seq>.pt               the model adapted to the input (--adapt): --checkpoint of a
+                                   later run starts from it; adapted/<seq>/ holds its CSV log
+
+--adapt first trains the model on the input's own frames, self-supervised, with stage 1's losses
+warped through the given K (ltmvo.training.adaptation): --adapt-steps (default 600) and/or
+--adapt-minutes bound it; a bar with the loss goes to stderr. It is off by default: predict runs
+the given weights as they are unless asked to train them. On the 2-core CPU 600 steps take about
+4 minutes at 64x128 (README, "Real video").
+
+Without --stride, real frames (not the synthetic scenes) are streamed at the stride their image
+motion fits (recipes.experiment.image_motion, said on stderr); with --adapt, at the stride the
+model was trained at.
+
+The trajectory's scale is the model's own unless --camera-height METRES gives the camera's height
+above the road (KITTI: 1.65): the road plane in the model's depth then scales trajectory and depth
+to metres (recipes.experiment.metric_scale), and with ground truth metrics.json scores that scale
+("metric_scale": path length ratio, per-frame scale error, ATE after SE(3)).
+
 --data video takes a video file or a folder of PNG/JPEG images (sorted by name, one size), with
 the camera's intrinsics given by exactly one of --K fx,fy,cx,cy (pixels of the stored frames),
 --calib FILE (a KITTI calib.txt, its P2 row or that of --camera, labelled or two to four bare
@@ -28,11 +46,17 @@ KITTI, TUM and the synthetic scenes bring their own calibration and ground truth
     python recipes/predict.py --checkpoint CKPT --data video --root clip.mp4 --K 718.9,718.9,607.2,185.2 --out pred
     python recipes/predict.py --checkpoint CKPT --data video --root frames/ --fov-deg 90 --save-depth --video
     python recipes/predict.py --checkpoint CKPT --data kitti_odometry --root KITTI --test 09 --out pred09
+    python recipes/predict.py --data video --root clip.mp4 --K 718.9,718.9,607.2,185.2 --adapt --camera-height 1.65
 """
 
+import math
+from dataclasses import replace
 from pathlib import Path
 
 from recipes.experiment.cli import parse_recipe_args, recipe_parser, run_main, usage_error
+
+#: --adapt's default budget: steps, and the constant learning rate.
+ADAPT_STEPS, ADAPT_LR = 600, 5e-4
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -71,6 +95,28 @@ def main(argv: list[str] | None = None) -> None:
         help="KITTI or TUM poses of the input's frames (--data video): scores the run into metrics.json",
     )
     parser.add_argument("--video", action="store_true", help="write an MP4 of each frame beside the path")
+    parser.add_argument(
+        "--adapt",
+        action="store_true",
+        help="first train the model on the input's own frames, self-supervised (stage 1's losses through its K)",
+    )
+    parser.add_argument(
+        "--adapt-steps", type=int | None, default=None, help=f"--adapt's optimiser steps (default {ADAPT_STEPS})"
+    )
+    parser.add_argument(
+        "--adapt-minutes",
+        type=float | None,
+        default=None,
+        help="--adapt's wall-clock limit (the first reached ends it)",
+    )
+    parser.add_argument("--adapt-lr", type=float, default=ADAPT_LR, help="--adapt's constant learning rate")
+    parser.add_argument(
+        "--camera-height",
+        type=float | None,
+        default=None,
+        metavar="METRES",
+        help="the camera's height above the road (KITTI: 1.65): scales trajectory and depth to metres",
+    )
     args, ns = parse_recipe_args(parser, "predict", argv)
     # imported once the command line is parsed, so that --help needs neither torch nor Lightning
     from ltmvo.errors import ArgumentError, CheckpointError
@@ -83,6 +129,11 @@ def main(argv: list[str] | None = None) -> None:
     except ArgumentError as error:
         usage_error(str(error))
     depth_size, gt = _depth_size(ns.depth_size), _gt_file(ns.gt, args.data)
+    budget = _adaptation_budget(ns) if ns.adapt else None
+    if not ns.adapt and (ns.adapt_steps is not None or ns.adapt_minutes is not None or ns.adapt_lr != ADAPT_LR):
+        usage_error("--adapt-steps, --adapt-minutes and --adapt-lr set --adapt's budget: pass --adapt too")
+    if ns.camera_height is not None and not (math.isfinite(ns.camera_height) and 0 < ns.camera_height <= 100):
+        usage_error(f"--camera-height: expected the camera's height above the road in metres, got {ns.camera_height}")
     if ns.checkpoint is None:
         checkpoint = _shipped(args.quiet)
     else:
@@ -92,6 +143,8 @@ def main(argv: list[str] | None = None) -> None:
 
     from ltmvo.agent import StreamingVO
     from ltmvo.training.checkpoints import load_model
+    from recipes.experiment.adapt import adapt_to_source
+    from recipes.experiment.metric_scale import ground_scale
     from recipes.experiment.predict import (
         PREDICT_OUTPUTS,
         predict_sequence,
@@ -105,7 +158,12 @@ def main(argv: list[str] | None = None) -> None:
         model, config = load_model(checkpoint)
     except CheckpointError as error:
         usage_error(f"--checkpoint: {error}")
-    sources = predict_sources(args, working_data(args, config.data), intrinsics, gt)
+    data, auto_stride = working_data(args, config.data), _chooses_stride(args, config, ns.adapt)
+    sources = predict_sources(args, replace(data, stride=1) if auto_stride else data, intrinsics, gt)
+    if auto_stride:
+        from recipes.experiment.image_motion import choose_stride, training_motion
+
+        sources = _strided_to_fit(sources, training_motion(config.data), choose_stride, args.quiet)
     leftover = [f"{name}/" for name in PREDICT_OUTPUTS if (args.out / name).exists()]
     if leftover and not args.overwrite:
         usage_error(
@@ -116,21 +174,100 @@ def main(argv: list[str] | None = None) -> None:
         if args.overwrite:
             for name in PREDICT_OUTPUTS:
                 _remove_tree(run.path / name)
-        agent = StreamingVO.from_model_and_config(model, config, device=args.device)
         depth_range = (config.loss.min_depth, config.loss.max_depth)
         depth = {"save_depth": ns.save_depth, "depth_size": depth_size, "depth_range": depth_range}
-        predictions = [
-            predict_sequence(agent, source, run.path, method=config.name, **depth, video=ns.video, quiet=args.quiet)
-            for source in sources
-        ]
+        predictions, adapted, scales = [], [], []
+        for source in sources:
+            streamed = model
+            if budget is not None:
+                streamed = load_model(checkpoint)[0] if len(sources) > 1 else model
+                adapted.append(
+                    # trained on the input from now on: its config names it, so a later run keeps its stride
+                    adapt_to_source(
+                        streamed,
+                        replace(config, data=data),
+                        source,
+                        run.path,
+                        budget,
+                        args.trainer,
+                        adapted_from=checkpoint,
+                    )
+                )
+                streamed.eval()
+            scale = 1.0
+            if ns.camera_height is not None:
+                found = ground_scale(streamed, source, ns.camera_height, depth_range, args.device)
+                scale = found.scale if math.isfinite(found.scale) else 1.0
+                scales.append(found.describe(source.name))
+            else:
+                scales.append(
+                    f"{source.name}: the trajectory's and the depth's scale is arbitrary (the model's unit); "
+                    "--camera-height METRES makes them metric"
+                )
+            agent = StreamingVO.from_model_and_config(streamed, config, device=args.device)
+            predictions.append(
+                predict_sequence(
+                    agent, source, run.path, method=config.name, **depth, video=ns.video, quiet=args.quiet, scale=scale
+                )
+            )
         metrics, table = write_metrics(run.path, predictions, config.name)
     finally:
         run.release()
-    written = [path for prediction in predictions for path in prediction.written]
+    written = adapted + [path for prediction in predictions for path in prediction.written]
     if metrics is not None:
         written.append(metrics)
     print(table or "(no ground truth: no metrics)")
+    print("\n".join(["Scale:", *(f"  {line}" for line in scales)]))
     print(_summary(run.path, written))
+
+
+def _adaptation_budget(ns: object):
+    """``--adapt``'s budget (:class:`~ltmvo.training.adaptation.AdaptationBudget`) from
+    ``--adapt-steps``, ``--adapt-minutes`` and ``--adapt-lr``; a usage error naming the flag for a
+    bad value."""
+    from ltmvo.training.adaptation import AdaptationBudget
+
+    steps, minutes, lr = ns.adapt_steps, ns.adapt_minutes, ns.adapt_lr
+    if steps is not None and steps < 1:
+        usage_error(f"--adapt-steps: expected a positive number of steps, got {steps}")
+    if minutes is not None and not (math.isfinite(minutes) and minutes > 0):
+        usage_error(f"--adapt-minutes: expected a positive number of minutes, got {minutes}")
+    if not (math.isfinite(lr) and lr > 0):
+        usage_error(f"--adapt-lr: expected a positive learning rate, got {lr}")
+    return AdaptationBudget(steps=ADAPT_STEPS if steps is None and minutes is None else steps, minutes=minutes, lr=lr)
+
+
+def _chooses_stride(args, config, adapt: bool) -> bool:
+    """Whether the stride follows the input: no ``--stride``, no ``--adapt`` (an adapted model has
+    learnt the input at the training stride), real frames (not the synthetic scenes) and a model
+    trained on the synthetic scenes (whose image motion is the reference)."""
+    return (
+        "stride" not in args.overrides["data"]
+        and not adapt
+        and args.data != "synthetic"
+        and config.data.source == "synthetic"
+    )
+
+
+def _strided_to_fit(sources, reference_px: float, choose_stride, quiet: bool):
+    """Each source at the stride :func:`~recipes.experiment.image_motion.choose_stride` picks, said on stderr."""
+    from envs.sources import Strided
+
+    fitted = []
+    for source in sources:
+        choice = choose_stride(source, reference_px)
+        _note(f"{source.name}: {choice.describe()}", quiet)
+        fitted.append(
+            source if choice.stride == 1 else Strided(source, choice.stride, name=f"{source.name}-every{choice.stride}")
+        )
+    return fitted
+
+
+def _note(line: str, quiet: bool) -> None:
+    import sys
+
+    if not quiet:
+        print(line, file=sys.stderr)
 
 
 def _depth_size(text: str | None) -> tuple[int, int] | None:

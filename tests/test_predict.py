@@ -280,6 +280,12 @@ def _bad_checkpoints(folder: Path) -> dict[str, Path]:
         ({"--depth-size": "0x5"}, "--depth-size: expected HEIGHTxWIDTH"),
         ({"--gt": "missing.txt"}, "--gt: missing.txt is not a file"),
         ({"--data": "synthetic", "--root": None, "--K": None, "--gt": "file"}, "--gt: --data synthetic brings"),
+        ({"--adapt-steps": "5"}, "--adapt-steps, --adapt-minutes and --adapt-lr set --adapt's budget"),
+        ({"--adapt": True, "--adapt-steps": "0"}, "--adapt-steps: expected a positive number of steps"),
+        ({"--adapt": True, "--adapt-minutes": "-2"}, "--adapt-minutes: expected a positive number"),
+        ({"--adapt": True, "--adapt-lr": "0"}, "--adapt-lr: expected a positive learning rate"),
+        ({"--camera-height": "-1.65"}, "--camera-height: expected the camera's height"),
+        ({"--camera-height": "0"}, "--camera-height: expected the camera's height"),
     ],
 )
 def test_bad_flags_exit_2_with_one_line(inputs, tmp_path, monkeypatch, capsys, change, says):
@@ -291,6 +297,7 @@ def test_bad_flags_exit_2_with_one_line(inputs, tmp_path, monkeypatch, capsys, c
     if flags["--checkpoint"] in bad:
         flags["--checkpoint"] = str(bad[flags["--checkpoint"]])
     argv = [item for flag, value in flags.items() if value is not None for item in (flag, value)]
+    argv = [item for item in argv if item is not True]  # a switch: its flag alone
     with pytest.raises(SystemExit) as caught:
         predict(*argv)
     assert caught.value.code == 2
@@ -322,10 +329,58 @@ def test_a_tum_sequence_gives_a_tum_trajectory_with_its_timestamps(inputs, tmp_p
     folder = write_tum(tmp_path / "tum")
     out = tmp_path / "pred"
     predict("--checkpoint", inputs["checkpoint"], "--data", "tum", "--root", folder.parent, "--test", folder.name,
-            "--out", out)  # fmt: skip
+            "--out", out, "--stride", 1)  # fmt: skip
     source = TumRgbd(folder)
     poses, stamps = read_trajectory(out / "trajectories" / f"{source.name}.txt", fmt="tum")
     assert poses.shape == (len(source), 4, 4)
     np.testing.assert_allclose(stamps, source.timestamps, rtol=0, atol=1e-9)
     gt, _ = read_trajectory(out / "trajectories" / f"{source.name}_gt.txt", fmt="tum")
     assert json.loads((out / "metrics.json").read_text())[source.name]["num_poses"] == len(gt)
+
+
+def test_camera_height_scales_the_trajectory_to_metres(inputs, tmp_path, capsys):
+    """The same run with --camera-height: every translation times the scale the ground plane gave,
+    and metrics.json scores that scale against the ground truth."""
+    argv = ["--checkpoint", inputs["checkpoint"], "--data", "synthetic", "--preset", "smoke"]
+    predict(*argv, "--out", tmp_path / "model-units")
+    assert "scale is arbitrary (the model's unit)" in capsys.readouterr().out
+    predict(*argv, "--out", tmp_path / "metres", "--camera-height", "1.65")
+    assert "--camera-height 1.65 m: the road" in capsys.readouterr().out
+    metrics = json.loads((tmp_path / "metres" / "metrics.json").read_text())
+    (name,) = metrics
+    scale = metrics[name]["metric_scale"]["scale"]
+    assert math.isfinite(scale) and scale > 0 and scale != pytest.approx(1.0)
+    units, _ = read_trajectory(tmp_path / "model-units" / "trajectories" / f"{name}.txt", fmt="kitti")
+    metres, _ = read_trajectory(tmp_path / "metres" / "trajectories" / f"{name}.txt", fmt="kitti")
+    np.testing.assert_allclose(metres[:, :3, 3], units[:, :3, 3] * scale, rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(metres[:, :3, :3], units[:, :3, :3], atol=1e-9)
+    gt, _ = read_trajectory(tmp_path / "metres" / "trajectories" / f"{name}_gt.txt", fmt="kitti")
+    ratio = metrics[name]["metric_scale"]["path_length_ratio"]
+    lengths = [np.linalg.norm(np.diff(p[:, :3, 3], axis=0), axis=1).sum() for p in (metres, gt)]
+    assert ratio == pytest.approx(lengths[0] / lengths[1], rel=1e-6)
+
+
+def test_without_stride_the_input_chooses_it_and_says_so(inputs, tmp_path, capsys):
+    argv = ["--checkpoint", inputs["checkpoint"], "--data", "video", "--root", inputs["video"], "--K", K_TEXT]
+    run_main(lambda: main([*map(str, argv), "--out", str(tmp_path / "auto")]))
+    err = capsys.readouterr().err
+    line = next(line for line in err.splitlines() if "--stride not given" in line)
+    stride = int(line.split("every ")[1].split(".")[0])
+    poses, _ = read_trajectory(tmp_path / "auto" / "trajectories" / next(
+        p.name for p in (tmp_path / "auto" / "trajectories").glob("*.txt") if not p.name.endswith("_frames.txt")
+    ), fmt="kitti")  # fmt: skip
+    assert poses.shape[0] == len(range(0, N, stride))
+    run_main(lambda: main([*map(str, argv), "--out", str(tmp_path / "given"), "--stride", "2"]))
+    assert "--stride not given" not in capsys.readouterr().err
+
+
+def test_adapt_trains_on_the_input_and_writes_a_checkpoint_a_second_run_starts_from(inputs, tmp_path, capsys):
+    argv = ["--checkpoint", inputs["checkpoint"], "--data", "video", "--root", inputs["video"], "--K", K_TEXT]
+    predict(*argv, "--out", tmp_path / "first", "--adapt", "--adapt-steps", "3")
+    (adapted,) = (tmp_path / "first" / "adapted").glob("*.pt")
+    loaded = load_model(adapted)[0].state_dict()
+    original = load_model(inputs["checkpoint"])[0].state_dict()
+    assert any(not torch.equal(loaded[key], original[key]) for key in original)  # the weights moved
+    assert "adapted/" + adapted.name in capsys.readouterr().out
+    predict("--checkpoint", adapted, *argv[2:], "--out", tmp_path / "second")
+    assert (tmp_path / "second" / "trajectories" / "video-clip.txt").is_file()

@@ -28,10 +28,12 @@ from ltmvo.config import DataConfig
 from ltmvo.errors import DataError
 from ltmvo.evaluation import score_trajectory
 from ltmvo.evaluation.results import ResultRow, results_markdown
+from ltmvo.evaluation.scale import scale_errors
 from ltmvo.evaluation.scoring import scores_to_json
 from ltmvo.evaluation.trajectory import SYNC_MAX_DIFF, associate, detect_format, read_trajectory
 from ltmvo.files import atomic_write
 from ltmvo.nn.depth_net import disp_to_depth
+from recipes.experiment.adapt import ADAPTED
 from recipes.experiment.cli import RecipeArgs
 from recipes.experiment.data import WithGroundTruth, build_data
 from recipes.experiment.intrinsics import Intrinsics
@@ -49,7 +51,7 @@ __all__ = [
 ]
 
 # Top-level entries a prediction writes beyond the evaluation's (cleared by --overwrite too).
-PREDICT_OUTPUTS = ("depth", "videos")
+PREDICT_OUTPUTS = ("depth", "videos", ADAPTED)
 # The MP4's frame rate when the source's timestamps give none that is plausible.
 DEFAULT_FPS = 10.0
 
@@ -174,6 +176,7 @@ def predict_sequence(
     depth_range: tuple[float, float] = (0.1, 100.0),
     video: bool = False,
     quiet: bool = False,
+    scale: float = 1.0,
 ) -> Prediction:
     """Stream ``source`` through the env with ``agent`` and write the sequence's files into ``out``.
 
@@ -191,6 +194,10 @@ def predict_sequence(
         depth_range: the ``(min_depth, max_depth)`` the model was trained with.
         video: write ``env.render()`` of every frame as ``videos/<seq>.mp4``.
         quiet: no progress bar.
+        scale: metres per model unit (:func:`recipes.experiment.metric_scale.ground_scale`): the
+            trajectory's translations and the saved depths are multiplied by it (1: the model's
+            own, arbitrary, unit). With ground truth the scores then include
+            :func:`ltmvo.evaluation.scale.scale_errors` under ``"metric_scale"``.
     """
     writer = SequenceWriter(out, source.name)
     env = VOSequenceEnv(source, render_mode="rgb_array" if video else None)
@@ -201,7 +208,8 @@ def predict_sequence(
     def seen(observation: dict[str, np.ndarray], index: int) -> None:
         if save_depth:
             disparity = _disparity(agent.model, observation["image"], agent.device)
-            writer.disparity(names[index], *_depth_maps(disparity, size, depth_range))
+            disparity_map, depth_map = _depth_maps(disparity, size, depth_range)
+            writer.disparity(names[index], disparity_map, depth_map * scale)
 
     bar = tqdm(total=len(source), desc=source.name, unit="frame", file=sys.stderr, disable=quiet, dynamic_ncols=True)
     try:
@@ -230,11 +238,14 @@ def predict_sequence(
     finally:
         bar.close()
         env.close()
-    trajectory, gt = info["trajectory"], info.get("gt_trajectory")
+    trajectory, gt = info["trajectory"].copy(), info.get("gt_trajectory")
+    trajectory[:, :3, 3] *= scale
     writer.trajectories(trajectory, gt, source.timestamps if _is_tum(source) else None)
     writer.frames(names, source.timestamps)
     writer.plots(trajectory, gt, method)
     metrics = score_trajectory(gt, trajectory) if gt is not None else {}
+    if gt is not None and scale != 1.0:
+        metrics["metric_scale"] = {"scale": scale, **scale_errors(gt, trajectory)}
     return Prediction(source.name, trajectory, gt, writer.written, metrics)
 
 
