@@ -111,6 +111,20 @@ def main(argv: list[str] | None = None) -> None:
     )
     parser.add_argument("--adapt-lr", type=float, default=ADAPT_LR, help="--adapt's constant learning rate")
     parser.add_argument(
+        "--pose",
+        type=str,
+        default="learned",
+        choices=("learned", "hybrid"),
+        help="learned: the pose net's; hybrid: the essential matrix of learned flow, scaled by the learned depth",
+    )
+    parser.add_argument(
+        "--flow-checkpoint",
+        type=str | None,
+        default=None,
+        metavar="FILE",
+        help="--pose hybrid's FlowNet-S (default: the procedural pretraining of the model's size, made on first use)",
+    )
+    parser.add_argument(
         "--camera-height",
         type=float | None,
         default=None,
@@ -132,6 +146,10 @@ def main(argv: list[str] | None = None) -> None:
     budget = _adaptation_budget(ns) if ns.adapt else None
     if not ns.adapt and (ns.adapt_steps is not None or ns.adapt_minutes is not None or ns.adapt_lr != ADAPT_LR):
         usage_error("--adapt-steps, --adapt-minutes and --adapt-lr set --adapt's budget: pass --adapt too")
+    if ns.flow_checkpoint is not None and ns.pose != "hybrid":
+        usage_error("--flow-checkpoint: the flow net is --pose hybrid's; pass --pose hybrid too")
+    if ns.flow_checkpoint is not None and not Path(ns.flow_checkpoint).is_file():
+        usage_error(f"--flow-checkpoint: {ns.flow_checkpoint} is not a file")
     if ns.camera_height is not None and not (math.isfinite(ns.camera_height) and 0 < ns.camera_height <= 100):
         usage_error(f"--camera-height: expected the camera's height above the road in metres, got {ns.camera_height}")
     if ns.checkpoint is None:
@@ -142,6 +160,7 @@ def main(argv: list[str] | None = None) -> None:
             usage_error(f"--checkpoint: {checkpoint} is not a file")
 
     from ltmvo.agent import StreamingVO
+    from ltmvo.hybrid_pose import HybridVO
     from ltmvo.training.checkpoints import load_model
     from recipes.experiment.adapt import adapt_to_source
     from recipes.experiment.metric_scale import ground_scale
@@ -176,7 +195,8 @@ def main(argv: list[str] | None = None) -> None:
                 _remove_tree(run.path / name)
         depth_range = (config.loss.min_depth, config.loss.max_depth)
         depth = {"save_depth": ns.save_depth, "depth_size": depth_size, "depth_range": depth_range}
-        predictions, adapted, scales = [], [], []
+        predictions, adapted, notes = [], [], []
+        method = config.name if ns.pose == "learned" else f"{config.name}-hybrid"
         for source in sources:
             streamed = model
             if budget is not None:
@@ -198,26 +218,30 @@ def main(argv: list[str] | None = None) -> None:
             if ns.camera_height is not None:
                 found = ground_scale(streamed, source, ns.camera_height, depth_range, args.device)
                 scale = found.scale if math.isfinite(found.scale) else 1.0
-                scales.append(found.describe(source.name))
+                notes.append(found.describe(source.name))
             else:
-                scales.append(
+                notes.append(
                     f"{source.name}: the trajectory's and the depth's scale is arbitrary (the model's unit); "
                     "--camera-height METRES makes them metric"
                 )
             agent = StreamingVO.from_model_and_config(streamed, config, device=args.device)
+            if ns.pose == "hybrid":
+                agent = HybridVO(agent, _flownet(config, ns.flow_checkpoint, args.quiet), depth_range)
             predictions.append(
                 predict_sequence(
-                    agent, source, run.path, method=config.name, **depth, video=ns.video, quiet=args.quiet, scale=scale
+                    agent, source, run.path, method=method, **depth, video=ns.video, quiet=args.quiet, scale=scale
                 )
             )
-        metrics, table = write_metrics(run.path, predictions, config.name)
+            if ns.pose == "hybrid":
+                notes.append(_hybrid_summary(source.name, agent.statuses))
+        metrics, table = write_metrics(run.path, predictions, method)
     finally:
         run.release()
     written = adapted + [path for prediction in predictions for path in prediction.written]
     if metrics is not None:
         written.append(metrics)
     print(table or "(no ground truth: no metrics)")
-    print("\n".join(["Scale:", *(f"  {line}" for line in scales)]))
+    print("\n".join(["Notes:", *(f"  {line}" for line in notes)]))
     print(_summary(run.path, written))
 
 
@@ -235,6 +259,37 @@ def _adaptation_budget(ns: object):
     if not (math.isfinite(lr) and lr > 0):
         usage_error(f"--adapt-lr: expected a positive learning rate, got {lr}")
     return AdaptationBudget(steps=ADAPT_STEPS if steps is None and minutes is None else steps, minutes=minutes, lr=lr)
+
+
+def _flownet(config, path: str | None, quiet: bool):
+    """--pose hybrid's FlowNet-S at the model's width: ``path``, else the procedural pretraining of
+    the model's size preset (:func:`ltmvo.pretraining.resolve_pose_init`; trained once, minutes on a
+    CPU, then read from the cache)."""
+    from ltmvo.nn.flownet_decoder import FlowNetS, load_flownets_weights
+    from ltmvo.nn.weights import WeightsError
+    from ltmvo.pretraining import PROCEDURAL, resolve_pose_init
+
+    if path is None:
+        model = replace(config.model, pose_init=PROCEDURAL)
+        _note("--pose hybrid: the flow net is the procedural pretraining (trained on first use)", quiet)
+        path = resolve_pose_init(model, config.data.height, config.data.width, progress=not quiet)
+    flownet = FlowNetS.of_width(config.model.width)
+    try:
+        load_flownets_weights(flownet, path)
+    except (WeightsError, FileNotFoundError) as error:
+        usage_error(f"--flow-checkpoint: {error}")
+    return flownet
+
+
+def _hybrid_summary(name: str, statuses: list[str]) -> str:
+    """How many poses came from the geometry, and why the others are the learned ones."""
+    fallbacks: dict[str, int] = {}
+    for status in statuses:
+        if status != "ok":
+            fallbacks[status] = fallbacks.get(status, 0) + 1
+    why = ", ".join(f"{status} {count}" for status, count in sorted(fallbacks.items()))
+    learned = f"; the learned pose for {sum(fallbacks.values())} ({why})" if fallbacks else ""
+    return f"{name}: --pose hybrid: the geometry gave {statuses.count('ok')} of {len(statuses)} poses{learned}"
 
 
 def _chooses_stride(args, config, adapt: bool) -> bool:

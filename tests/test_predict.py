@@ -384,3 +384,25 @@ def test_adapt_trains_on_the_input_and_writes_a_checkpoint_a_second_run_starts_f
     assert "adapted/" + adapted.name in capsys.readouterr().out
     predict("--checkpoint", adapted, *argv[2:], "--out", tmp_path / "second")
     assert (tmp_path / "second" / "trajectories" / "video-clip.txt").is_file()
+
+
+def test_pose_hybrid_streams_with_a_given_flow_net_and_says_where_the_geometry_served(inputs, tmp_path, capsys):
+    from ltmvo.nn.flownet_decoder import FlowNetS
+    from ltmvo.pretraining.checkpoint import save_pretrained
+
+    config = experiment_preset("two_stage", "smoke")
+    torch.manual_seed(0)
+    flow = save_pretrained(
+        tmp_path / "flownets.pt", FlowNetS.of_width(config.model.width), {"width": config.model.width}
+    )
+    argv = ["--checkpoint", inputs["checkpoint"], "--data", "synthetic", "--preset", "smoke", "--pose", "hybrid"]
+    predict(*argv, "--flow-checkpoint", flow, "--out", tmp_path / "pred")
+    out = capsys.readouterr().out
+    assert "--pose hybrid: the geometry gave" in out and "-hybrid" in out
+    metrics = json.loads((tmp_path / "pred" / "metrics.json").read_text())
+    (name,) = metrics
+    poses, _ = read_trajectory(tmp_path / "pred" / "trajectories" / f"{name}.txt", fmt="kitti")
+    assert poses.shape[0] == metrics[name]["num_poses"] and np.isfinite(poses).all()
+    with pytest.raises(SystemExit) as caught:
+        predict(*argv[:-2], "--flow-checkpoint", flow, "--out", tmp_path / "other")
+    assert caught.value.code == 2 and "pass --pose hybrid too" in capsys.readouterr().err
