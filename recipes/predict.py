@@ -183,6 +183,15 @@ def main(argv: list[str] | None = None) -> None:
         from recipes.experiment.image_motion import choose_stride, training_motion
 
         sources = _strided_to_fit(sources, training_motion(config.data), choose_stride, args.quiet)
+    if args.data != "synthetic":
+        from recipes.experiment.field_of_view import field_of_view_warning
+
+        for source in sources:
+            warning = field_of_view_warning(
+                source.K, source.image_size, trained_on_synthetic=config.data.source == "synthetic"
+            )
+            if warning is not None:
+                _note(f"{source.name}: {warning}", args.quiet)
     leftover = [f"{name}/" for name in PREDICT_OUTPUTS if (args.out / name).exists()]
     if leftover and not args.overwrite:
         usage_error(

@@ -406,3 +406,20 @@ def test_pose_hybrid_streams_with_a_given_flow_net_and_says_where_the_geometry_s
     with pytest.raises(SystemExit) as caught:
         predict(*argv[:-2], "--flow-checkpoint", flow, "--out", tmp_path / "other")
     assert caught.value.code == 2 and "pass --pose hybrid too" in capsys.readouterr().err
+
+
+def test_a_field_of_view_unlike_the_training_cameras_is_warned_about(inputs, tmp_path, capsys):
+    argv = [
+        "--checkpoint",
+        str(inputs["checkpoint"]),
+        "--data",
+        "video",
+        "--root",
+        str(inputs["video"]),
+        "--stride",
+        "3",
+    ]
+    run_main(lambda: main([*argv, "--fov-deg", "30", "--out", str(tmp_path / "narrow")]))
+    assert "differs from the training camera's" in capsys.readouterr().err
+    run_main(lambda: main([*argv, "--K", "74.2,122.9,63.5,31.5", "--out", str(tmp_path / "kitti-like")]))
+    assert "differs from the training camera's" not in capsys.readouterr().err
