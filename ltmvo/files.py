@@ -4,6 +4,9 @@
 0600) and renames it. A process killed during a write leaves that file behind; the first write of a
 later process into the same folder removes such orphans (:func:`remove_orphans`): temporary files
 older than the current process whose writer is no longer running.
+
+:func:`unwritable` tells, before any work, why a file or folder could not be written there: a name
+too long for the file system, a file where a folder is needed, a folder that refuses new files.
 """
 
 from __future__ import annotations
@@ -17,7 +20,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import BinaryIO
 
-__all__ = ["TEMP_SUFFIX", "atomic_write", "remove_orphans"]
+__all__ = ["TEMP_SUFFIX", "atomic_write", "remove_orphans", "unwritable"]
 
 TEMP_SUFFIX = ".ltmvo-tmp"
 _TEMP_NAME = re.compile(r"^\.(?P<target>.+)\.(?P<pid>\d+)\.[A-Za-z0-9_]+" + re.escape(TEMP_SUFFIX) + "$")
@@ -25,6 +28,8 @@ _TEMP_NAME = re.compile(r"^\.(?P<target>.+)\.(?P<pid>\d+)\.[A-Za-z0-9_]+" + re.e
 _STARTED = time.time()
 _scanned: set[Path] = set()
 _scanned_lock = threading.Lock()
+# the longest temporary-name prefix and suffix atomic_write adds to a file's name
+_TEMP_EXTRA = len(".." + "4194304" + "." + "xxxxxxxx") + len(TEMP_SUFFIX)
 
 
 def _umask() -> int:
@@ -114,3 +119,51 @@ def atomic_write(path: str | os.PathLike, data: str | bytes | Callable[[BinaryIO
         Path(tmp).unlink(missing_ok=True)
         raise
     return path
+
+
+def _name_max(folder: Path) -> int:
+    try:
+        return os.pathconf(folder, "PC_NAME_MAX")
+    except (OSError, ValueError):
+        return 255
+
+
+def unwritable(path: str | os.PathLike, *, folder: bool = False) -> str | None:
+    """Why ``path`` could not be written (None where it can, as far as can be told before writing).
+
+    Args:
+        path: a file that :func:`atomic_write` would write, or with ``folder`` a folder that would
+            be created (with its missing parents) and written into.
+        folder: ``path`` is a folder.
+
+    The check creates nothing that stays: it opens (and drops at once) an unnamed temporary file
+    in the nearest existing folder, the only test that file systems such as ``/proc`` answer
+    truthfully (their permission bits allow what they refuse).
+    """
+    path = Path(path)
+    ancestor = path
+    while not os.path.lexists(ancestor):
+        if ancestor == ancestor.parent:
+            break
+        ancestor = ancestor.parent
+    if ancestor == path:
+        if folder and not path.is_dir():
+            return "is a file, not a folder"
+        if not folder and path.is_dir():
+            return "is a folder"
+    elif not ancestor.is_dir():
+        return f"{ancestor} is not a folder"
+    name_max = _name_max(ancestor if ancestor.is_dir() else ancestor.parent)
+    missing = path.relative_to(ancestor).parts if ancestor != path else ()
+    for part in missing:
+        if len(os.fsencode(part)) > name_max:
+            return f"the name {part[:24]}... is longer than the file system allows ({name_max} bytes)"
+    if not folder and len(os.fsencode(path.name)) + _TEMP_EXTRA > name_max:
+        return f"the name {path.name[:24]}... is too long for the file system ({name_max} bytes)"
+    probe = path if ancestor == path and folder else ancestor if ancestor.is_dir() else ancestor.parent
+    try:
+        with tempfile.TemporaryFile(dir=probe):
+            pass
+    except OSError as error:
+        return f"cannot write in {probe} ({error.strerror or error})"
+    return None

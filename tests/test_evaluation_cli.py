@@ -413,3 +413,45 @@ def test_the_parser_choices_are_the_librarys():
     from ltmvo.evaluation.trajectory import SYNC_MAX_DIFF
 
     assert ALIGN_CHOICES == ALIGN_MODES and set(SYNC_CHOICES) == set(SYNC_MAX_DIFF)
+
+
+def test_an_unsorted_tum_estimate_is_sorted_by_timestamp_with_a_warning(shared_data, tmp_path, capsys):
+    folder = shared_data / "trajectories"
+    gt_path, est_path = folder / "fr2_desk_groundtruth.txt", folder / "fr2_desk_ORB_kf_mono.txt"
+    lines = [line for line in est_path.read_text().splitlines() if line.strip() and not line.startswith("#")]
+    shuffled = tmp_path / "shuffled.txt"
+    shuffled.write_text("\n".join(np.random.default_rng(0).permutation(lines)) + "\n")
+    expected = _cli_entry(tmp_path, [str(gt_path), str(est_path), "--sync", "evo"])
+    capsys.readouterr()
+    entry = _cli_entry(tmp_path, [str(gt_path), str(shuffled), "--sync", "evo"])
+    for part in ("translation_m", "rotation_deg"):
+        assert entry["rpe"][part] == pytest.approx(expected["rpe"][part], rel=1e-9)
+    assert f"{shuffled}: the timestamps are not in increasing order" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "flag, target",
+    [
+        ("--json", "file/scores.json"),
+        ("--save-results", "file"),
+        ("--plot", "/proc/ltmvo_plot.png"),
+        ("--json", "n" * 300 + ".json"),
+        ("--markdown", "/proc/ltmvo.md"),
+    ],
+)
+def test_an_output_that_cannot_be_written_is_refused_before_the_work_naming_the_flag(
+    kitti_files, tmp_path, capsys, monkeypatch, flag, target
+):
+    import ltmvo.evaluation.scoring as scoring
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "file").write_text("x")
+
+    def no_work(*args, **kwargs):
+        raise AssertionError("the scores were computed before the output was checked")
+
+    monkeypatch.setattr(scoring, "score_trajectory", no_work)
+    gt_path, est_path = kitti_files
+    assert main([str(gt_path), str(est_path), flag, target]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: {flag}: cannot write ") and err.count("\n") == 1, err

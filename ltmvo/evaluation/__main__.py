@@ -129,6 +129,17 @@ def _check_args(args: argparse.Namespace) -> list[str]:
     return names
 
 
+def _check_outputs(args: argparse.Namespace) -> None:
+    """Refuse, before any computation, an output flag whose file or folder cannot be written."""
+    from ltmvo.files import unwritable
+
+    outputs = {"--plot": args.plot, "--plot-errors": args.plot_errors, "--json": args.json, "--markdown": args.markdown}
+    for flag, path in [*outputs.items(), ("--save-results", args.save_results)]:
+        reason = None if path is None else unwritable(path, folder=flag == "--save-results")
+        if reason is not None:
+            raise ValueError(f"{flag}: cannot write {path}: {reason}")
+
+
 def _formats(args: argparse.Namespace) -> str:
     """The format of all files: ``--format``, or the one detected in every file."""
     from ltmvo.errors import DataError
@@ -147,6 +158,7 @@ def _formats(args: argparse.Namespace) -> str:
 def run(args: argparse.Namespace) -> str:
     """Evaluate as ``args`` says, write the requested files, and return what is printed."""
     names = _check_args(args)
+    _check_outputs(args)
     fmt = _formats(args)
     if fmt == "kitti" and (args.sync or args.max_diff or args.offset):
         raise ValueError("--sync, --max-diff, --offset: KITTI files have no timestamps (they are matched by line)")

@@ -272,6 +272,25 @@ def _drop_duplicate_stamps(path: Path, rows: np.ndarray, lines: list[int]) -> tu
     return rows[keep], [lines[i] for i in keep]
 
 
+def _sorted_by_stamp(path: Path, rows: np.ndarray, lines: list[int]) -> tuple[np.ndarray, list[int]]:
+    """TUM rows in increasing timestamp order, with a warning naming the first line out of order.
+
+    Relative errors pair each pose with the next one in the file: a file out of order would pair
+    poses that are not neighbours in time.
+    """
+    back = np.flatnonzero(np.diff(rows[:, 0]) < 0)
+    if not back.size:
+        return rows, lines
+    first = int(back[0]) + 1
+    warnings.warn(
+        f"{path}: the timestamps are not in increasing order (line {lines[first]} is earlier than line "
+        f"{lines[first - 1]}); the poses were sorted by timestamp",
+        stacklevel=3,
+    )
+    order = np.argsort(rows[:, 0], kind="stable")
+    return rows[order], [lines[i] for i in order]
+
+
 def read_trajectory(path: str | os.PathLike, fmt: TrajectoryFormat = "kitti") -> tuple[np.ndarray, np.ndarray | None]:
     """Read a trajectory file.
 
@@ -290,7 +309,8 @@ def read_trajectory(path: str | os.PathLike, fmt: TrajectoryFormat = "kitti") ->
             than :data:`ltmvo.textfiles.MAX_LINE_BYTES`, a zero quaternion, a non-rigid KITTI
             rotation, a TUM timestamp repeated with a different pose (both lines named; a repeat
             within :data:`DUPLICATE_TOLERANCE`, exact duplicates included, is dropped with a
-            warning), or a file without poses.
+            warning), or a file without poses. TUM rows out of timestamp order are sorted, with a
+            warning.
     """
     path = Path(path)
     if fmt not in _WIDTHS:
@@ -305,6 +325,7 @@ def read_trajectory(path: str | os.PathLike, fmt: TrajectoryFormat = "kitti") ->
             raise DataError(f"{path}:{lines[bad[0]]}: the rotation block is not in SO(3) within {ROTATION_TOLERANCE:g}")
         return poses, None
     rows, lines = _drop_duplicate_stamps(path, rows, lines)
+    rows, lines = _sorted_by_stamp(path, rows, lines)
     norms = np.linalg.norm(rows[:, 4:8], axis=1)
     bad = np.flatnonzero(norms < 1e-6)
     if bad.size:
