@@ -6,6 +6,7 @@ import os
 import subprocess
 import sys
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -235,10 +236,15 @@ def test_cli_refuses_an_unknown_format(checkpoints, tmp_path, capsys):
     assert not out.exists()
 
 
-@pytest.mark.parametrize("where", ["below_a_file", "a_folder"])
+@pytest.mark.parametrize("where", ["below_a_file", "a_folder", "a_name_too_long", "proc"])
 def test_cli_refuses_an_unwritable_out(checkpoints, tmp_path, capsys, where):
     (tmp_path / "file").write_text("not a folder")
-    out = tmp_path / "file" / "step.pt" if where == "below_a_file" else tmp_path
+    out = {
+        "below_a_file": tmp_path / "file" / "step.pt",
+        "a_folder": tmp_path,
+        "a_name_too_long": tmp_path / ("n" * 300 + ".onnx"),
+        "proc": Path("/proc/ltmvo_step.pt"),
+    }[where]
     with pytest.raises(SystemExit) as exit_:
         main([str(checkpoints["baseline"]), "--format", "torchscript", "--out", str(out)])
     assert exit_.value.code == 2
@@ -252,6 +258,11 @@ def test_load_runner_refuses_a_file_that_is_no_exported_step(tmp_path):
     junk.write_bytes(b"\x00not a model")
     with pytest.raises(ExportError, match="junk.onnx"):
         load_runner(junk)
+
+
+def test_load_runner_names_a_training_checkpoint_with_an_export_error(checkpoints):
+    with pytest.raises(ExportError, match="not a TorchScript step"):
+        load_runner(checkpoints["baseline"])
 
 
 def test_the_module_runs_as_a_command(checkpoints, tmp_path):

@@ -7,12 +7,12 @@ written) ends with one line on stderr that names it, and exit status 2; nothing 
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 from pathlib import Path
 from typing import NoReturn
 
 from ltmvo.export.formats import FORMATS, ExportError, export_step
+from ltmvo.files import unwritable
 from ltmvo.training.checkpoints import CheckpointError, load_model
 
 __all__ = ["main"]
@@ -39,27 +39,13 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _unwritable(path: Path) -> str | None:
-    """Why ``path`` cannot be written (None if it can, as far as can be told before writing)."""
-    if path.is_dir():
-        return "is a folder"
-    folder = path.parent
-    while not folder.exists():  # atomic_write creates the missing folders
-        folder = folder.parent
-    if not folder.is_dir():
-        return f"{folder} is not a folder"
-    if not os.access(folder, os.W_OK | os.X_OK):
-        return f"no permission to write in {folder}"
-    return None
-
-
 def main(argv: list[str] | None = None) -> int:
     """Run the command; returns the exit status (0, or 1 when the export itself fails)."""
     parser = _parser()
     args = parser.parse_args(argv)
     if args.format not in FORMATS:
         parser.error(f"--format: expected one of {', '.join(FORMATS)}, got {args.format!r}")
-    reason = _unwritable(args.out)
+    reason = unwritable(args.out)
     if reason is not None:
         parser.error(f"--out: cannot write {args.out}: {reason}")
     if args.format == "onnx":

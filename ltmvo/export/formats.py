@@ -111,7 +111,8 @@ def load_runner(path: str | os.PathLike[str], *, threads: int = 1) -> StepRunner
         threads: onnxruntime's intra-op threads (TorchScript runs with torch's setting).
 
     Raises:
-        ExportError: a missing file, or one without the runner's metadata.
+        ExportError: a missing file, one that is no exported step (a training checkpoint
+            included), or one without the runner's metadata.
     """
     path = Path(path)
     if not path.is_file():
@@ -122,7 +123,14 @@ def load_runner(path: str | os.PathLike[str], *, threads: int = 1) -> StepRunner
             # TorchScript is deprecated in favour of torch.export, whose files a runtime without
             # Python cannot run; the format is kept for C++ deployment (libtorch)
             warnings.simplefilter("ignore", DeprecationWarning)
-            module = torch.jit.load(str(path), map_location="cpu", _extra_files=files)
+            try:
+                module = torch.jit.load(str(path), map_location="cpu", _extra_files=files)
+            except RuntimeError as error:  # another zip archive, e.g. a training checkpoint
+                detail = str(error).strip().splitlines()[0]
+                raise ExportError(
+                    f"{path}: a zip archive but not a TorchScript step ({detail}); export a checkpoint first "
+                    "with python -m ltmvo.export"
+                ) from None
         metadata = _metadata(path, files[_EXTRA_FILE])
         return StepRunner(
             ModuleBackend(module, input_names(metadata), output_names(metadata)), metadata, metadata["snippet_length"]
