@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -20,7 +21,7 @@ from ltmvo.evaluation.trajectory import read_trajectory
 from ltmvo.nn.vo_model import VOModel
 from ltmvo.shipped.build import build_shipped
 from ltmvo.shipped.build import main as build_main
-from ltmvo.training.checkpoints import load_checkpoint, load_model, save_checkpoint, state_dict_hash
+from ltmvo.training.checkpoints import load_checkpoint, load_model, save_checkpoint, settings_hash, state_dict_hash
 from recipes.experiment.cli import run_main
 from recipes.experiment.data import SYNTHETIC_NATIVE
 from recipes.predict import main as predict_main
@@ -99,6 +100,26 @@ def test_weights_that_are_not_the_recorded_ones_are_refused(trained, tmp_path, m
     monkeypatch.setattr(shipped, "SHIPPED_PROVENANCE", tmp_path / "missing.json")
     with pytest.raises(CheckpointError, match="missing"):
         shipped.shipped_checkpoint()
+
+
+@pytest.mark.parametrize("section, field, value", [("model", "translation_scale", 0.02), ("data", "stride", 7)])
+def test_a_changed_stored_setting_is_refused_as_the_weights_are(trained, tmp_path, monkeypatch, section, field, value):
+    checkpoint, record_path = build_shipped(trained, tmp_path, **HOW)
+    monkeypatch.setattr(shipped, "SHIPPED_CHECKPOINT", checkpoint)
+    monkeypatch.setattr(shipped, "SHIPPED_PROVENANCE", record_path)
+    loaded = load_checkpoint(checkpoint)
+    part = replace(getattr(loaded.config, section), **{field: value})
+    model, _ = load_model(checkpoint)
+    save_checkpoint(checkpoint, model.half(), replace(loaded.config, **{section: part}), stage=loaded.stage)
+    assert state_dict_hash(load_checkpoint(checkpoint).state_dict) == json.loads(record_path.read_text())["sha256"]
+    with pytest.raises(CheckpointError, match="its settings"):
+        shipped.shipped_checkpoint()
+
+
+def test_the_packaged_record_pins_the_packaged_settings():
+    loaded = load_checkpoint(shipped.SHIPPED_CHECKPOINT)
+    assert shipped.provenance()["settings_sha256"] == settings_hash(loaded.config, loaded.stage)
+    assert shipped.shipped_checkpoint() == shipped.SHIPPED_CHECKPOINT
 
 
 def test_the_packaged_checkpoint_reproduces_its_recorded_scores():

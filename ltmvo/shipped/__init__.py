@@ -7,10 +7,12 @@ a provenance file records where they come from::
 
     {"command": the recipe command that trained them, "commit": the tree it ran on,
      "source_sha256": the trained checkpoint's state-dict hash, "sha256": the shipped one's,
+     "settings_sha256": the hash of the shipped file's stored configuration and stage,
      "metrics": {sequence: scores of the shipped weights}, "blind": {sequence: blind estimates'},
      "wall_time_s": the training's wall time, "machine": where it ran}
 
-:func:`shipped_checkpoint` returns the file (checked against the provenance's hash), and
+:func:`shipped_checkpoint` returns the file (its weights and its settings checked against the
+provenance's hashes: a changed ``translation_scale`` or ``stride`` is refused as a changed weight), and
 :func:`provenance` the record. ``python -m ltmvo.shipped RUN_DIR ...`` writes both from a finished
 run folder (:mod:`ltmvo.shipped.build`).
 
@@ -55,18 +57,23 @@ def shipped_checkpoint() -> Path:
     """The shipped checkpoint's path, after checking its weights against the provenance's hash.
 
     Raises:
-        CheckpointError: the file or its provenance is missing, or the weights differ from the ones
-            the provenance describes.
+        CheckpointError: the file or its provenance is missing, or the weights or the stored
+            settings differ from the ones the provenance describes.
     """
-    from ltmvo.training.checkpoints import load_checkpoint, state_dict_hash
+    from ltmvo.training.checkpoints import load_checkpoint, settings_hash, state_dict_hash
 
     record = provenance()
     if not SHIPPED_CHECKPOINT.is_file():
         raise CheckpointError(f"{SHIPPED_CHECKPOINT}: the shipped checkpoint is missing from this installation")
-    digest = state_dict_hash(load_checkpoint(SHIPPED_CHECKPOINT).state_dict)
-    if digest != record.get("sha256"):
-        raise CheckpointError(
-            f"{SHIPPED_CHECKPOINT}: its weights (sha256 {digest[:12]}) are not the ones {SHIPPED_PROVENANCE.name} "
-            f"describes ({str(record.get('sha256'))[:12]})"
-        )
+    loaded = load_checkpoint(SHIPPED_CHECKPOINT)
+    hashes = {
+        "weights": ("sha256", state_dict_hash(loaded.state_dict)),
+        "settings (configuration and stage)": ("settings_sha256", settings_hash(loaded.config, loaded.stage)),
+    }
+    for what, (key, digest) in hashes.items():
+        if digest != record.get(key):
+            raise CheckpointError(
+                f"{SHIPPED_CHECKPOINT}: its {what} (sha256 {digest[:12]}) are not the ones "
+                f"{SHIPPED_PROVENANCE.name} describes ({key} {str(record.get(key))[:12]})"
+            )
     return SHIPPED_CHECKPOINT

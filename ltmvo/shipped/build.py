@@ -66,7 +66,13 @@ def build_shipped(
     Returns:
         ``(checkpoint, provenance)`` paths.
     """
-    from ltmvo.training.checkpoints import load_checkpoint, load_model, save_checkpoint, state_dict_hash
+    from ltmvo.training.checkpoints import (
+        load_checkpoint,
+        load_model,
+        save_checkpoint,
+        settings_hash,
+        state_dict_hash,
+    )
 
     loaded = load_checkpoint(source)
     model, config = load_model(source)
@@ -83,6 +89,7 @@ def build_shipped(
         "dtype": "float16",
         "source_sha256": state_dict_hash(loaded.state_dict),
         "sha256": state_dict_hash(model.state_dict()),  # what save_checkpoint wrote
+        "settings_sha256": settings_hash(config, loaded.stage),
         "metrics": {},
         "blind": {},
     }

@@ -21,6 +21,7 @@ training stage (a file without it counts as stage 1).
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -256,3 +257,17 @@ def state_dict_hash(state_dict: Mapping[str, torch.Tensor]) -> str:
         digest.update(f"{tensor.dtype}|{tuple(tensor.shape)}".encode() + b"\0")
         digest.update(tensor.reshape(-1).view(torch.uint8).numpy().tobytes())
     return digest.hexdigest()
+
+
+def settings_hash(config: ExperimentConfig, stage: int) -> str:
+    """SHA-256 of the settings a checkpoint stores beside its weights: its configuration and stage.
+
+    The configuration decides what the weights compute (``model.translation_scale`` multiplies
+    every translation, ``data.stride`` sets the frame step), so a record of a checkpoint pins it
+    with this hash beside :func:`state_dict_hash`.
+
+    Returns:
+        64 hex digits of the canonical JSON (sorted keys) of ``{"config": ..., "stage": ...}``.
+    """
+    text = json.dumps({"config": config.to_dict(), "stage": stage}, sort_keys=True, allow_nan=True)
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()
