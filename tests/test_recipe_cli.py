@@ -127,11 +127,29 @@ def test_a_bad_config_file_names_the_file_and_line_or_key(tmp_path, capsys):
 def test_an_out_that_is_a_file_or_cannot_be_created_is_refused(tmp_path, capsys):
     (tmp_path / "file").write_text("")
     assert "--out: " in parse_error(capsys, "--out", str(tmp_path / "file"))
-    assert "is a file" in parse_error(capsys, "--out", str(tmp_path / "file" / "run"))
+    assert "file is not a folder" in parse_error(capsys, "--out", str(tmp_path / "file" / "run"))
     if os.geteuid() != 0:  # root writes anywhere
         locked = tmp_path / "locked"
         locked.mkdir(mode=0o500)
-        assert "not writable" in parse_error(capsys, "--out", str(locked / "run"))
+        assert "Permission denied" in parse_error(capsys, "--out", str(locked / "run"))
+
+
+def test_an_out_under_proc_or_with_an_overlong_name_is_one_line_naming_out(tmp_path, capsys):
+    err = parse_error(capsys, "--out", "/proc/ltmvo_pred")
+    assert "--out: cannot write /proc/ltmvo_pred: cannot write in /proc" in err
+    assert "is longer than the file system allows" in parse_error(capsys, "--out", str(tmp_path / ("r" * 300)))
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_value_that_starts_with_a_minus_sign_names_the_flag_and_the_equals_form(capsys):
+    from recipes import predict
+
+    with pytest.raises(SystemExit) as exit_:
+        predict.main(["--data", "video", "--root", "clip.mp4", "--K", "-718.9,718.9,607.2,185.2"])
+    assert exit_.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert "--K: the value -718.9,718.9,607.2,185.2 starts with '-'" in err
+    assert "write it as --K=-718.9,718.9,607.2,185.2" in err and len(err.splitlines()) == 1
 
 
 def test_asking_for_a_gpu_without_one_is_a_parser_error(capsys):

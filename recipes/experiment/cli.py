@@ -18,7 +18,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
-import os
 import re
 import sys
 import typing
@@ -324,9 +323,27 @@ class RecipeParser:
         return parser
 
 
-def _one_line(error: Exception) -> str:
+def _negative_value_hint(text: str, argv: Sequence[str]) -> str | None:
+    """The ``--OPT=VALUE`` form, where argparse read a value that starts with ``-`` as an option."""
+    match = re.fullmatch(r"argument (--[\w.-]+): expected one argument", text)
+    if not match:
+        return None
+    option = match.group(1)
+    following = [argv[i + 1] for i, arg in enumerate(argv[:-1]) if arg == option and argv[i + 1].startswith("-")]
+    if not following:
+        return None
+    return (
+        f"{option}: the value {following[0]} starts with '-' and reads as an option; write it as "
+        f"{option}={following[0]}"
+    )
+
+
+def _one_line(error: Exception, argv: Sequence[str] = ()) -> str:
     """jsonargparse's message for a bad value, as one line naming the option."""
     text = " ".join(str(error).split())
+    hint = _negative_value_hint(text, argv)
+    if hint is not None:
+        return hint
     match = re.match(r'Parser key "([^"]+)": (.*)', text)
     if not match:
         return text
@@ -434,15 +451,12 @@ def _existing_file(option: str, value: str | None) -> Path | None:
 
 
 def _writable_folder(path: Path) -> Path:
-    if path.exists() and not path.is_dir():
-        usage_error(f"--out: {path} is a file, not a folder")
-    ancestor = path
-    while not ancestor.exists():
-        ancestor = ancestor.parent
-    if not ancestor.is_dir():
-        usage_error(f"--out: cannot create {path} ({ancestor} is a file)")
-    if not os.access(ancestor, os.W_OK | os.X_OK):
-        usage_error(f"--out: cannot write into {path} ({ancestor} is not writable)")
+    """``path`` (``--out``), once it is known that the folder can be created and written into."""
+    from ltmvo.files import unwritable
+
+    reason = unwritable(path, folder=True)
+    if reason is not None:
+        usage_error(f"--out: cannot write {path}: {reason}")
     return path
 
 
@@ -535,7 +549,7 @@ def parse_recipe_args(parser: RecipeParser, recipe: str, argv: Sequence[str] | N
     except Exception as error:  # jsonargparse's ArgumentError: a bad value or an unknown option
         if type(error).__name__ != "ArgumentError":
             raise
-        usage_error(_one_line(error))
+        usage_error(_one_line(error, argv))
     if ns.stride is not None and ns.stride < 1:
         usage_error(f"--stride: expected a positive integer, got {ns.stride}")
     if parser.trains:
