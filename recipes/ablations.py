@@ -46,13 +46,12 @@ def main(argv: list[str] | None = None) -> None:
         "--variants", nargs="+", choices=VARIANTS, default=VARIANTS, help="the rows to run (default: every table's)"
     )
     args, ns, data, run = open_experiment(parser, "ablations", argv)
-    from recipes.experiment.pipeline import run_method, stage1_key
+    from recipes.experiment.pipeline import run_method, stage1_key, write_evaluation
     from recipes.experiment.report import (
         GEOMETRIC,
         evaluate_geometric,
         evaluate_model,
         seed_summary,
-        write_report,
         write_table,
     )
     from recipes.experiment.run_folder import closing_summary
@@ -91,7 +90,7 @@ def main(argv: list[str] | None = None) -> None:
 
     def report() -> str:
         """Every table from what has been scored so far: a stopped run keeps its finished rows."""
-        write_report(out, results, primary="two_stage")
+        write_evaluation(out, results, primary="two_stage")  # swapped in whole: a kill keeps the earlier one
         tables = [
             write_table(out / "table1.md", "Table 1: architectures and training", results, {**TABLE_1, **reference}),
             write_table(out / "table7.md", "Table 7: component ablations", results, {**TABLE_7, **reference}),
@@ -115,7 +114,7 @@ def main(argv: list[str] | None = None) -> None:
     for seed in seeds[1:]:
         for variant in rows:
             scored = score(variant, seed)
-            write_report(folders[variant, seed], scored, primary=variant)
+            write_evaluation(folders[variant, seed], scored, primary=variant)
             per_seed[TABLE_1[variant]][seed] = scored
             report()
     print(report())

@@ -148,3 +148,44 @@ def test_both_ways_of_running_a_recipe_reach_its_main(form, tmp_path):
     )
     assert proc.returncode == 0, proc.stderr
     assert yaml.safe_load(proc.stdout)["optim"]["lr"] == 0.125
+
+
+class _RunsCode:
+    """Unpickling this calls ``os.mkdir(marker)``: what a crafted weight file would run."""
+
+    def __init__(self, marker: str) -> None:
+        self.marker = marker
+
+    def __reduce__(self):
+        return (os.mkdir, (self.marker,))
+
+
+@pytest.mark.parametrize("flag", ["--init", "--pose-init", "--depth-init"])
+def test_a_refused_starting_weight_file_leaves_no_run_folder_behind(flag, tmp_path):
+    from ltmvo.errors import LtmvoError
+    from recipes.experiment.cli import open_experiment, recipe_parser
+
+    crafted = tmp_path / "crafted.pt"
+    torch.save({"state_dict": _RunsCode(str(tmp_path / "ran"))}, crafted)
+    out = tmp_path / "run"
+    argv = ["--preset", "smoke", "--quiet", "--out", str(out), flag, str(crafted)]
+    with pytest.raises(LtmvoError, match=rf"^{flag}.*crafted\.pt"):
+        open_experiment(recipe_parser("t"), "baseline", argv)
+    assert not out.exists() and not (tmp_path / "ran").exists()
+
+
+def test_overwrite_refuses_an_init_from_the_run_it_would_replace(tmp_path):
+    from ltmvo.nn.vo_model import VOModel
+    from ltmvo.training.checkpoints import save_checkpoint
+    from recipes.experiment.cli import open_experiment, recipe_parser
+    from recipes.experiment.run_folder import RunFolderError
+
+    out = tmp_path / "run"
+    config = experiment_preset("baseline", "smoke")
+    save_checkpoint(out / "stage1.pt", VOModel.from_config(config.model), config, stage=1)
+    (out / "config.yaml").write_text("as the run left it\n")
+    argv = ["--preset", "smoke", "--quiet", "--out", str(out), "--overwrite", "--init", str(out / "stage1.pt")]
+    with pytest.raises(RunFolderError, match=r"--init .*stage1\.pt: it is part of the run in --out"):
+        open_experiment(recipe_parser("t"), "baseline", argv)
+    assert sorted(p.name for p in out.iterdir()) == ["config.yaml", "stage1.pt"]
+    assert (out / "config.yaml").read_text() == "as the run left it\n"

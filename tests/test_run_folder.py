@@ -12,7 +12,7 @@ import pytest
 import yaml
 
 from ltmvo.config import ConfigError, experiment_preset, load_config, save_config
-from recipes.experiment.run_folder import LOCK, RunFolderError, open_run, result_differences
+from recipes.experiment.run_folder import LOCK, RunFolderError, open_run, result_differences, staged_outputs
 
 
 @pytest.fixture
@@ -66,7 +66,8 @@ def test_resume_refuses_other_settings_naming_them_and_keeps_the_file(tmp_path, 
     run.release()
     assert (tmp_path / "run" / "config.yaml").read_text() == text
     assert (tmp_path / "run" / "stage1.pt").is_file()  # kept: the run continues from it
-    assert not (tmp_path / "run" / "trajectories").exists()  # the evaluation is written again at the end
+    # the earlier evaluation stays until the run's own replaces it (staged_outputs)
+    assert (tmp_path / "run" / "trajectories" / "09.txt").read_text() == "old\n"
 
 
 def test_resume_refuses_a_hand_edited_config_that_differs_and_names_a_broken_one(tmp_path, config):
@@ -89,23 +90,51 @@ def test_result_differences_ignore_the_name_and_the_workers(config):
     ]
 
 
+HOLD = """
+import sys, time
+from ltmvo.config import experiment_preset
+from recipes.experiment.run_folder import open_run
+open_run(sys.argv[1], experiment_preset("two_stage", "smoke"), resume=True, overwrite=False)
+print("locked", flush=True)
+time.sleep(60)
+"""
+
+
+def _holder(folder) -> subprocess.Popen:
+    """Another process that holds ``folder``'s lock until it is killed."""
+    holder = subprocess.Popen([sys.executable, "-c", HOLD, str(folder)], stdout=subprocess.PIPE, text=True)
+    assert holder.stdout.readline().strip() == "locked"
+    return holder
+
+
 def test_a_second_run_into_a_locked_folder_is_refused_until_the_first_ends(tmp_path, config):
-    first = open_run(tmp_path / "run", config, resume=False, overwrite=False)
-    holder = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    open_run(tmp_path / "run", config, resume=False, overwrite=False).release()
+    holder = _holder(tmp_path / "run")
     try:
-        (tmp_path / "run" / LOCK).write_text(f"{holder.pid}\n")  # as if that process held it
         with pytest.raises(RunFolderError, match=rf"another run \(process {holder.pid}\) is writing into it"):
             open_run(tmp_path / "run", config, resume=True, overwrite=False)
         assert load_config(tmp_path / "run" / "config.yaml") == config  # the first run's files untouched
     finally:
         holder.kill()
         holder.wait()
-    # the holder is gone: its lock is stale and taken over
+    # the holder is gone, killed without releasing: the kernel dropped its lock, which is taken over
     second = open_run(tmp_path / "run", config, resume=True, overwrite=False)
     assert (tmp_path / "run" / LOCK).read_text().split()[0] == str(os.getpid())
     second.release()
-    first.release()
     assert not (tmp_path / "run" / LOCK).exists()
+
+
+def test_a_lock_read_before_its_pid_is_written_is_not_taken_for_a_stale_one(tmp_path, config):
+    open_run(tmp_path / "run", config, resume=False, overwrite=False).release()
+    holder = _holder(tmp_path / "run")
+    try:
+        (tmp_path / "run" / LOCK).write_text("")  # as a reader sees it between creation and the pid
+        with pytest.raises(RunFolderError, match=r"another run \(process unknown\) is writing into it"):
+            open_run(tmp_path / "run", config, resume=True, overwrite=False)
+        assert (tmp_path / "run" / LOCK).exists()
+    finally:
+        holder.kill()
+        holder.wait()
 
 
 def test_written_lists_only_what_this_run_wrote(tmp_path, config):
@@ -128,3 +157,74 @@ def test_resume_refuses_other_data_naming_it(config, tmp_path):
     with pytest.raises(RunFolderError, match=r"other data: test \(\['synthetic-009', 'synthetic-010'\] there"):
         open_run(tmp_path / "run", config, resume=True, overwrite=False, selection=other)
     open_run(tmp_path / "run", config, resume=True, overwrite=False, selection=selection).release()
+
+
+KILLED_WHILE_EVALUATING = """
+import os, signal, sys
+from ltmvo.config import experiment_preset
+from recipes.experiment.run_folder import open_run, staged_outputs
+run = open_run(sys.argv[1], experiment_preset("two_stage", "smoke"), resume=True, overwrite=False)
+with staged_outputs(run.path) as stage:
+    (stage / "metrics.json").write_text("{}")
+    (stage / "trajectories").mkdir()
+    (stage / "trajectories" / "09.txt").write_text("half")
+    os.kill(os.getpid(), signal.SIGKILL)
+"""
+
+
+def _evaluated(path):
+    """The evaluation outputs of a finished run in ``path``: name -> content."""
+    (path / "plots").mkdir()
+    (path / "plots" / "09.png").write_bytes(b"png")
+    (path / "metrics.json").write_text('{"09": 1}')
+    (path / "results.md").write_text("| table |\n")
+    return {p.relative_to(path): p.read_bytes() for p in path.rglob("*") if p.is_file()}
+
+
+def test_a_resume_killed_while_it_evaluates_keeps_every_earlier_output(tmp_path, config):
+    _earlier_run(tmp_path / "run", config)
+    before = _evaluated(tmp_path / "run")
+    done = subprocess.run([sys.executable, "-c", KILLED_WHILE_EVALUATING, str(tmp_path / "run")], timeout=120)
+    assert done.returncode == -9
+    after = {p.relative_to(tmp_path / "run"): p.read_bytes() for p in (tmp_path / "run").rglob("*") if p.is_file()}
+    assert {k: v for k, v in after.items() if k.parts[0] != LOCK and not k.parts[0].startswith(".")} == before
+    run = open_run(tmp_path / "run", config, resume=True, overwrite=False)  # removes the staging folder
+    assert not list((tmp_path / "run").glob(".staging-*"))
+    with staged_outputs(run.path) as stage:
+        (stage / "metrics.json").write_text('{"09": 2}')
+        (stage / "trajectories").mkdir()
+        (stage / "trajectories" / "09.txt").write_text("new\n")
+    run.release()
+    assert (tmp_path / "run" / "metrics.json").read_text() == '{"09": 2}'
+    assert (tmp_path / "run" / "trajectories" / "09.txt").read_text() == "new\n"
+    assert not (tmp_path / "run" / "plots").exists() and not (tmp_path / "run" / "results.md").exists()
+    assert (tmp_path / "run" / "stage1.pt").is_file() and (tmp_path / "run" / "notes.txt").is_file()
+    assert [p.name for p in (tmp_path / "run").iterdir() if p.name.startswith(".")] == []
+
+
+def test_a_failed_evaluation_and_a_swap_cut_short_leave_the_earlier_outputs(tmp_path, config):
+    _earlier_run(tmp_path / "run", config)
+    before = _evaluated(tmp_path / "run")
+    run = open_run(tmp_path / "run", config, resume=True, overwrite=False)
+    with pytest.raises(RuntimeError), staged_outputs(run.path) as stage:
+        (stage / "metrics.json").write_text("{}")
+        raise RuntimeError("the evaluation failed")
+    run.release()
+    # a kill between moving the old folder aside and moving the new one in
+    aside = tmp_path / "run" / ".replaced-killed"
+    aside.mkdir()
+    os.replace(tmp_path / "run" / "plots", aside / "plots")
+    open_run(tmp_path / "run", config, resume=True, overwrite=False).release()
+    now = {p.relative_to(tmp_path / "run"): p.read_bytes() for p in (tmp_path / "run").rglob("*") if p.is_file()}
+    assert now == before
+
+
+def test_overwrite_refuses_an_input_inside_what_it_would_remove(tmp_path, config):
+    _earlier_run(tmp_path / "run", config)
+    with pytest.raises(RunFolderError, match=r"--init .*stage1\.pt: it is part of the run in --out .*--overwrite"):
+        open_run(
+            tmp_path / "run", config, resume=False, overwrite=True, inputs={"--init": tmp_path / "run" / "stage1.pt"}
+        )
+    assert (tmp_path / "run" / "stage1.pt").read_bytes() == b"weights"
+    assert not (tmp_path / "run" / LOCK).exists()
+    open_run(tmp_path / "run", config, resume=False, overwrite=True, inputs={"--init": tmp_path / "run" / "notes.txt"})

@@ -169,9 +169,11 @@ def run_main(main: Callable[[], object]) -> None:
 def open_experiment(parser: RecipeParser, recipe: str, argv: Sequence[str] | None = None) -> tuple:
     """What a training recipe does first: parse, build the data, open the run folder.
 
-    In this order, so that a bad option or a missing sequence is reported before the run folder is
-    touched. Returns ``(args, namespace, data, run)``: the :class:`RecipeArgs`, the full namespace
-    (the recipe's own options), the :class:`~recipes.experiment.data.ExperimentData` and the
+    In this order, so that a bad option, a missing sequence or a weight file that cannot start the
+    run (``--init``, ``--pose-init``, ``--depth-init``) is reported before the run folder is touched,
+    and ``--overwrite`` never removes an input of the run. Returns ``(args, namespace, data, run)``:
+    the :class:`RecipeArgs`, the full namespace (the recipe's own options), the
+    :class:`~recipes.experiment.data.ExperimentData` and the
     :class:`~recipes.experiment.run_folder.RunFolder` (its ``config.yaml`` written).
     """
     args, ns = parse_recipe_args(parser, recipe, argv)
@@ -180,6 +182,9 @@ def open_experiment(parser: RecipeParser, recipe: str, argv: Sequence[str] | Non
     from recipes.experiment.run_folder import open_run
 
     data = build_data(args, args.config.data)
+    from recipes.experiment.pipeline import check_starting_weights
+
+    check_starting_weights(args.config, init=args.init, depth_init=args.depth_init)
     selection = {
         "train": [source.name for source in data.train],
         "test": [source.name for source in data.test],
@@ -188,8 +193,22 @@ def open_experiment(parser: RecipeParser, recipe: str, argv: Sequence[str] | Non
         "max_diff": args.max_diff,
         "gt_dir": None if args.gt_dir is None else str(Path(args.gt_dir).resolve()),
     }
-    run = open_run(args.out, args.config, resume=args.resume, overwrite=args.overwrite, selection=selection)
+    inputs = {
+        "--init": args.init,
+        "--depth-init": args.depth_init,
+        "--pose-init": _weights_file(args.config.model.pose_init),
+        "--config": None if getattr(ns, "config", None) is None else Path(ns.config),
+        "--root": args.root,
+    }
+    run = open_run(
+        args.out, args.config, resume=args.resume, overwrite=args.overwrite, selection=selection, inputs=inputs
+    )
     return args, ns, data, run
+
+
+def _weights_file(pose_init: str | None) -> Path | None:
+    """The file ``model.pose_init`` names (None for none and for the built-in pretraining)."""
+    return None if pose_init in (None, PROCEDURAL_POSE_INIT) else Path(pose_init)
 
 
 def with_overrides(config: ExperimentConfig, overrides: dict[str, Any]) -> ExperimentConfig:

@@ -20,6 +20,7 @@ import sys
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, replace
 from pathlib import Path
+from typing import Any, TypeVar
 
 import numpy as np
 import torch
@@ -28,7 +29,8 @@ from tqdm import tqdm
 from envs.evaluate import frame_bar
 from envs.sources.base import Source
 from envs.validation import StreamingValidation
-from ltmvo.config import ExperimentConfig
+from ltmvo.config import PROCEDURAL_POSE_INIT, ExperimentConfig
+from ltmvo.errors import LtmvoError
 from ltmvo.nn.resnet import load_torchvision_weights
 from ltmvo.nn.vo_model import VOModel
 from ltmvo.pretraining.checkpoint import load_pose_init
@@ -42,7 +44,7 @@ from recipes.experiment.cli import TrainerOptions
 from recipes.experiment.data import ExperimentData
 from recipes.experiment.distributed import is_global_zero, rank_and_world_size, wait_for_all_ranks
 from recipes.experiment.report import evaluate_geometric, evaluate_model, plot_losses, write_report
-from recipes.experiment.run_folder import RunFolder, closing_summary, record_config
+from recipes.experiment.run_folder import RunFolder, closing_summary, record_config, staged_outputs
 
 VALIDATION_FRAMES = 300
 # Segment lengths of the validation's relative errors over those frames (not the KITTI figures).
@@ -54,13 +56,18 @@ __all__ = [
     "SourceFrames",
     "initial_model",
     "starting_model",
+    "check_starting_weights",
+    "StartingWeightsError",
     "validation_sources",
     "run_stage1",
     "run_feature_cache",
     "run_stage2",
     "run_method",
     "evaluate_and_report",
+    "write_evaluation",
 ]
+
+T = TypeVar("T")
 
 
 def say(message: str) -> None:
@@ -100,6 +107,26 @@ def initial_model(path: Path, config: ExperimentConfig) -> VOModel:
     return model.train()
 
 
+class StartingWeightsError(LtmvoError):
+    """A weight file that starts the run (``--init``, ``--pose-init``, ``--depth-init``) cannot be used."""
+
+
+def _named(flag: str, load: Callable[..., T], *args: Any) -> T:
+    """``load(*args)``, with an error that names ``flag`` before the file."""
+    try:
+        return load(*args)
+    except LtmvoError as error:
+        raise StartingWeightsError(f"{flag}: {error}") from None
+
+
+def _load_starting_weights(model: VOModel, pose_init: str | None, depth_init: Path | None) -> None:
+    """PEnc from the FlowNet-S file ``pose_init``, DEnc from the torchvision file ``depth_init``, each where given."""
+    if pose_init is not None:
+        _named("--pose-init (model.pose_init)", load_pose_init, model, pose_init)
+    if depth_init is not None:
+        _named("--depth-init", load_torchvision_weights, model.depth_net.encoder, depth_init)
+
+
 def starting_model(
     config: ExperimentConfig, *, init: Path | None = None, depth_init: Path | None = None, quiet: bool = False
 ) -> VOModel:
@@ -113,14 +140,26 @@ def starting_model(
     """
     torch.manual_seed(config.optim.seed)
     if init is not None:
-        return initial_model(init, config)
+        return _named("--init", initial_model, init, config)
     model = VOModel.from_config(config.model)
     pose_init = resolve_pose_init(config.model, config.data.height, config.data.width, progress=not quiet)
-    if pose_init is not None:
-        load_pose_init(model, pose_init)
-    if depth_init is not None:
-        load_torchvision_weights(model.depth_net.encoder, depth_init)
+    _load_starting_weights(model, pose_init, depth_init)
     return model
+
+
+def check_starting_weights(config: ExperimentConfig, *, init: Path | None, depth_init: Path | None) -> None:
+    """Load every weight file the run starts from into a model that is then dropped, so that a bad
+    one (a crafted pickle, another width) is refused before the run folder is made.
+
+    Raises:
+        StartingWeightsError: the file cannot start the run (its flag and the reason named).
+    """
+    if init is not None:
+        _named("--init", initial_model, init, config)
+        return
+    pose_init = None if config.model.pose_init == PROCEDURAL_POSE_INIT else config.model.pose_init
+    if pose_init is not None or depth_init is not None:
+        _load_starting_weights(VOModel.from_config(config.model), pose_init, depth_init)
 
 
 def validation_sources(validation: Sequence[Source]) -> list[Source]:
@@ -343,9 +382,25 @@ def evaluate_and_report(
 ) -> str:
     """Stream ``checkpoint`` through every test sequence beside the geometric baseline, write the
     metrics, trajectories and plots (``losses.png`` from the ``stages``' logs) into ``run``, and
-    return the closing summary."""
+    return the closing summary.
+
+    The files are written beside the earlier invocation's and swapped in once all are written
+    (:func:`~recipes.experiment.run_folder.staged_outputs`): a resumed run killed while it evaluates
+    leaves the earlier evaluation whole."""
     results = evaluate_model(checkpoint, test, method, quiet=trainer.quiet, device=trainer.device, depth=True)
     results += evaluate_geometric(test, quiet=trainer.quiet)
-    write_report(run.path, results, primary=method)
-    plot_losses(run.path, stages)
+    write_evaluation(run.path, results, primary=method, stages=stages)
     return closing_summary(run, results)
+
+
+def write_evaluation(folder: Path, results: Sequence, *, primary: str, stages: dict[str, Path] | None = None) -> None:
+    """:func:`~recipes.experiment.report.write_report` (and ``losses.png`` from the ``stages``' logs)
+    into ``folder`` through :func:`~recipes.experiment.run_folder.staged_outputs`: the earlier
+    evaluation there stays whole until this one has been written. Rank 0 writes; the other ranks,
+    which have nothing to write, leave the folder as it is."""
+    if not is_global_zero():
+        return
+    with staged_outputs(folder) as stage:
+        write_report(stage, results, primary=primary)
+        if stages is not None:
+            plot_losses(stage, stages)

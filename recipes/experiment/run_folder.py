@@ -8,10 +8,14 @@
 - ``--resume`` compares this run's configuration with the folder's ``config.yaml``, and the data
   it selects (sequences, camera, association tolerance) with ``data_selection.yaml``, and refuses
   any difference that changes results, naming the fields; the file is never rewritten on resume (a
-  hand edit stays as it is); the evaluation outputs of the earlier invocation are cleared, as the run
-  writes them again at its end;
-- a lock file (``DIR/.run.lock``, holding the writer's process id) keeps a second run out of a
-  folder while the first writes into it; a lock whose process is gone is taken over.
+  hand edit stays as it is); the evaluation outputs of the earlier invocation stay until the run
+  has written its own (:func:`staged_outputs`: they are written beside the old ones and swapped in
+  at the end, so that a run killed while it evaluates leaves the earlier outputs whole);
+- ``--overwrite`` refuses an input of the run (``--init``, ``--config`` ...) that lies inside what it
+  would clear, before anything is removed;
+- a lock (``fcntl.flock`` on ``DIR/.run.lock``, which holds the writer's process id) keeps a second
+  run out of a folder while the first writes into it; the kernel releases it when its process ends,
+  however it ends, so a lock is never mistaken for a stale one.
 
 In a multi-process (DDP) run only the launching process checks and locks: Lightning's launcher
 starts the other ranks after it, into the folder it prepared.
@@ -20,10 +24,13 @@ starts the other ranks after it, into the folder it prepared.
 from __future__ import annotations
 
 import atexit
+import contextlib
+import fcntl
 import os
 import shutil
+import tempfile
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -41,6 +48,7 @@ __all__ = [
     "record_selection",
     "result_differences",
     "closing_summary",
+    "staged_outputs",
 ]
 
 LOCK = ".run.lock"
@@ -58,8 +66,10 @@ OUTPUTS = (
     "trajectories",
     "plots",
 )
-# Written again at the end of every invocation: cleared when a run resumes.
+# Written again at the end of every invocation, and replaced as a whole (staged_outputs).
 EVALUATION_OUTPUTS = ("metrics.json", "results.md", "trajectories", "plots")
+# Hidden folders of an evaluation being written (staging) and of the outputs it replaces (aside).
+STAGING_PREFIX, ASIDE_PREFIX = ".staging-", ".replaced-"
 # Settings that change how a run is executed, never its results.
 NOT_RESULTS = ("name", "data.num_workers")
 
@@ -130,16 +140,6 @@ def record_selection(folder: Path, selection: dict, *, resume: bool) -> Path:
     return atomic_write(path, yaml.safe_dump(selection, sort_keys=True))
 
 
-def _process_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
 def _launching_process() -> bool:
     """Whether this process is the one a user started (not a rank Lightning launched after it)."""
     return all(os.environ.get(name, "0") == "0" for name in ("LOCAL_RANK", "NODE_RANK", "RANK"))
@@ -152,16 +152,15 @@ class RunFolder:
     path: Path
     started: float = field(default_factory=time.time)
     lock: Path | None = None
+    _lock_fd: int | None = field(default=None, repr=False)
 
     def release(self) -> None:
-        """Remove the lock if it is still this process's."""
-        if self.lock is not None:
-            try:
-                if self.lock.read_text().split()[0] == str(os.getpid()):
-                    self.lock.unlink()
-            except (OSError, IndexError):
-                pass
-            self.lock = None
+        """Remove the lock file and drop the lock, if this process holds it."""
+        if self._lock_fd is not None:
+            if self.lock is not None:
+                self.lock.unlink(missing_ok=True)  # while still locked: no one else holds this file
+            os.close(self._lock_fd)
+        self.lock, self._lock_fd = None, None
 
     def written(self) -> list[str]:
         """The top-level entries of the folder that this run wrote (folders with a slash)."""
@@ -175,33 +174,104 @@ class RunFolder:
         return names
 
 
-def _lock(path: Path) -> Path:
+def _lock_holder(fd: int) -> str:
+    """The process id written in a lock file, or ``"unknown"`` while its holder has yet to write it."""
+    try:
+        text = os.pread(fd, 32, 0).decode("ascii", "replace").split()
+    except OSError:
+        text = []
+    return text[0] if text and text[0].isdigit() else "unknown"
+
+
+def _lock(path: Path) -> tuple[Path, int]:
+    """Take ``path``'s lock: ``(lock file, its open descriptor)``, held until the descriptor closes."""
     lock = path / LOCK
-    for _ in range(2):
+    while True:
+        fd = os.open(lock, os.O_CREAT | os.O_RDWR, 0o644)
         try:
-            fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
-        except FileExistsError:
-            try:
-                pid = int(lock.read_text().split()[0])
-            except (OSError, ValueError, IndexError):
-                pid = -1
-            if pid > 0 and _process_alive(pid):
-                raise RunFolderError(
-                    f"--out {path}: another run (process {pid}) is writing into it ({lock}); wait for it to "
-                    "end or choose another --out"
-                ) from None
-            lock.unlink(missing_ok=True)  # its process is gone
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = _lock_holder(fd)
+            os.close(fd)
+            raise RunFolderError(
+                f"--out {path}: another run (process {holder}) is writing into it ({lock}); wait for it to "
+                "end or choose another --out"
+            ) from None
+        try:  # the last holder removes the file as it releases it: lock the file that is there now
+            current = os.stat(lock).st_ino == os.fstat(fd).st_ino
+        except FileNotFoundError:
+            current = False
+        if not current:
+            os.close(fd)
             continue
-        with os.fdopen(fd, "w") as f:
-            f.write(f"{os.getpid()}\n")
-        return lock
-    raise RunFolderError(f"--out {path}: cannot take the lock {lock}")
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        return lock, fd
 
 
 def _earlier_run(path: Path) -> list[str]:
     found = [name for name in OUTPUTS if (path / name).exists()]
     found += [f"{p.parent.name}/" for p in sorted(path.glob("*/config.yaml")) if p.parent.name not in OUTPUTS]
     return found
+
+
+def _inside(path: Path, folder: Path) -> bool:
+    """Whether ``path`` is ``folder`` or lies below it (links resolved)."""
+    return path.resolve().is_relative_to(folder.resolve())
+
+
+def _refuse_inputs_inside(path: Path, earlier: Sequence[str], inputs: Mapping[str, Path | None]) -> None:
+    """Refuse an input that ``--overwrite`` would remove with the earlier run's ``earlier`` entries."""
+    for flag, given in inputs.items():
+        if given is None:
+            continue
+        for name in earlier:
+            if _inside(Path(given), path / name.rstrip("/")):
+                raise RunFolderError(
+                    f"{flag} {given}: it is part of the run in --out {path}, which --overwrite would remove; "
+                    "copy it out of the folder first or choose another --out"
+                )
+
+
+def _recover(path: Path) -> None:
+    """Undo what a killed :func:`staged_outputs` left: outputs moved aside go back, staging goes."""
+    for aside in sorted(path.glob(f"{ASIDE_PREFIX}*")):
+        for entry in aside.iterdir():
+            if not (path / entry.name).exists():
+                os.replace(entry, path / entry.name)
+        shutil.rmtree(aside, ignore_errors=True)
+    for stage in path.glob(f"{STAGING_PREFIX}*"):
+        shutil.rmtree(stage, ignore_errors=True)
+
+
+@contextlib.contextmanager
+def staged_outputs(folder: Path, names: Sequence[str] = EVALUATION_OUTPUTS) -> Iterator[Path]:
+    """A fresh hidden folder in ``folder`` to write the outputs ``names`` into, swapped in at the end.
+
+    When the block ends normally, each of ``names`` is replaced by the staged one (a file by
+    ``os.replace``; a folder is moved aside first, then the new one moved in), and one the block did
+    not write is removed: the outputs are this invocation's. When it raises, ``folder`` keeps its
+    earlier outputs and the staging folder is removed; after a kill, :func:`open_run` removes it
+    (and puts back a folder a kill left moved aside).
+    """
+    stage = Path(tempfile.mkdtemp(prefix=STAGING_PREFIX, dir=folder))
+    try:
+        yield stage
+    except BaseException:
+        shutil.rmtree(stage, ignore_errors=True)
+        raise
+    aside = Path(tempfile.mkdtemp(prefix=ASIDE_PREFIX, dir=folder))
+    for name in names:
+        new, old = stage / name, folder / name
+        if new.is_file() and not old.is_dir():
+            os.replace(new, old)
+            continue
+        if old.exists() or old.is_symlink():
+            os.replace(old, aside / name)
+        if new.exists():
+            os.replace(new, old)
+    shutil.rmtree(aside)
+    shutil.rmtree(stage)
 
 
 def _remove(path: Path) -> None:
@@ -218,6 +288,7 @@ def open_run(
     resume: bool,
     overwrite: bool,
     selection: dict | None = None,
+    inputs: Mapping[str, Path | None] | None = None,
 ) -> RunFolder:
     """Open ``path`` for this run: refuse another run's folder, lock it, record ``config``.
 
@@ -229,10 +300,12 @@ def open_run(
         overwrite: clear an earlier run's outputs first.
         selection: the data the run selects beyond its configuration (plain values), recorded in
             ``data_selection.yaml`` and compared on resume; None records nothing.
+        inputs: flag -> the file it names (``--init``, ``--config`` ...), checked with ``overwrite``.
 
     Raises:
         RunFolderError: ``path`` holds an earlier run and neither flag is given, another run holds
-            its lock, or ``--resume`` finds other settings (naming them).
+            its lock, ``--resume`` finds other settings (naming them), or ``overwrite`` would remove
+            an input of the run (naming its flag).
     """
     run = RunFolder(Path(path))
     if not _launching_process():
@@ -243,15 +316,18 @@ def open_run(
             f"--out {run.path} holds an earlier run ({', '.join(earlier)}); pass --resume to continue it, "
             "--overwrite to replace it, or choose another --out"
         )
+    if overwrite:
+        _refuse_inputs_inside(run.path, earlier, inputs or {})
     run.path.mkdir(parents=True, exist_ok=True)
-    run.lock = _lock(run.path)
+    run.lock, run._lock_fd = _lock(run.path)
     atexit.register(run.release)
     try:
+        _recover(run.path)
         if resume and config is not None:
             record_config(run.path, config, resume=True)  # refuses other settings before anything changes
         if resume and selection is not None:
             record_selection(run.path, selection, resume=True)
-        for name in earlier if overwrite else EVALUATION_OUTPUTS if resume else ():
+        for name in earlier if overwrite else ():
             _remove(run.path / name.rstrip("/"))
         if config is not None:
             record_config(run.path, config, resume=resume)
