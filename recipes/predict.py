@@ -171,7 +171,7 @@ def main(argv: list[str] | None = None) -> None:
         working_data,
         write_metrics,
     )
-    from recipes.experiment.run_folder import open_run
+    from recipes.experiment.run_folder import open_output
 
     try:
         model, config = load_model(checkpoint)
@@ -192,16 +192,8 @@ def main(argv: list[str] | None = None) -> None:
             )
             if warning is not None:
                 _note(f"{source.name}: {warning}", args.quiet)
-    leftover = [f"{name}/" for name in PREDICT_OUTPUTS if (args.out / name).exists()]
-    if leftover and not args.overwrite:
-        usage_error(
-            f"--out {args.out} holds an earlier prediction ({', '.join(leftover)}); pass --overwrite to replace it"
-        )
-    run = open_run(args.out, None, resume=False, overwrite=args.overwrite)
-    try:
-        if args.overwrite:
-            for name in PREDICT_OUTPUTS:
-                _remove_tree(run.path / name)
+    # written beside an earlier prediction and swapped in at the end: a failed run changes nothing
+    with open_output(args.out, PREDICT_OUTPUTS, overwrite=args.overwrite, what="prediction") as (run, stage):
         depth_range = (config.loss.min_depth, config.loss.max_depth)
         depth = {"save_depth": ns.save_depth, "depth_size": depth_size, "depth_range": depth_range}
         predictions, adapted, notes = [], [], []
@@ -216,7 +208,7 @@ def main(argv: list[str] | None = None) -> None:
                         streamed,
                         replace(config, data=data),
                         source,
-                        run.path,
+                        stage,
                         budget,
                         args.trainer,
                         adapted_from=checkpoint,
@@ -238,17 +230,16 @@ def main(argv: list[str] | None = None) -> None:
                 agent = HybridVO(agent, _flownet(config, ns.flow_checkpoint, args.quiet), depth_range)
             predictions.append(
                 predict_sequence(
-                    agent, source, run.path, method=method, **depth, video=ns.video, quiet=args.quiet, scale=scale
+                    agent, source, stage, method=method, **depth, video=ns.video, quiet=args.quiet, scale=scale
                 )
             )
             if ns.pose == "hybrid":
                 notes.append(_hybrid_summary(source.name, agent.statuses))
-        metrics, table = write_metrics(run.path, predictions, method)
-    finally:
-        run.release()
-    written = adapted + [path for prediction in predictions for path in prediction.written]
+        metrics, table = write_metrics(stage, predictions, method)
+    written = [run.path / path.relative_to(stage) for path in adapted]
+    written += [run.path / path.relative_to(stage) for prediction in predictions for path in prediction.written]
     if metrics is not None:
-        written.append(metrics)
+        written.append(run.path / metrics.relative_to(stage))
     print(table or "(no ground truth: no metrics)")
     print("\n".join(["Notes:", *(f"  {line}" for line in notes)]))
     print(_summary(run.path, written))
@@ -374,13 +365,6 @@ def _shipped(quiet: bool) -> Path:
             file=sys.stderr,
         )
     return path
-
-
-def _remove_tree(path: Path) -> None:
-    import shutil
-
-    if path.is_dir() and not path.is_symlink():
-        shutil.rmtree(path)
 
 
 def _summary(out: Path, written: list[Path]) -> str:

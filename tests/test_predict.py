@@ -423,3 +423,44 @@ def test_a_field_of_view_unlike_the_training_cameras_is_warned_about(inputs, tmp
     assert "differs from the training camera's" in capsys.readouterr().err
     run_main(lambda: main([*argv, "--K", "74.2,122.9,63.5,31.5", "--out", str(tmp_path / "kitti-like")]))
     assert "differs from the training camera's" not in capsys.readouterr().err
+
+
+def _files(folder: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def test_predict_into_a_training_run_is_refused_even_with_overwrite_and_keeps_it(inputs, tmp_path, capsys):
+    run = tmp_path / "run"
+    (run / "stage1").mkdir(parents=True)
+    (run / "config.yaml").write_text("name: two_stage\n")
+    (run / "stage1.pt").write_bytes(inputs["checkpoint"].read_bytes())
+    (run / "metrics.json").write_text('{"09": 1}\n')
+    before = _files(run)
+    argv = ["--checkpoint", run / "stage1.pt", "--data", "video", "--root", inputs["video"], "--K", K_TEXT]
+    for extra in ([], ["--overwrite"]):
+        with pytest.raises(SystemExit) as caught:
+            predict(*argv, "--out", run, *extra)
+        err = capsys.readouterr().err
+        assert caught.value.code == 2 and len(err.strip().splitlines()) == 1, err
+        assert f"--out {run} holds a training run (config.yaml, stage1, stage1.pt)" in err
+        assert "choose another --out" in err and "--resume" not in err
+        assert _files(run) == before and sorted(p.name for p in run.iterdir()) == sorted([*before, "stage1"])
+
+
+def test_a_failed_prediction_leaves_no_out_folder_and_an_earlier_one_whole(inputs, tmp_path, capsys):
+    broken = tmp_path / "broken"
+    broken.mkdir()
+    for image in sorted(inputs["images"].iterdir()):
+        (broken / image.name).write_bytes(image.read_bytes())
+    (broken / "0020.png").write_bytes(b"\x89PNG\r\n\x1a\n not the rest of a PNG")
+    argv = ["--checkpoint", inputs["checkpoint"], "--data", "video", "--fov-deg", 60]
+    with pytest.raises(SystemExit) as caught:
+        predict(*argv, "--root", broken, "--out", tmp_path / "new" / "pred", "--save-depth")
+    assert caught.value.code == 2 and "0020.png" in capsys.readouterr().err
+    assert not (tmp_path / "new").exists()
+    out = tmp_path / "pred"
+    predict(*argv, "--root", inputs["images"], "--out", out, "--stride", 3)
+    before = _files(out)
+    with pytest.raises(SystemExit):
+        predict(*argv, "--root", broken, "--out", out, "--overwrite", "--save-depth")
+    assert _files(out) == before and sorted(p.name for p in out.iterdir()) == ["plots", "trajectories"]

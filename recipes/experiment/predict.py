@@ -50,8 +50,8 @@ __all__ = [
     "write_metrics",
 ]
 
-# Top-level entries a prediction writes beyond the evaluation's (cleared by --overwrite too).
-PREDICT_OUTPUTS = ("depth", "videos", ADAPTED)
+# Top-level entries a prediction writes (the earlier ones replaced whole by --overwrite).
+PREDICT_OUTPUTS = ("metrics.json", "trajectories", "plots", "depth", "videos", ADAPTED)
 # The MP4's frame rate when the source's timestamps give none that is plausible.
 DEFAULT_FPS = 10.0
 

@@ -17,6 +17,12 @@
   run out of a folder while the first writes into it; the kernel releases it when its process ends,
   however it ends, so a lock is never mistaken for a stale one.
 
+:func:`open_output` opens the ``--out`` of a command that trains nothing and writes a fixed set of
+entries (a prediction, an evaluation): it refuses a folder that holds a training run whatever the
+flags (its evaluation would be replaced), refuses an earlier output unless ``--overwrite``, and has
+the new files written beside the old and swapped in at the end; a command that fails leaves the
+folder as it found it (a folder it created is removed).
+
 In a multi-process (DDP) run only the launching process checks and locks: Lightning's launcher
 starts the other ranks after it, into the folder it prepared.
 """
@@ -44,6 +50,7 @@ __all__ = [
     "RunFolderError",
     "RunFolder",
     "open_run",
+    "open_output",
     "record_config",
     "record_selection",
     "result_differences",
@@ -337,6 +344,62 @@ def open_run(
         run.release()
         raise
     return run
+
+
+def _first_missing(path: Path) -> Path | None:
+    """The outermost of ``path`` and its parents that does not exist (None when ``path`` exists)."""
+    missing = None
+    while not os.path.lexists(path):
+        missing, path = path, path.parent
+    return missing
+
+
+@contextlib.contextmanager
+def open_output(path: Path, names: Sequence[str], *, overwrite: bool, what: str) -> Iterator[tuple[RunFolder, Path]]:
+    """Open ``path`` (``--out``) for a command that trains nothing and writes the entries ``names``.
+
+    Yields ``(run, stage)``: the locked folder and a hidden folder in it to write into. When the
+    block ends normally the staged entries replace ``names`` in the folder (:func:`staged_outputs`);
+    when it raises the folder is left as it was found: an earlier output whole, and a folder this
+    call created removed.
+
+    Args:
+        path: the folder.
+        names: the top-level entries the command writes (the earlier ones are replaced whole).
+        overwrite: replace an earlier output (``--overwrite``).
+        what: what the command writes, for the messages ("prediction", "evaluation").
+
+    Raises:
+        RunFolderError: ``path`` holds a training run (whatever ``overwrite`` says), an earlier
+            output without ``overwrite``, or another run holds its lock.
+    """
+    folder = Path(path)
+    training = [name for name in _earlier_run(folder) if name.rstrip("/") not in names] if folder.is_dir() else []
+    if training:
+        raise RunFolderError(
+            f"--out {folder} holds a training run ({', '.join(training)}); the {what} would replace its "
+            "evaluation: choose another --out"
+        )
+    earlier = [name + "/" * (folder / name).is_dir() for name in names if os.path.lexists(folder / name)]
+    if earlier and not overwrite:
+        raise RunFolderError(
+            f"--out {folder} holds an earlier {what} ({', '.join(earlier)}); pass --overwrite to replace it, "
+            "or choose another --out"
+        )
+    created = _first_missing(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    run = RunFolder(folder)
+    try:
+        run.lock, run._lock_fd = _lock(folder)
+        _recover(folder)
+        with staged_outputs(folder, names) as stage:
+            yield run, stage
+    except BaseException:
+        run.release()
+        if created is not None:
+            shutil.rmtree(created, ignore_errors=True)
+        raise
+    run.release()
 
 
 def closing_summary(run: RunFolder, results: Sequence) -> str:
