@@ -178,11 +178,11 @@ def run(args: argparse.Namespace) -> str:
     sync = args.sync or "tum"
     max_diff = args.max_diff or SYNC_MAX_DIFF[sync]
     lengths = args.lengths or ("auto" if fmt == "kitti" else None)
-    gt, gt_stamps = read_trajectory(args.gt, fmt)
+    gt, gt_stamps = read_trajectory(args.gt, fmt, sort=True)
     gt = gt[:: args.stride]  # frames 0, N, 2N, ...: what a run with --stride N estimates
     rows, entries, aligned, per_length, details = [], {}, {}, {}, []
     for name, path in zip(names, args.est):
-        est, est_stamps = read_trajectory(path, fmt)
+        est, est_stamps = read_trajectory(path, fmt, sort=True)
         if fmt == "tum":
             idx_gt, idx_est = associate(gt_stamps, est_stamps, max_diff, args.offset, method=sync)
             rule = _SYNC_RULES[sync].format(max_diff=max_diff)

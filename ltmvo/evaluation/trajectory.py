@@ -291,13 +291,17 @@ def _sorted_by_stamp(path: Path, rows: np.ndarray, lines: list[int]) -> tuple[np
     return rows[order], [lines[i] for i in order]
 
 
-def read_trajectory(path: str | os.PathLike, fmt: TrajectoryFormat = "kitti") -> tuple[np.ndarray, np.ndarray | None]:
+def read_trajectory(
+    path: str | os.PathLike, fmt: TrajectoryFormat = "kitti", *, sort: bool = False
+) -> tuple[np.ndarray, np.ndarray | None]:
     """Read a trajectory file.
 
     Args:
         path: the file.
         fmt: ``"kitti"`` (12 numbers a line) or ``"tum"`` (``t tx ty tz qx qy qz qw``; quaternions are
             normalised). :func:`detect_format` tells them apart.
+        sort: put TUM rows out of timestamp order in order, with a warning (the evaluation does;
+            a dataset's own file, whose order its reader checks, is read as it is).
 
     Returns:
         ``(poses, stamps)``: camera-to-world poses float64 ``[N, 4, 4]`` and, for ``tum``, the
@@ -309,8 +313,7 @@ def read_trajectory(path: str | os.PathLike, fmt: TrajectoryFormat = "kitti") ->
             than :data:`ltmvo.textfiles.MAX_LINE_BYTES`, a zero quaternion, a non-rigid KITTI
             rotation, a TUM timestamp repeated with a different pose (both lines named; a repeat
             within :data:`DUPLICATE_TOLERANCE`, exact duplicates included, is dropped with a
-            warning), or a file without poses. TUM rows out of timestamp order are sorted, with a
-            warning.
+            warning), or a file without poses.
     """
     path = Path(path)
     if fmt not in _WIDTHS:
@@ -325,7 +328,8 @@ def read_trajectory(path: str | os.PathLike, fmt: TrajectoryFormat = "kitti") ->
             raise DataError(f"{path}:{lines[bad[0]]}: the rotation block is not in SO(3) within {ROTATION_TOLERANCE:g}")
         return poses, None
     rows, lines = _drop_duplicate_stamps(path, rows, lines)
-    rows, lines = _sorted_by_stamp(path, rows, lines)
+    if sort:
+        rows, lines = _sorted_by_stamp(path, rows, lines)
     norms = np.linalg.norm(rows[:, 4:8], axis=1)
     bad = np.flatnonzero(norms < 1e-6)
     if bad.size:
