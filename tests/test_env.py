@@ -20,6 +20,8 @@ from test_sources_video import write_video
 import envs
 from envs import ENV_ID, VOSequenceEnv
 from envs.sources import KittiOdometry, KittiRaw, Source, SyntheticSource, TumRgbd, VideoFile
+from envs.sources.base import MAX_FOCAL_FRAMES, check_intrinsics
+from ltmvo.errors import DataError
 from ltmvo.evaluation.metrics import KITTI_LENGTHS
 from ltmvo.evaluation.scoring import SCORE_KEYS
 from ltmvo.geometry import se3
@@ -298,3 +300,33 @@ def test_the_docstring_tables_describe_the_spaces() -> None:
 def test_a_source_needs_two_frames(factory: Callable[[], VOSequenceEnv]) -> None:
     with pytest.raises(Exception, match="at least 2 frames"):
         factory()
+
+
+class _Camera(Source):
+    """Flat grey 24x64 frames seen through the intrinsics ``K`` (checked as a video's are)."""
+
+    def __init__(self, K: np.ndarray) -> None:
+        super().__init__(name="camera", K=K, timestamps=np.arange(4) * 0.1, poses=None, image_size=(24, 64))
+        check_intrinsics(self.name, self.K, self.image_size)
+
+    def _read_image(self, index: int) -> np.ndarray:
+        return np.full((24, 64, 3), 40 * index, dtype=np.uint8)
+
+
+def test_intrinsics_no_camera_has_are_refused_and_the_largest_accepted_pass_check_env() -> None:
+    for K, says in (
+        (np.diag([1e30, 1e30, 1.0]), "exceed 100 times the 64x24 frame"),
+        ([[50.0, 1e9, 32.0], [0.0, 50.0, 12.0], [0.0, 0.0, 1.0]], "skew 1e\\+09"),
+        ([[50.0, 0.0, 1e30], [0.0, 50.0, 1e30], [0.0, 0.0, 1.0]], r"principal point \(1e\+30, 1e\+30\)"),
+        ([[50.0, 0.0, -65.0], [0.0, 50.0, 12.0], [0.0, 0.0, 1.0]], "lies more than a frame's size outside"),
+    ):
+        with pytest.raises(DataError, match=f"camera: .*{says}"):
+            _Camera(np.array(K))
+    largest = MAX_FOCAL_FRAMES * 64
+    for height, width in ((24, 64), (240, 640)):  # also enlarged tenfold by the env
+        env = VOSequenceEnv(_Camera(np.array([[largest, 0, 127.5], [0, largest, 47.5], [0, 0, 1]])), height, width)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            check_env(env)
+        assert env.observation_space["intrinsics"].contains(env.reset()[0]["intrinsics"])
+        env.close()

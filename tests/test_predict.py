@@ -266,6 +266,9 @@ def _bad_checkpoints(folder: Path) -> dict[str, Path]:
     [
         ({"--K": "1,2,3"}, "--K: expected four numbers"),
         ({"--K": "0,1,2,3"}, "--K: the focal lengths must be positive"),
+        ({"--K": "1e30,1e30,1e30,1e30"}, "--K: expected pixel values up to 1e+06, got fx=1e+30"),
+        ({"--K": "5e5,5e5,63.5,31.5"}, "video-clip: intrinsics fx=500000, fy=500000 (skew 0) exceed 100 times"),
+        ({"--K": "100,90,900,31.5"}, "video-clip: the principal point (900, 31.5) lies more than a frame's size"),
         ({"--K": None}, "--data video needs the camera intrinsics"),
         ({"--fov-deg": "60"}, "--fov-deg: give one of --K, --calib and --fov-deg"),
         ({"--K": None, "--fov-deg": "200"}, "--fov-deg: expected an angle in (0, 180)"),

@@ -5,7 +5,10 @@ constructed, so that errors in calibration, timestamp or pose files surface befo
 used; images are decoded (or rendered) only when a frame is asked for.
 
 Poses are camera-to-world P_i (4x4, float64): X_world = P_i X_camera_i. Intrinsics K are 3x3 in
-pixels of the frame's image, pixel centres at integer (u = column, v = row).
+pixels of the frame's image, pixel centres at integer (u = column, v = row). Where K comes from the
+user rather than a dataset (a video, an image folder), :func:`check_intrinsics` refuses a focal
+length above ``MAX_FOCAL_FRAMES`` times the frame's larger side and a principal point more than one
+frame's size outside the frame, as no camera's.
 """
 
 from __future__ import annotations
@@ -22,7 +25,38 @@ import torch
 from ltmvo.errors import ArgumentError, DataError, ShapeError
 from ltmvo.geometry.camera import scale_intrinsics
 
-__all__ = ["Frame", "Resized", "Source", "Strided", "frame_names", "origin_frames"]
+__all__ = [
+    "MAX_FOCAL_FRAMES",
+    "Frame",
+    "Resized",
+    "Source",
+    "Strided",
+    "check_intrinsics",
+    "frame_names",
+    "origin_frames",
+]
+
+# The largest focal length, in multiples of the frame's larger side (a field of view of 0.57
+# degrees): it keeps K, at any working size, far inside the env's observation bound.
+MAX_FOCAL_FRAMES = 100.0
+
+
+def check_intrinsics(name: str, K: np.ndarray, image_size: tuple[int, int]) -> None:
+    """Refuse a K that no camera of frames of ``image_size`` has (a DataError naming ``name``)."""
+    height, width = image_size
+    limit = MAX_FOCAL_FRAMES * max(height, width)
+    if np.abs(K[:2, :2]).max() > limit:
+        raise DataError(
+            f"{name}: intrinsics fx={K[0, 0]:g}, fy={K[1, 1]:g} (skew {K[0, 1]:g}) exceed {MAX_FOCAL_FRAMES:g} times "
+            f"the {width}x{height} frame's size (a field of view under 0.6 degrees): not this camera's"
+        )
+    cx, cy = K[0, 2], K[1, 2]
+    # measured from the frame's corner (pixel centres at +1/2), where resizing only scales it
+    if not (-width <= cx + 0.5 <= 2 * width and -height <= cy + 0.5 <= 2 * height):
+        raise DataError(
+            f"{name}: the principal point ({cx:g}, {cy:g}) lies more than a frame's size outside the "
+            f"{width}x{height} frame: not this camera's intrinsics"
+        )
 
 
 @dataclass(frozen=True, eq=False)

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from envs.sources.base import check_intrinsics
 from envs.sources.io import decode_image, require_dir
 from envs.sources.kitti import _ImageFiles
 from envs.sources.video import _field_of_view
@@ -67,3 +68,4 @@ class ImageFolder(_ImageFiles):
         super().__init__(
             name=f"images-{self.path.name}", K=K, timestamps=stamps, poses=None, image_size=(height, width)
         )
+        check_intrinsics(self.name, self.K, self.image_size)

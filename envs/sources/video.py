@@ -9,7 +9,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from envs.sources.base import Source
+from envs.sources.base import Source, check_intrinsics
 from envs.sources.io import require_file, to_rgb
 from ltmvo.errors import ArgumentError, DataError
 
@@ -72,6 +72,7 @@ class VideoFile(Source):
         self._cap: cv2.VideoCapture | None = None
         self._next = 0
         super().__init__(name=f"video-{self.path.stem}", K=K, timestamps=stamps, poses=None, image_size=(height, width))
+        check_intrinsics(self.name, self.K, self.image_size)
 
     def _open(self) -> cv2.VideoCapture:
         cap = cv2.VideoCapture(str(self.path))

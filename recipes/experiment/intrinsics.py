@@ -31,6 +31,8 @@ __all__ = ["OPENCV_SUFFIXES", "Intrinsics", "intrinsics_matrix", "parse_K", "rea
 
 OPENCV_SUFFIXES = (".yaml", ".yml", ".xml", ".json")
 _OPENCV_NODES = ("camera_matrix", "K")
+# No intrinsic of a real frame comes near this many pixels; the source checks K against its frame size.
+MAX_PIXELS = 1e6
 
 
 @dataclass(frozen=True)
@@ -54,12 +56,17 @@ class Intrinsics:
 
 
 def intrinsics_matrix(fx: float, fy: float, cx: float, cy: float, flag: str) -> np.ndarray:
-    """``[3, 3]`` float64 K; finite values and positive focal lengths, else an ArgumentError naming ``flag``."""
+    """``[3, 3]`` float64 K; finite values up to ``MAX_PIXELS`` and positive focal lengths, else an
+    ArgumentError naming ``flag`` (the source checks K against its frame size)."""
     values = (fx, fy, cx, cy)
     if not all(math.isfinite(v) for v in values):
         raise ArgumentError(f"{flag}: expected finite numbers, got fx={fx}, fy={fy}, cx={cx}, cy={cy}")
     if fx <= 0 or fy <= 0:
         raise ArgumentError(f"{flag}: the focal lengths must be positive, got fx={fx}, fy={fy}")
+    if max(fx, fy, abs(cx), abs(cy)) > MAX_PIXELS:
+        raise ArgumentError(
+            f"{flag}: expected pixel values up to {MAX_PIXELS:g}, got fx={fx:g}, fy={fy:g}, cx={cx:g}, cy={cy:g}"
+        )
     return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
 
 
