@@ -13,7 +13,7 @@ from gymnasium import logger, spaces
 from gymnasium.error import ResetNeeded
 
 from envs.render import side_by_side, topdown_panel
-from envs.sources.base import Resized, Source
+from envs.sources.base import Resized, Source, Strided
 from envs.sources.synthetic import SyntheticSource
 from ltmvo.errors import DataError
 from ltmvo.evaluation.scoring import score_trajectory
@@ -50,6 +50,19 @@ def relative_pose_error(T_est: np.ndarray, T_true: np.ndarray) -> tuple[float, f
     else:
         direction = math.atan2(float(np.linalg.norm(np.cross(t_est, t_true))), float(t_est @ t_true))
     return rot, direction
+
+
+def _strided(source: Source) -> str:
+    """Where ``source`` keeps every n-th frame of another (through resizing): the stride and the
+    frames it had, and that a smaller stride keeps more; else nothing."""
+    while not isinstance(source, Strided) and isinstance(getattr(source, "source", None), Source):
+        source = source.source
+    if not isinstance(source, Strided) or source.stride == 1:
+        return ""
+    return (
+        f" (a stride of {source.stride} keeps one frame in {source.stride} of the {len(source.source)} frames of "
+        f"{source.source.name}: a smaller --stride keeps more)"
+    )
 
 
 class VOSequenceEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
@@ -182,7 +195,9 @@ class VOSequenceEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         if (height, width) != (src_h, src_w):
             source = Resized(source, height, width)
         if len(source) < 2:
-            raise DataError(f"{source.name}: an episode needs at least 2 frames, the source has {len(source)}")
+            raise DataError(
+                f"{source.name}: an episode needs at least 2 frames, the source has {len(source)}{_strided(source)}"
+            )
         if episode_length is not None and not 2 <= int(episode_length) <= len(source):
             raise ValueError(f"episode_length: expected 2..{len(source)} frames, got {episode_length!r}")
         if not (math.isfinite(max_translation) and max_translation > 0):

@@ -467,3 +467,21 @@ def test_a_failed_prediction_leaves_no_out_folder_and_an_earlier_one_whole(input
     with pytest.raises(SystemExit):
         predict(*argv, "--root", broken, "--out", out, "--overwrite", "--save-depth")
     assert _files(out) == before and sorted(p.name for p in out.iterdir()) == ["plots", "trajectories"]
+
+
+def test_a_video_too_short_for_the_stride_names_the_stride(inputs, tmp_path, capsys):
+    video = tmp_path / "two.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10.0, (W, H))
+    for image in frames()[:2]:
+        writer.write(cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
+    writer.release()
+    argv = ["--checkpoint", inputs["checkpoint"], "--data", "video", "--root", video, "--K", K_TEXT]
+    with pytest.raises(SystemExit) as caught:
+        predict(*argv, "--stride", 2, "--out", tmp_path / "pred")
+    err = capsys.readouterr().err
+    assert caught.value.code == 2 and len(err.strip().splitlines()) == 1, err
+    assert "an episode needs at least 2 frames, the source has 1 (a stride of 2 keeps one frame in 2" in err
+    assert "of the 2 frames of video-two: a smaller --stride keeps more" in err
+    assert not (tmp_path / "pred").exists()
+    predict(*argv, "--stride", 1, "--out", tmp_path / "pred")
+    assert (tmp_path / "pred" / "trajectories" / "video-two.txt").read_text().count("\n") == 2

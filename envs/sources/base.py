@@ -257,7 +257,7 @@ class Strided(Source):
         stop = len(source) if stop is None else min(int(stop), len(source))
         if not 0 <= start < stop:
             raise ArgumentError(f"start, stop: expected 0 <= start < stop <= {len(source)}, got {start}, {stop}")
-        self.source = source
+        self.source, self.stride = source, int(stride)
         self.frames = np.arange(int(start), stop, int(stride))
         poses = source.poses
         whole = (stride, start, stop) == (1, 0, len(source))
