@@ -279,6 +279,7 @@ def _bad_checkpoints(folder: Path) -> dict[str, Path]:
         ({"--checkpoint": "absent.pt"}, "--checkpoint: absent.pt is not a file"),
         ({"--out": "file"}, "--out: "),
         ({"--stride": "0"}, "--stride: expected a positive integer"),
+        ({"--root": "file"}, "file: a text file, not a video"),
         ({"--depth-size": "64"}, "--depth-size: expected HEIGHTxWIDTH"),
         ({"--depth-size": "0x5"}, "--depth-size: expected HEIGHTxWIDTH"),
         ({"--gt": "missing.txt"}, "--gt: missing.txt is not a file"),

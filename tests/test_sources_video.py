@@ -76,3 +76,30 @@ def test_missing_or_unreadable_file(tmp_path: Path) -> None:
     junk.write_bytes(b"this is not a video" * 10)
     with pytest.raises(DataError, match="junk.avi"):
         VideoFile(junk, fov_deg=60.0)
+
+
+def test_a_text_file_is_refused_before_ffmpeg_reads_it_as_frames(tmp_path: Path) -> None:
+    for name, text in (("notes.txt", "a line of notes\n" * 40), ("ansi.mp4", "\x1b[31mred\x1b[0m text\n" * 40)):
+        (tmp_path / name).write_text(text)
+        with pytest.raises(DataError, match=rf"{name}: a text file, not a video"):
+            VideoFile(tmp_path / name, fov_deg=60.0)
+    assert len(VideoFile(write_video(tmp_path / "clip.avi"), fov_deg=60.0)) == N  # binary: read
+
+
+def test_a_motion_jpeg_video_whose_frame_size_changes_is_refused_naming_the_frames(tmp_path: Path) -> None:
+    from envs.sources.video import jpeg_size
+
+    rng = np.random.default_rng(0)
+    stream = b""
+    for i in range(16):
+        height, width = (120, 160) if 6 <= i < 12 else (96, 320)
+        encoded = cv2.imencode(".jpg", (rng.random((height, width, 3)) * 255).astype(np.uint8))[1].tobytes()
+        assert jpeg_size(encoded) == (height, width)
+        stream += encoded
+    (tmp_path / "mixed.mjpeg").write_bytes(stream)
+    with pytest.raises(DataError, match=r"mixed\.mjpeg: the frame size changes .* frames 6-11 are not 320x96"):
+        VideoFile(tmp_path / "mixed.mjpeg", fov_deg=60.0)
+    assert jpeg_size(b"not a jpeg") is None
+    same = b"".join(cv2.imencode(".jpg", np.full((96, 320, 3), 9 * i, np.uint8))[1].tobytes() for i in range(8))
+    (tmp_path / "same.mjpeg").write_bytes(same)
+    assert len(VideoFile(tmp_path / "same.mjpeg", fov_deg=60.0)) == 8

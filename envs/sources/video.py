@@ -13,7 +13,7 @@ from envs.sources.base import Source, check_intrinsics
 from envs.sources.io import require_file, to_rgb
 from ltmvo.errors import ArgumentError, DataError
 
-__all__ = ["VideoFile"]
+__all__ = ["VideoFile", "jpeg_size"]
 
 
 def _field_of_view(fov_deg: object) -> float:
@@ -22,6 +22,50 @@ def _field_of_view(fov_deg: object) -> float:
     if isinstance(fov_deg, bool) or not 0.0 < value < 180.0:
         raise ArgumentError(f"fov_deg: expected a horizontal field of view in (0, 180) degrees, got {fov_deg!r}")
     return value
+
+
+def _is_text(path: Path) -> bool:
+    """Whether the start of ``path`` is printable UTF-8 text (a video's container is binary)."""
+    with open(path, "rb") as handle:
+        head = handle.read(1 << 16)
+    if not head or b"\0" in head:
+        return False
+    try:
+        text = head.decode("utf-8")
+    except UnicodeDecodeError as error:
+        if error.start < len(head) - 3:  # not a character cut at the end of the sample
+            return False
+        text = head[: error.start].decode("utf-8")
+    return all(char.isprintable() or char in "\t\n\r\f\x1b" for char in text)
+
+
+def jpeg_size(data: bytes) -> tuple[int, int] | None:
+    """``(height, width)`` from a JPEG's start-of-frame marker; None for data that is not a JPEG."""
+    if data[:2] != b"\xff\xd8":
+        return None
+    i = 2
+    while i + 9 <= len(data):
+        if data[i] != 0xFF:
+            return None
+        marker = data[i + 1]
+        if marker == 0xFF or marker == 0x01 or 0xD0 <= marker <= 0xD8:  # fill byte, markers without length
+            i += 1 if marker == 0xFF else 2
+            continue
+        if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
+            return int.from_bytes(data[i + 5 : i + 7], "big"), int.from_bytes(data[i + 7 : i + 9], "big")
+        i += 2 + int.from_bytes(data[i + 2 : i + 4], "big")
+    return None
+
+
+def _frame_ranges(frames: list[int]) -> str:
+    """``[6, 7, 8, 11]`` as ``"frames 6-8, 11"``."""
+    runs: list[list[int]] = []
+    for frame in frames:
+        if runs and frame == runs[-1][1] + 1:
+            runs[-1][1] = frame
+        else:
+            runs.append([frame, frame])
+    return "frames " + ", ".join(str(a) if a == b else f"{a}-{b}" for a, b in runs)
 
 
 class VideoFile(Source):
@@ -39,9 +83,15 @@ class VideoFile(Source):
         fov_deg: horizontal field of view in degrees, instead of ``K`` (square pixels, principal
             point at the centre); checked before the file is opened.
 
+    A text file is refused before FFmpeg reads it (it would show the text as frames), and so is a
+    Motion-JPEG video whose frame size changes (OpenCV stretches every frame to the first one's
+    size); in other codecs such a change goes unseen, as OpenCV reports no frame's own size.
+
     Raises:
         ArgumentError: neither or both of ``K`` and ``fov_deg``, or ``fov_deg`` outside (0, 180).
-        DataError: a missing file or one OpenCV cannot open or decode.
+        DataError: a missing file, a text file, one OpenCV cannot open or decode, a Motion-JPEG
+            video whose frame size changes (the frames named), or intrinsics no camera of its
+            frames has.
     """
 
     def __init__(self, path: str | Path, K: np.ndarray | None = None, fov_deg: float | None = None) -> None:
@@ -53,8 +103,10 @@ class VideoFile(Source):
         if fov_deg is not None:
             fov_deg = _field_of_view(fov_deg)
         self.path = require_file(Path(path), "video file")
+        if _is_text(self.path):
+            raise DataError(f"{self.path}: a text file, not a video (FFmpeg would show its text as frames)")
         cap = self._open()
-        fps = cap.get(cv2.CAP_PROP_FPS)
+        fps, fourcc = cap.get(cv2.CAP_PROP_FPS), cap.get(cv2.CAP_PROP_FOURCC)
         width, height = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
         positions = []
         while cap.grab():
@@ -66,6 +118,8 @@ class VideoFile(Source):
         if stamps.size > 1 and not np.all(np.diff(stamps) > 0):
             rate = fps if fps and fps > 0 else 30.0
             stamps = np.arange(stamps.size) / rate
+        if int(fourcc) == cv2.VideoWriter_fourcc(*"MJPG"):
+            self._check_frame_sizes((height, width))
         if K is None:
             f = 0.5 * width / math.tan(math.radians(fov_deg) / 2.0)
             K = np.array([[f, 0.0, 0.5 * (width - 1)], [0.0, f, 0.5 * (height - 1)], [0.0, 0.0, 1.0]])
@@ -73,6 +127,26 @@ class VideoFile(Source):
         self._next = 0
         super().__init__(name=f"video-{self.path.stem}", K=K, timestamps=stamps, poses=None, image_size=(height, width))
         check_intrinsics(self.name, self.K, self.image_size)
+
+    def _check_frame_sizes(self, size: tuple[int, int]) -> None:
+        """Refuse a Motion-JPEG video whose frames are not all ``size`` (OpenCV would stretch them)."""
+        cap = self._open()
+        sizes = []
+        if cap.set(cv2.CAP_PROP_FORMAT, -1):  # the undecoded packets: one JPEG each
+            while True:
+                ok, packet = cap.read()
+                if not ok or packet is None:
+                    break
+                sizes.append(jpeg_size(packet.tobytes()))
+        cap.release()
+        other = [i for i, found in enumerate(sizes) if found is not None and found != size]
+        if other:
+            height, width = sizes[other[0]]
+            raise DataError(
+                f"{self.path}: the frame size changes within the video: {_frame_ranges(other)} are not "
+                f"{size[1]}x{size[0]} like frame 0 (frame {other[0]} is {width}x{height}), and would be stretched "
+                "to it; cut the video where its size changes"
+            )
 
     def _open(self) -> cv2.VideoCapture:
         cap = cv2.VideoCapture(str(self.path))
