@@ -6,6 +6,8 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import replace
 from pathlib import Path
 
@@ -96,6 +98,45 @@ def test_cache_trains_once_per_setting(tmp_path, monkeypatch):
     assert other != first and calls == [2, 3]
     assert checkpoint_metadata(other)["steps"] == 3
     load_pose_init(VOModel.from_config(SMOKE.model), first)
+
+
+def _counted_pretraining(monkeypatch, pause: float = 0.0) -> list[int]:
+    """The steps of every pretraining from now on (two held-out pairs each, ``pause`` s longer)."""
+    calls, real = [], train_module.pretrain_flownet
+
+    def counted(*args, **kwargs):
+        calls.append(kwargs["steps"])
+        time.sleep(pause)
+        return real(*args, **{**kwargs, "held_out": 2})
+
+    monkeypatch.setattr(train_module, "pretrain_flownet", counted)
+    return calls
+
+
+def test_a_truncated_cache_file_is_moved_aside_and_trained_again_with_a_warning(tmp_path, monkeypatch):
+    calls = _counted_pretraining(monkeypatch)
+    path = cached_pretrained_encoder("smoke", steps=2, seed=0, cache_dir=tmp_path, batch=2, progress=False)
+    whole = path.read_bytes()
+    path.write_bytes(whole[: len(whole) // 2])
+    with pytest.warns(UserWarning, match=rf"{path.name}: the cached pretraining checkpoint cannot be read"):
+        again = cached_pretrained_encoder("smoke", steps=2, seed=0, cache_dir=tmp_path, batch=2, progress=False)
+    assert again == path and calls == [2, 2]
+    load_pose_init(VOModel.from_config(SMOKE.model), again)
+    (aside,) = tmp_path.glob(f"{path.name}.broken-*")
+    assert aside.read_bytes() == whole[: len(whole) // 2]
+
+
+def test_two_fills_of_one_setting_at_once_train_once(tmp_path, monkeypatch):
+    calls = _counted_pretraining(monkeypatch, pause=1.0)
+    with ThreadPoolExecutor(2) as pool:  # each opens the lock file itself: flock keeps them apart
+        paths = list(
+            pool.map(
+                lambda _: cached_pretrained_encoder("smoke", steps=2, cache_dir=tmp_path, batch=2, progress=False),
+                range(2),
+            )
+        )
+    assert paths[0] == paths[1] and calls == [2]
+    load_pose_init(VOModel.from_config(SMOKE.model), paths[0])
 
 
 def test_recipe_writes_a_loadable_checkpoint(tmp_path):
