@@ -455,3 +455,10 @@ def test_an_output_that_cannot_be_written_is_refused_before_the_work_naming_the_
     assert main([str(gt_path), str(est_path), flag, target]) == 2
     err = capsys.readouterr().err
     assert err.startswith(f"error: {flag}: cannot write ") and err.count("\n") == 1, err
+
+
+def test_json_into_a_missing_folder_creates_the_folder(kitti_files, tmp_path):
+    gt_path, est_path = kitti_files
+    target = tmp_path / "missing" / "deeper" / "scores.json"
+    assert main([str(gt_path), str(est_path), "--json", str(target)]) == 0
+    assert "ate_m" in json.dumps(json.loads(target.read_text()))
