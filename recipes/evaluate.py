@@ -22,7 +22,7 @@ def main(argv: list[str] | None = None) -> None:
     from ltmvo.training.checkpoints import load_checkpoint
     from recipes.experiment.data import build_data
     from recipes.experiment.report import evaluate_geometric, evaluate_model, write_report
-    from recipes.experiment.run_folder import closing_summary, open_run
+    from recipes.experiment.run_folder import EVALUATION_OUTPUTS, closing_summary, open_output
 
     checkpoint = Path(args.checkpoint)
     if not checkpoint.is_file():
@@ -30,11 +30,13 @@ def main(argv: list[str] | None = None) -> None:
     config = load_checkpoint(checkpoint).config
     # the checkpoint's working size, this command line's frames
     data = build_data(args, replace(config.data, **args.overrides["data"]))
-    run = open_run(args.out, None, resume=False, overwrite=args.overwrite)
-
-    results = evaluate_model(checkpoint, data.test, config.name, quiet=args.quiet, device=args.device, depth=args.depth)
-    results += evaluate_geometric(data.test, quiet=args.quiet)
-    write_report(run.path, results, primary=config.name)
+    # written beside an earlier evaluation and swapped in at the end; a training run there is refused
+    with open_output(args.out, EVALUATION_OUTPUTS, overwrite=args.overwrite, what="evaluation") as (run, stage):
+        results = evaluate_model(
+            checkpoint, data.test, config.name, quiet=args.quiet, device=args.device, depth=args.depth
+        )
+        results += evaluate_geometric(data.test, quiet=args.quiet)
+        write_report(stage, results, primary=config.name)
     print(closing_summary(run, results))
 
 

@@ -189,3 +189,25 @@ def test_overwrite_refuses_an_init_from_the_run_it_would_replace(tmp_path):
         open_experiment(recipe_parser("t"), "baseline", argv)
     assert sorted(p.name for p in out.iterdir()) == ["config.yaml", "stage1.pt"]
     assert (out / "config.yaml").read_text() == "as the run left it\n"
+
+
+def test_evaluate_into_a_training_run_is_refused_even_with_overwrite_and_keeps_it(tmp_path, capsys):
+    from ltmvo.nn.vo_model import VOModel
+    from ltmvo.training.checkpoints import save_checkpoint
+    from recipes import evaluate
+    from recipes.experiment.run_folder import RunFolderError
+
+    config = experiment_preset("baseline", "smoke")
+    run = tmp_path / "run"
+    checkpoint = save_checkpoint(run / "stage1.pt", VOModel.from_config(config.model), config, stage=1)
+    (run / "config.yaml").write_text("as the run left it\n")
+    (run / "metrics.json").write_text('{"09": 1}\n')
+    before = {p.name: p.read_bytes() for p in run.iterdir()}
+    argv = ["--checkpoint", str(checkpoint), "--preset", "smoke", "--quiet", "--out", str(run), "--overwrite"]
+    with pytest.raises(RunFolderError, match=r"holds a training run \(config\.yaml, stage1\.pt\); the evaluation"):
+        evaluate.main(argv)
+    assert {p.name: p.read_bytes() for p in run.iterdir()} == before
+    evaluate.main([*argv[:-3], "--out", str(tmp_path / "eval")])
+    assert "| Method |" in capsys.readouterr().out
+    written = sorted(p.name for p in (tmp_path / "eval").iterdir())
+    assert written == ["metrics.json", "plots", "results.md", "trajectories"]
