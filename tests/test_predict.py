@@ -278,6 +278,8 @@ def _bad_checkpoints(folder: Path) -> dict[str, Path]:
         ({"--checkpoint": "plain"}, "--checkpoint: "),
         ({"--checkpoint": "absent.pt"}, "--checkpoint: absent.pt is not a file"),
         ({"--out": "file"}, "--out: "),
+        ({"--out": "/proc/ltmvo_pred"}, "--out: cannot write /proc/ltmvo_pred: cannot write in /proc"),
+        ({"--out": "p" * 300}, "is longer than the file system allows"),
         ({"--stride": "0"}, "--stride: expected a positive integer"),
         ({"--root": "file"}, "file: a text file, not a video"),
         ({"--depth-size": "64"}, "--depth-size: expected HEIGHTxWIDTH"),
