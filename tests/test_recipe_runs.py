@@ -14,7 +14,7 @@ import pytest
 import torch
 import yaml
 
-from ltmvo.config import experiment_preset
+from ltmvo.config import experiment_preset, save_config
 from ltmvo.nn.resnet import ResNetEncoder
 from recipes.experiment.pipeline import starting_model
 
@@ -189,6 +189,12 @@ def test_overwrite_refuses_an_init_from_the_run_it_would_replace(tmp_path):
         open_experiment(recipe_parser("t"), "baseline", argv)
     assert sorted(p.name for p in out.iterdir()) == ["config.yaml", "stage1.pt"]
     assert (out / "config.yaml").read_text() == "as the run left it\n"
+    # the run's own config.yaml as --config is read before anything is removed: replaced, not refused
+    save_config(out / "config.yaml", config)
+    argv = ["--config", str(out / "config.yaml"), "--quiet", "--out", str(out), "--overwrite"]
+    _, _, _, run = open_experiment(recipe_parser("t"), "baseline", argv)
+    run.release()
+    assert sorted(p.name for p in out.iterdir()) == ["config.yaml", "data_selection.yaml"]
 
 
 def test_evaluate_into_a_training_run_is_refused_even_with_overwrite_and_keeps_it(tmp_path, capsys):

@@ -193,11 +193,11 @@ def open_experiment(parser: RecipeParser, recipe: str, argv: Sequence[str] | Non
         "max_diff": args.max_diff,
         "gt_dir": None if args.gt_dir is None else str(Path(args.gt_dir).resolve()),
     }
+    # the files the run reads once it has started (the --config file has been read already)
     inputs = {
         "--init": args.init,
         "--depth-init": args.depth_init,
         "--pose-init": _weights_file(args.config.model.pose_init),
-        "--config": None if getattr(ns, "config", None) is None else Path(ns.config),
         "--root": args.root,
     }
     run = open_run(

@@ -11,7 +11,7 @@
   hand edit stays as it is); the evaluation outputs of the earlier invocation stay until the run
   has written its own (:func:`staged_outputs`: they are written beside the old ones and swapped in
   at the end, so that a run killed while it evaluates leaves the earlier outputs whole);
-- ``--overwrite`` refuses an input of the run (``--init``, ``--config`` ...) that lies inside what it
+- ``--overwrite`` refuses an input of the run (``--init``, ``--root`` ...) that lies inside what it
   would clear, before anything is removed;
 - a lock (``fcntl.flock`` on ``DIR/.run.lock``, which holds the writer's process id) keeps a second
   run out of a folder while the first writes into it; the kernel releases it when its process ends,
@@ -307,7 +307,7 @@ def open_run(
         overwrite: clear an earlier run's outputs first.
         selection: the data the run selects beyond its configuration (plain values), recorded in
             ``data_selection.yaml`` and compared on resume; None records nothing.
-        inputs: flag -> the file it names (``--init``, ``--config`` ...), checked with ``overwrite``.
+        inputs: flag -> the file it names (``--init``, ``--root`` ...), checked with ``overwrite``.
 
     Raises:
         RunFolderError: ``path`` holds an earlier run and neither flag is given, another run holds
