@@ -146,7 +146,10 @@ def test_predict_runs_the_shipped_model_when_no_checkpoint_is_given(inputs, tmp_
     run_main(
         lambda: predict_main(["--data", "video", "--root", str(inputs["video"]), "--K", K_TEXT, "--out", str(out)])
     )
-    assert "the shipped model" in capsys.readouterr().err
-    # the tiny model takes every third frame, as it was trained (its data.stride)
-    poses, _ = read_trajectory(out / "trajectories" / f"video-{inputs['video'].stem}-every3.txt")
-    assert poses.shape == (len(range(0, N, 3)), 4, 4) and np.isfinite(poses).all()
+    err = capsys.readouterr().err
+    assert "the shipped model" in err
+    # real frames without --stride: the stride their image motion fits, said on stderr
+    stride = int(err.split("--stride not given: every ")[1].split(".")[0])
+    name = f"video-{inputs['video'].stem}" + ("" if stride == 1 else f"-every{stride}")
+    poses, _ = read_trajectory(out / "trajectories" / f"{name}.txt")
+    assert poses.shape == (len(range(0, N, stride)), 4, 4) and np.isfinite(poses).all()
