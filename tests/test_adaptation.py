@@ -15,7 +15,7 @@ from ltmvo.agent import StreamingVO
 from ltmvo.config import ConfigError
 from ltmvo.losses.objectives import full_objective
 from ltmvo.shipped import shipped_checkpoint
-from ltmvo.training.adaptation import AdaptationBudget, adaptation_config
+from ltmvo.training.adaptation import AdaptationBudget, FinalRateDrop, adaptation_config
 from ltmvo.training.checkpoints import load_checkpoint, load_model
 from recipes.experiment.adapt import adapt_to_source
 from recipes.experiment.cli import TrainerOptions
@@ -80,7 +80,7 @@ def test_adaptation_lowers_the_photometric_loss_on_a_short_clip(clip, tmp_path):
     assert after < 0.95 * before, (before, after)
     # the adapted checkpoint streams like any other, and records what it was adapted from
     saved = load_checkpoint(path)
-    assert saved.stage == 1 and saved.extra["adaptation"]["steps"] == 12
+    assert saved.stage == 1 and saved.extra["adaptation"]["steps"] == 12 and saved.extra["adaptation"]["lr"] == 5e-4
     assert saved.extra["adapted_from"] == str(shipped_checkpoint())
     assert (tmp_path / "adapted" / f"{clip.name}" / "checkpoints" / "last.ckpt").is_file()
 
@@ -106,18 +106,55 @@ def test_a_clip_shorter_than_a_snippet_is_refused_naming_the_stride(clip, tmp_pa
         adapt_to_source(model, config, clip[:4], tmp_path, AdaptationBudget(steps=1), QUIET, adapted_from=tmp_path)
 
 
-def test_the_budget_sets_the_schedule_from_the_passes_over_the_snippets():
+def test_the_budget_sets_a_constant_rate_and_epochs_from_the_passes_over_the_snippets():
     _, config = load_model(shipped_checkpoint())
-    budget = AdaptationBudget(steps=600, lr=1e-4, steps_per_epoch=50)
-    # 30 batches a pass (KITTI 00's 200 frames, every third): 20 epochs of 30 steps, the drop after 16
+    budget = AdaptationBudget(steps=600, lr=1e-4, steps_per_epoch=50, batch_size=1)
+    # 30 batches a pass (KITTI 00's 200 frames, every third): 20 epochs of 30 steps
     adapted = adaptation_config(config, budget, batches=30)
     assert (adapted.optim.lr, adapted.optim.epochs, adapted.optim.steps_per_epoch) == (1e-4, 20, 30)
-    assert adapted.optim.lr_drop_epoch == 16 and adapted.optim.lr_drop_factor == config.optim.lr_drop_factor
+    assert adapted.optim.lr_drop_epoch is None and adapted.data.batch_size == 1
     assert adapted.loss == config.loss and adapted.model == config.model
-    assert replace(adapted, optim=config.optim) == config
-    # many batches a pass: epochs of steps_per_epoch; no final share: a constant rate
-    constant = adaptation_config(config, replace(budget, final_fraction=0.0), batches=1000)
-    assert (constant.optim.epochs, constant.optim.steps_per_epoch, constant.optim.lr_drop_epoch) == (12, 50, None)
+    assert replace(adapted, optim=config.optim, data=config.data) == config
+    assert adaptation_config(config, replace(budget, batch_size=None), 1000).data == config.data
+    assert adaptation_config(config, budget, batches=1000).optim.epochs == 12
+
+
+class _Trainer:
+    def __init__(self, lr):
+        self.optimizers = [torch.optim.SGD([torch.nn.Parameter(torch.zeros(1))], lr=lr)]
+        self.global_step = 0
+
+
+@pytest.mark.parametrize(
+    "budget, drops_at",
+    [({"steps": 100}, 80), ({"steps": 100, "final_fraction": 0.5}, 50), ({"steps": 10, "final_fraction": 0.0}, None)],
+)
+def test_the_rate_drops_once_for_the_budgets_last_share(budget, drops_at):
+    callback, trainer = FinalRateDrop(AdaptationBudget(**budget), 0.1), _Trainer(1e-3)
+    rates = []
+    for step in range(budget["steps"]):
+        trainer.global_step = step
+        callback.on_train_batch_start(trainer, None, None, step)
+        rates.append(trainer.optimizers[0].param_groups[0]["lr"])
+    expected = [1e-3 if drops_at is None or step < drops_at else 1e-4 for step in range(budget["steps"])]
+    assert rates == pytest.approx(expected)
+    # resumed after the drop: not again
+    again = FinalRateDrop(AdaptationBudget(**budget), 0.1)
+    again.load_state_dict(callback.state_dict())
+    again.on_train_batch_start(trainer, None, None, 0)
+    assert trainer.optimizers[0].param_groups[0]["lr"] == pytest.approx(expected[-1])
+
+
+def test_a_budget_in_minutes_drops_the_rate_by_the_clock(monkeypatch):
+    callback, trainer = FinalRateDrop(AdaptationBudget(steps=None, minutes=1.0), 0.1), _Trainer(1e-3)
+    clock = iter([0.0, 30.0, 47.0, 49.0])
+    monkeypatch.setattr("ltmvo.training.adaptation.time.monotonic", lambda: next(clock))
+    callback.on_train_start(trainer, None)
+    rates = []
+    for _ in range(3):  # at 30 s and 47 s before the last fifth of the minute begins, at 49 s within it
+        callback.on_train_batch_start(trainer, None, None, 0)
+        rates.append(trainer.optimizers[0].param_groups[0]["lr"])
+    assert rates == pytest.approx([1e-3, 1e-3, 1e-4])
 
 
 @pytest.mark.parametrize(
@@ -129,6 +166,7 @@ def test_the_budget_sets_the_schedule_from_the_passes_over_the_snippets():
         ({"minutes": -1.0}, "minutes: expected a positive number"),
         ({"lr": float("nan")}, "lr: expected a positive number"),
         ({"final_fraction": 1.0}, "final_fraction: expected a share in"),
+        ({"batch_size": 0}, "batch_size: expected an integer >= 1"),
     ],
 )
 def test_a_bad_budget_is_named(kwargs, message):

@@ -7,8 +7,9 @@ self-supervised losses. Here the adaptation is stage 1 itself (:func:`~ltmvo.tra
 L_full, the same terms and weights, warps through the frames' own intrinsics K) on the snippets of
 the sequence to be streamed, from the trained weights, for a budget of optimiser steps and/or wall
 minutes. The learning rate is constant, and drops by the trained schedule's ``lr_drop_factor`` for
-the last ``budget.final_fraction`` of a step budget, as the recipes' schedules end (the steps after
-the drop settle the weights that a constant rate leaves jittering between steps). Every network
+the last ``budget.final_fraction`` of the budget, of its steps or its minutes, whichever comes first
+(:class:`FinalRateDrop`), as the recipes' schedules end: the steps after the drop settle the
+weights that a constant rate leaves jittering between steps. Every network
 trains, the second layer included (its L_{A,abs} and L_P are in L_full), so the adapted checkpoint
 is a stage-1 checkpoint that streams like any other.
 
@@ -18,21 +19,23 @@ model and trajectory (the pose net itself reads only images).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
+import time
 from dataclasses import dataclass, replace
 from datetime import timedelta
 from pathlib import Path
 from typing import Any
 
 import pytorch_lightning as pl
-from pytorch_lightning.callbacks import Timer
+from pytorch_lightning.callbacks import Callback, Timer
 
 from ltmvo.config import ConfigError, ExperimentConfig
 from ltmvo.nn.vo_model import VOModel
 from ltmvo.training.stage1 import train_stage1
 
-__all__ = ["AdaptationBudget", "adapt", "adaptation_config"]
+__all__ = ["AdaptationBudget", "FinalRateDrop", "adapt", "adaptation_config"]
 
 # Lightning needs an epoch count; a budget given in minutes alone ends on the timer long before.
 _EPOCHS_WITHOUT_STEP_BUDGET = 10_000
@@ -49,9 +52,9 @@ class AdaptationBudget:
             step), or None for no time limit. At least one of the two is set; with both, the
             first reached ends it.
         lr: Adam's learning rate.
-        final_fraction: the share of a step budget, at its end, trained at ``lr`` times the
-            trained config's ``optim.lr_drop_factor`` (0: constant throughout; a budget in minutes
-            alone is constant).
+        final_fraction: the share of the budget (steps or minutes), at its end, trained at ``lr``
+            times the trained config's ``optim.lr_drop_factor`` (0: constant throughout).
+        batch_size: snippets per step; None: the trained config's ``data.batch_size``.
         steps_per_epoch: steps between two Lightning checkpoints (``last.ckpt``, which a run
             cut short continues from); at most one pass over the snippets.
     """
@@ -60,6 +63,7 @@ class AdaptationBudget:
     minutes: float | None = None
     lr: float = 5e-4
     final_fraction: float = 0.2
+    batch_size: int | None = None
     steps_per_epoch: int = 50
 
     def __post_init__(self) -> None:
@@ -73,6 +77,10 @@ class AdaptationBudget:
             raise ConfigError(f"adaptation minutes: expected a positive number, got {self.minutes!r}")
         if not (math.isfinite(self.lr) and self.lr > 0):
             raise ConfigError(f"adaptation lr: expected a positive number, got {self.lr!r}")
+        if self.batch_size is not None and (
+            isinstance(self.batch_size, bool) or not isinstance(self.batch_size, int) or self.batch_size < 1
+        ):
+            raise ConfigError(f"adaptation batch_size: expected an integer >= 1, got {self.batch_size!r}")
         if not (0 <= self.final_fraction < 1):
             raise ConfigError(f"adaptation final_fraction: expected a share in [0, 1), got {self.final_fraction!r}")
         if (
@@ -83,29 +91,60 @@ class AdaptationBudget:
             raise ConfigError(f"adaptation steps_per_epoch: expected an integer >= 1, got {self.steps_per_epoch!r}")
 
 
+class FinalRateDrop(Callback):
+    """Multiplies the learning rate by ``factor`` once, when the last ``budget.final_fraction`` of
+    the budget begins: at step ``(1 - f) * steps`` or after ``(1 - f) * minutes``, whichever comes
+    first. Its state (dropped or not) goes into Lightning's checkpoints, so a resumed adaptation
+    does not drop twice."""
+
+    def __init__(self, budget: AdaptationBudget, factor: float) -> None:
+        self.budget, self.factor = budget, factor
+        self.dropped = False
+        self._start = time.monotonic()
+
+    def on_train_start(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
+        self._start = time.monotonic()
+
+    def on_train_batch_start(
+        self, trainer: pl.Trainer, pl_module: pl.LightningModule, batch: Any, batch_idx: int
+    ) -> None:
+        if self.dropped or self.budget.final_fraction == 0:
+            return
+        late = 1.0 - self.budget.final_fraction
+        by_steps = self.budget.steps is not None and trainer.global_step >= late * self.budget.steps
+        by_time = self.budget.minutes is not None and time.monotonic() - self._start >= late * 60 * self.budget.minutes
+        if by_steps or by_time:
+            for optimizer in trainer.optimizers:
+                for group in optimizer.param_groups:
+                    group["lr"] *= self.factor
+            self.dropped = True
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"dropped": self.dropped}
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        self.dropped = bool(state_dict.get("dropped", False))
+
+
 def adaptation_config(config: ExperimentConfig, budget: AdaptationBudget, batches: int) -> ExperimentConfig:
     """``config`` with stage 1's schedule replaced by the budget's.
 
     Args:
         config: the trained model's experiment config.
-        budget: steps and/or minutes, the learning rate and its final drop.
+        budget: steps and/or minutes, the learning rate, the batch size.
         batches: training batches in one pass over the snippets (an epoch is at most one pass).
 
     Returns:
-        the config with ``budget.lr``, epochs of ``min(budget.steps_per_epoch, batches)`` steps, as
-        many as the step budget needs, and the drop at the epoch where its last
-        ``budget.final_fraction`` begins. The losses, the networks and the data settings stay the
-        trained model's, so the adapted model is scored and streamed exactly as the trained one is.
+        the config with a constant ``budget.lr`` (:class:`FinalRateDrop` drops it), epochs of
+        ``min(budget.steps_per_epoch, batches)`` steps, as many as the step budget needs, and the
+        budget's batch size. The losses, the networks and the other data settings stay the trained
+        model's, so the adapted model is scored and streamed exactly as the trained one is.
     """
     per_epoch = max(1, min(budget.steps_per_epoch, batches))
-    if budget.steps is None:
-        epochs, drop = _EPOCHS_WITHOUT_STEP_BUDGET, None
-    else:
-        epochs = max(1, math.ceil(budget.steps / per_epoch))
-        drop_step = round(budget.steps * (1.0 - budget.final_fraction))
-        drop = None if budget.final_fraction == 0 or drop_step >= budget.steps else max(1, drop_step // per_epoch)
-    optim = replace(config.optim, lr=budget.lr, lr_drop_epoch=drop, epochs=epochs, steps_per_epoch=per_epoch)
-    return replace(config, optim=optim)
+    epochs = _EPOCHS_WITHOUT_STEP_BUDGET if budget.steps is None else max(1, math.ceil(budget.steps / per_epoch))
+    optim = replace(config.optim, lr=budget.lr, lr_drop_epoch=None, epochs=epochs, steps_per_epoch=per_epoch)
+    data = replace(config.data, batch_size=budget.batch_size or config.data.batch_size)
+    return replace(config, optim=optim, data=data)
 
 
 def adapt(
@@ -126,8 +165,8 @@ def adapt(
         model: the trained networks (``config.model``); trained in place.
         config: the trained model's experiment config (losses, networks, data settings).
         data: a datamodule of snippets of the sequence to adapt to (``envs.snippets.SnippetDataModule``
-            over its source: ``frames`` ``[B, N, 3, H, W]``, ``K`` ``[B, 3, 3]`` in pixels of
-            those frames).
+            over its source, of ``budget.batch_size`` snippets a batch: ``frames`` ``[B, N, 3, H, W]``,
+            ``K`` ``[B, 3, 3]`` in pixels of those frames).
         out_dir: the Lightning run folder (``checkpoints/last.ckpt``, CSV logs of every term).
         target: the adapted ltmvo checkpoint to write (stage 1, with ``extra`` recorded).
         budget: the steps and/or minutes, and the learning rate.
@@ -141,10 +180,10 @@ def adapt(
     """
     data.setup("fit")
     adapted = adaptation_config(config, budget, len(data.train_dataloader()))
-    callbacks = []
+    callbacks: list[Callback] = [FinalRateDrop(budget, config.optim.lr_drop_factor)]
     if budget.minutes is not None:
         callbacks.append(Timer(duration=timedelta(minutes=budget.minutes), interval="step"))
-    record = {"adaptation": {"steps": budget.steps, "minutes": budget.minutes, "lr": budget.lr}, **(extra or {})}
+    record = {"adaptation": dataclasses.asdict(budget), **(extra or {})}
     return train_stage1(
         model,
         adapted,

@@ -63,7 +63,7 @@ def adapt_to_source(
         snippet_length=length,
         height=config.data.height,
         width=config.data.width,
-        batch_size=config.data.batch_size,
+        batch_size=budget.batch_size or config.data.batch_size,
         augment=config.data.augment,
     )
     folder = out / ADAPTED
