@@ -12,6 +12,7 @@ What it writes, beside predict's other outputs:
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 from envs.snippets import SnippetDataModule
@@ -58,12 +59,17 @@ def adapt_to_source(
             f"{source.name}: --adapt trains on {length}-frame snippets, but the source has {len(source)} frames "
             f"(after --stride {config.data.stride})"
         )
+    # an epoch (a Lightning checkpoint) every budget.steps_per_epoch steps, however short the clip:
+    # the clip's snippets repeated, and shuffled together
+    batch_size = budget.batch_size or config.data.batch_size
+    windows = len(source) - length + 1
+    repeats = max(1, math.ceil(budget.steps_per_epoch * batch_size / windows))
     data = SnippetDataModule(
-        [source],
+        [source] * repeats,
         snippet_length=length,
         height=config.data.height,
         width=config.data.width,
-        batch_size=budget.batch_size or config.data.batch_size,
+        batch_size=batch_size,
         augment=config.data.augment,
     )
     folder = out / ADAPTED
