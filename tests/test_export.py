@@ -6,6 +6,7 @@ import os
 import subprocess
 import sys
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -129,8 +130,9 @@ def test_onnx_graph_takes_and_returns_the_state_explicitly(checkpoints, tmp_path
     assert main([str(checkpoints["two_layer"]), "--format", "onnx", "--out", str(out)]) == 0
     session = onnxruntime.InferenceSession(str(out), providers=["CPUExecutionProvider"])
     state = ["first_h", "first_c", "second_h", "second_c", "memory", "memory_mask"]
-    assert [i.name for i in session.get_inputs()] == ["frame", "previous", "anchor", "anchor_depth", *state]
-    assert [o.name for o in session.get_outputs()] == ["rel_vec", "abs_vec", "depth", *(f"{s}_next" for s in state)]
+    assert [i.name for i in session.get_inputs()] == ["frame", "previous", "anchor", "anchor_depth_features", *state]
+    outputs = ["rel_vec", "abs_vec", "depth_features", *(f"{s}_next" for s in state)]
+    assert [o.name for o in session.get_outputs()] == outputs
     shapes = {i.name: i.shape for i in session.get_inputs()}
     capacity = experiment_preset("two_layer", "smoke").model.memory_capacity
     assert shapes["frame"] == [1, 3, 64, 64] and shapes["memory_mask"] == [1, capacity]
@@ -175,7 +177,7 @@ def test_two_layer_step_carries_the_pose_nets_state(variant):
     with torch.no_grad():
         depth = step.depth_encoder(frames[0])[-1]
         state = net.init_state(frames[0], depth)
-        x = {"previous": frames[0], "anchor": frames[0], "anchor_depth": depth}
+        x = {"previous": frames[0], "anchor": frames[0], "anchor_depth_features": depth}
         x.update({name: torch.from_numpy(initial_value(spec)) for name, spec in specs.items()})
         for frame in frames[1:]:
             out, state = net.step(frame, state, step.depth_encoder(frame)[-1], matrices=False)
@@ -195,7 +197,7 @@ def test_two_layer_step_carries_the_pose_nets_state(variant):
             x.update({name: got[f"{name}_next"] for name in specs}, previous=frame)
             if state.t == n - 1:
                 state = net.reanchor(state)
-                x.update(anchor=frame, anchor_depth=got["depth"])
+                x.update(anchor=frame, anchor_depth_features=got["depth_features"])
                 reset = {k: torch.from_numpy(initial_value(v)) for k, v in specs.items() if v["on_reanchor"] == "reset"}
                 x.update(reset)
 
@@ -275,3 +277,59 @@ def test_the_module_runs_as_a_command(checkpoints, tmp_path):
     assert done.returncode == 0, done.stderr
     assert str(out) in done.stdout and out.is_file()
     assert load_runner(out).signature["variant"] == "one_layer"
+
+
+def _readme_block(heading: str, language: str) -> str:
+    """The first ``language`` code block of the README's section ``heading``."""
+    text = (Path(__file__).parents[1] / "README.md").read_text()
+    section = text.split(f"\n## {heading}\n", 1)[1].split("\n## ", 1)[0]
+    return section.split(f"```{language}\n", 1)[1].split("\n```", 1)[0]
+
+
+@pytest.fixture(scope="module")
+def shipped_onnx(tmp_path_factory) -> Path:
+    _need_onnx()
+    out = tmp_path_factory.mktemp("shipped") / "vo_step.onnx"
+    assert main(["--format", "onnx", "--out", str(out)]) == 0
+    return out
+
+
+def test_cli_exports_the_shipped_model_without_a_checkpoint(shipped_onnx):
+    from ltmvo.shipped import SHIPPED_CHECKPOINT
+
+    runner, reference = load_runner(shipped_onnx), StreamingVO.from_checkpoint(SHIPPED_CHECKPOINT)
+    assert runner.image_size == reference.image_size
+    frames = _frames(FRAMES + 1, *reference.image_size)
+    np.testing.assert_allclose(_stream(runner, frames), _stream(reference, frames), atol=TOLERANCE)
+
+
+def test_outputs_are_named_for_what_they_hold(shipped_onnx):
+    import onnxruntime
+
+    session = onnxruntime.InferenceSession(str(shipped_onnx), providers=["CPUExecutionProvider"])
+    outputs = {o.name: o.shape for o in session.get_outputs()}
+    assert "depth" not in outputs
+    # DEnc's deepest feature map (128 channels at H/32 x W/32), not a depth map at the image size
+    assert outputs["depth_features"] == [1, 128, 64 // 32, 128 // 32]
+
+
+def test_readme_onnxruntime_loop_gives_the_runners_poses(shipped_onnx, tmp_path, monkeypatch, capsys):
+    import cv2
+
+    texture = cv2.GaussianBlur((np.random.default_rng(0).random((96, 400, 3)) * 255).astype(np.uint8), (7, 7), 2)
+    writer = cv2.VideoWriter(str(tmp_path / "clip.mp4"), cv2.VideoWriter_fourcc(*"mp4v"), 10, (160, 96))
+    for i in range(FRAMES):  # more than two windows of the shipped model (snippet length 7)
+        writer.write(np.ascontiguousarray(texture[:, 3 * i : 3 * i + 160]))
+    writer.release()
+    (tmp_path / "vo_step.onnx").write_bytes(shipped_onnx.read_bytes())
+    monkeypatch.chdir(tmp_path)
+    namespace: dict[str, object] = {}
+    exec(compile(_readme_block("Export for deployment", "python"), "README.md", "exec"), namespace)
+    assert f"{FRAMES - 1} relative poses" in capsys.readouterr().out
+    capture, decoded = cv2.VideoCapture("clip.mp4"), []
+    while (read := capture.read())[0]:
+        decoded.append(cv2.cvtColor(read[1], cv2.COLOR_BGR2RGB))
+    expected = load_runner("vo_step.onnx").run(decoded)
+    assert len(decoded) == FRAMES
+    np.testing.assert_allclose(np.stack(namespace["relative"]), expected, atol=1e-6)
+    assert not np.allclose(expected, np.eye(4))  # the poses are not trivially the identity

@@ -2,13 +2,14 @@
 
 Command line::
 
-    python -m ltmvo.export CKPT --format onnx --out vo_step.onnx
+    python -m ltmvo.export --format onnx --out vo_step.onnx          # the shipped model
     python -m ltmvo.export CKPT --format torchscript --out vo_step.pt
 
 ``CKPT`` is an ltmvo checkpoint (:func:`ltmvo.training.checkpoints.save_checkpoint`) or a
-Lightning ``.ckpt`` of an ltmvo training system. The file holds one streaming step at batch 1 and
-the checkpoint's image size: the pose encoder, the depth encoder (two-layer nets that fuse DEnc,
-with batch norm folded), the recurrent cells, and their state as explicit inputs and outputs
+Lightning ``.ckpt`` of an ltmvo training system; without it, the shipped model
+(:mod:`ltmvo.shipped`). The file holds one streaming step at batch 1 and the checkpoint's image
+size: the pose encoder, the depth encoder (two-layer nets that fuse DEnc, with batch norm folded),
+the recurrent cells, and their state as explicit inputs and outputs
 (:mod:`ltmvo.export.steps` names them). The loop around it (the previous frame, the anchor window,
 composing the poses) is :class:`StepRunner`, which gives the same T^_{t-1->t} per frame as
 :class:`ltmvo.agent.StreamingVO`; ONNX needs the optional dependencies ``pip install 'ltmvo[export]'``

@@ -1,4 +1,7 @@
-"""``python -m ltmvo.export CKPT --format onnx|torchscript --out FILE``: write a checkpoint's streaming step.
+"""``python -m ltmvo.export [CKPT] --format onnx|torchscript --out FILE``: write a checkpoint's streaming step.
+
+Without ``CKPT`` it exports the model that ships with the package (:mod:`ltmvo.shipped`), and says
+so on stderr.
 
 A bad argument (a file that is not a VO checkpoint, an unknown format, an output that cannot be
 written) ends with one line on stderr that names it, and exit status 2; nothing is written then.
@@ -32,7 +35,10 @@ def _parser() -> argparse.ArgumentParser:
         "explicit inputs and outputs) as an ONNX or TorchScript file.",
     )
     parser.add_argument(
-        "checkpoint", metavar="CKPT", help="an ltmvo checkpoint (.pt) or a Lightning .ckpt of an ltmvo system"
+        "checkpoint",
+        metavar="CKPT",
+        nargs="?",
+        help="an ltmvo checkpoint (.pt) or a Lightning .ckpt of an ltmvo system (default: the shipped tiny model)",
     )
     parser.add_argument("--format", required=True, help=f"one of: {', '.join(FORMATS)}")
     parser.add_argument("--out", required=True, type=Path, help="the file to write")
@@ -53,6 +59,18 @@ def _unwritable(path: Path) -> str | None:
     return None
 
 
+def _shipped(parser: argparse.ArgumentParser) -> Path:
+    """The shipped checkpoint, named on stderr; a usage error where it cannot be used."""
+    from ltmvo.shipped import shipped_checkpoint
+
+    try:
+        path = shipped_checkpoint()
+    except CheckpointError as error:
+        parser.error(f"CKPT not given, and the shipped checkpoint cannot be used: {error}")
+    print(f"CKPT not given: exporting the shipped model, {path}", file=sys.stderr)
+    return path
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the command; returns the exit status (0, or 1 when the export itself fails)."""
     parser = _parser()
@@ -68,8 +86,9 @@ def main(argv: list[str] | None = None) -> int:
         except ImportError:
             parser.error("--format onnx: needs the package onnx (pip install 'ltmvo[export]')")
 
+    checkpoint = args.checkpoint or _shipped(parser)
     try:
-        model, config = load_model(args.checkpoint)
+        model, config = load_model(checkpoint)
     except CheckpointError as error:
         parser.error(f"CKPT: {error}")
     size = (config.data.height, config.data.width)

@@ -10,7 +10,7 @@ to its named outputs (see :mod:`ltmvo.export.steps`):
 Bookkeeping here, not in the graph: I_{t-1} and the anchor I_a are frames the runner keeps; the
 two-layer net's absolute poses T^_{a->t} are turned into relative ones on the host,
 T^_{t-1->t} = T^_{a->t} (T^_{a->t-1})^{-1}; every N - 1 frames (N = ``snippet_length``) the last
-frame seen becomes the anchor (with its DEnc map), as :meth:`ltmvo.nn.pose_net.RecurrentPoseNet.reanchor`
+frame seen becomes the anchor (with its DEnc features), as :meth:`ltmvo.nn.pose_net.RecurrentPoseNet.reanchor`
 does, and each state tensor is kept or reset as its :class:`~ltmvo.export.steps.StateTensor` says.
 """
 
@@ -97,7 +97,10 @@ class StepRunner:
         self.absolute = "abs_vec" in signature["vectors"]
         self._state: dict[str, np.ndarray] | None = None
         self._frames: dict[str, np.ndarray] = {}
-        self._depth: np.ndarray | None = None  # DEnc(I_{t-1}), the next anchor's
+        self._depth: np.ndarray | None = None  # DEnc's features of I_{t-1}, the next anchor's
+        # their names, from the file (files written before the rename call them depth, anchor_depth)
+        self._depth_in = signature["extra_inputs"][0]["name"] if signature["extra_inputs"] else None
+        self._depth_out = signature["extra_outputs"][0] if signature["extra_outputs"] else None
         self._previous_abs = np.eye(4)  # T^_{a->t-1}
         self._t = 0  # frames since the anchor
 
@@ -117,7 +120,7 @@ class StepRunner:
             # DEnc(I_0) from the step itself, its poses unused: one file serves the whole stream
             feed = {"frame": frame, **self._frames, **self._state}
             feed.update({s["name"]: initial_value(s) for s in self.signature["extra_inputs"]})
-            self._depth = self.backend(feed)["depth"]
+            self._depth = self.backend(feed)[self._depth_out]
         self._previous_abs, self._t = np.eye(4), 0
 
     def act(self, observation: Any) -> np.ndarray:
@@ -140,11 +143,11 @@ class StepRunner:
         frame = self._frame(observation)
         feed = {"frame": frame, **self._frames, **self._state}
         if self._depth is not None:
-            feed["anchor_depth"] = self._depth
+            feed[self._depth_in] = self._depth
         out = self.backend(feed)
         self._state = {name: out[f"{name}_next"] for name in self._state}
         self._frames["previous"] = frame
-        depth = out.get("depth")
+        depth = out.get(self._depth_out) if self._depth_out else None
         self._t += 1
         if self.absolute:
             current_abs = se3_numpy.from_vec(out["abs_vec"][0].astype(np.float64))  # T^_{a->t}

@@ -10,7 +10,8 @@ hd x wd: DEnc's, H/32 x W/32):
 
 - ``frame``: I_t, ``[1, 3, H, W]`` in [0, 1]; ``previous``: I_{t-1}, the same shape.
 - two-layer with PEnc(I_a, I_t) fused: ``anchor``: I_a, the window's first frame.
-- two-layer with DEnc fused: ``anchor_depth``: DEnc(I_a), ``[1, Cd, hd, wd]``.
+- two-layer with DEnc fused: ``anchor_depth_features``: DEnc's deepest feature map of I_a,
+  ``[1, Cd, hd, wd]`` (not a depth map: the depth decoder is not part of the step).
 - the recurrent state (:attr:`StreamingStep.state`, zero at the start of a stream unless said):
   ``first_h``, ``first_c`` (layer 1, ``[1, C1, h, w]``); two-layer: ``second_h``, ``second_c``
   (``[1, C2, h, w]``); with memory, ``memory`` ``[1, S, C1, h, w]`` (slots oldest first, the
@@ -20,8 +21,9 @@ hd x wd: DEnc's, H/32 x W/32):
   each re-anchoring).
 
 Outputs, in :attr:`StreamingStep.outputs` order: ``rel_vec`` ``[1, 6]`` (T^_{t-1->t}); two-layer:
-``abs_vec`` ``[1, 6]`` (T^_{a->t}); with DEnc fused: ``depth``, DEnc(I_t) (the next anchor's
-``anchor_depth`` when the window moves on); then ``NAME_next`` for every state tensor NAME.
+``abs_vec`` ``[1, 6]`` (T^_{a->t}); with DEnc fused: ``depth_features``, DEnc's deepest feature
+map of I_t (the next anchor's ``anchor_depth_features`` when the window moves on); then
+``NAME_next`` for every state tensor NAME.
 6-vectors are (rx, ry, rz, tx, ty, tz), T_{a->b} mapping camera-a points into camera b.
 
 A state tensor is declared once, in :meth:`StreamingStep.state`, with its shape and what
@@ -46,6 +48,8 @@ from ltmvo.nn.resnet import fold_batchnorm
 from ltmvo.nn.vo_model import VOModel
 
 __all__ = [
+    "ANCHOR_DEPTH_FEATURES",
+    "DEPTH_FEATURES",
     "PairStep",
     "RecurrentStep",
     "StateTensor",
@@ -57,6 +61,9 @@ __all__ = [
     "output_names",
 ]
 
+#: DEnc's deepest feature map of I_t, an output; of the anchor I_a, an input (two-layer nets that fuse DEnc)
+DEPTH_FEATURES = "depth_features"
+ANCHOR_DEPTH_FEATURES = "anchor_depth_features"
 #: the memory readout's floor of the norms, as :func:`ltmvo.nn.memory.memory_readout`'s default
 _COSINE_EPS = 1e-8
 
@@ -116,7 +123,7 @@ class StreamingStep(nn.Module):
 
     @property
     def extra_inputs(self) -> tuple[StateTensor, ...]:
-        """Inputs after the frames that the runner sets, not the step (``anchor_depth``)."""
+        """Inputs after the frames that the runner sets, not the step (``anchor_depth_features``)."""
         return ()
 
     @property
@@ -131,7 +138,7 @@ class StreamingStep(nn.Module):
 
     @property
     def extra_outputs(self) -> tuple[str, ...]:
-        """Outputs between the vectors and the state (``depth``)."""
+        """Outputs between the vectors and the state (``depth_features``)."""
         return ()
 
     @property
@@ -212,7 +219,7 @@ class RecurrentStep(StreamingStep):
 
     @property
     def extra_inputs(self) -> tuple[StateTensor, ...]:
-        return () if self._depth_shape is None else (StateTensor("anchor_depth", self._depth_shape),)
+        return () if self._depth_shape is None else (StateTensor(ANCHOR_DEPTH_FEATURES, self._depth_shape),)
 
     @property
     def state(self) -> tuple[StateTensor, ...]:
@@ -238,7 +245,7 @@ class RecurrentStep(StreamingStep):
 
     @property
     def extra_outputs(self) -> tuple[str, ...]:
-        return () if self._depth_shape is None else ("depth",)
+        return () if self._depth_shape is None else (DEPTH_FEATURES,)
 
     def forward(self, *tensors: torch.Tensor) -> tuple[torch.Tensor, ...]:
         """One frame: inputs and outputs as the module docstring lists them."""
@@ -259,7 +266,7 @@ class RecurrentStep(StreamingStep):
         if self.depth_encoder is not None:
             depth = self.depth_encoder(frame)[-1]
             # DEnc's grid (H/32) is finer than PEnc's (H/64): averaged onto PEnc's cells
-            parts += [F.adaptive_avg_pool2d(d, self._grid) for d in (x["anchor_depth"], depth)]
+            parts += [F.adaptive_avg_pool2d(d, self._grid) for d in (x[ANCHOR_DEPTH_FEATURES], depth)]
         new_memory = ()
         if second.use_memory:
             query = first_h if second.memory_query == "current_first_layer" else x["second_h"]
