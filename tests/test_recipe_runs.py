@@ -73,7 +73,7 @@ def test_a_video_without_ground_truth_trains_and_says_validation_is_skipped(tmp_
     assert (out / "stage1.pt").is_file()
     data = yaml.safe_load((out / "config.yaml").read_text())["data"]
     assert (data["source"], data["root"]) == ("video", str(video.resolve()))
-    assert "(no ground truth: no metrics)" in proc.stdout
+    assert "No test sequence has ground truth: trajectories only." in proc.stdout  # results.md, as written
 
 
 def test_a_run_folder_is_refused_then_resumed_from_its_newest_checkpoint(tmp_path):

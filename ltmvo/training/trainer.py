@@ -41,15 +41,24 @@ Multi-device: ``accelerator``, ``devices`` and ``strategy`` go to Lightning as t
 script again once per extra device, so call this from a script guarded by
 ``if __name__ == "__main__":``; ``"ddp_spawn"`` runs from anywhere but pickles the system and the
 dataloaders.
+
+Quiet: :func:`build_trainer` drops four messages of Lightning's that say nothing about the run
+(:func:`quiet_lightning`): the tip that advertises its cloud logger, the ``LeafSpec`` deprecation
+warning that its own tree utilities trigger in torch, the warning that a validation dataloader is
+empty (ltmvo's datamodules return none when there is no validation set; the streaming validation
+runs as a callback), and the warning that modules are in eval mode when training starts (stage 2
+keeps the networks it does not train frozen, in eval mode).
 """
 
 from __future__ import annotations
 
 import hashlib
 import importlib.util
+import logging
 import os
 import random
 import re
+import warnings
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
@@ -75,6 +84,7 @@ __all__ = [
     "build_trainer",
     "checkpoint_dir",
     "last_checkpoint",
+    "quiet_lightning",
 ]
 
 #: The loggers :func:`build_trainer` builds by name (the recipes' ``--logger``).
@@ -145,6 +155,34 @@ def last_checkpoint(out_dir: str | os.PathLike[str]) -> Path | None:
     return max(steps, key=steps.__getitem__) if steps else None
 
 
+#: Lightning's loggers of rank-zero messages (pytorch_lightning's and, under it, lightning_fabric's)
+_RANK_ZERO_LOGGERS = ("pytorch_lightning.utilities.rank_zero", "lightning_fabric.utilities.rank_zero")
+#: (message regex, the module the warning is attributed to) of the warnings :func:`quiet_lightning` drops
+_LIGHTNING_WARNINGS = (
+    (r"`isinstance\(treespec, LeafSpec\)` is deprecated", r"pytorch_lightning\.utilities\._pytree"),
+    (r"Total length of `(list|tuple)` across ranks is zero", r"pytorch_lightning\."),
+    (r"Found \d+ module\(s\) in eval mode at the start of training", r"pytorch_lightning\.loops\."),
+)
+
+
+class _DropTips(logging.Filter):
+    """Drops Lightning's advertising tips (``"💡 Tip: ..."``), keeps every other record."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not str(record.msg).startswith("💡 Tip:")
+
+
+def quiet_lightning() -> None:
+    """Drop Lightning's tip and its three warnings that say nothing about the run (see the module's
+    docstring); every other message, and these messages from any other module, still shows."""
+    for name in _RANK_ZERO_LOGGERS:
+        logger = logging.getLogger(name)
+        if not any(isinstance(f, _DropTips) for f in logger.filters):
+            logger.addFilter(_DropTips())
+    for message, module in _LIGHTNING_WARNINGS:
+        warnings.filterwarnings("ignore", message=message, module=module)
+
+
 def build_trainer(
     config: ExperimentConfig,
     out_dir: str | os.PathLike[str],
@@ -183,6 +221,7 @@ def build_trainer(
     Returns:
         the ``Trainer``; ``trainer.checkpoint_callback.dirpath`` is ``out_dir/checkpoints``.
     """
+    quiet_lightning()
     out_dir = Path(out_dir)
     logger, more = _loggers(logger, out_dir, log_images_every)  # a bad name fails before anything is written
     pl.seed_everything(config.optim.seed, workers=True, verbose=False)

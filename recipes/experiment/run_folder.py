@@ -264,13 +264,18 @@ def open_run(
 
 
 def closing_summary(run: RunFolder, results: Sequence) -> str:
-    """What a recipe prints at the end: the results table and the files this run wrote."""
+    """What a recipe prints at the end: the run's ``results.md`` (the same rows: the methods, the blind
+    estimates, the depth table) and the files this run wrote; without one, the table of ``results``."""
     from ltmvo.evaluation.results import results_markdown
     from recipes.experiment.distributed import rank_and_world_size
 
     rank, world_size = rank_and_world_size()
     if rank != 0:
         return f"rank {rank} of {world_size}: training done; rank 0 evaluates and writes the results in {run.path}/"
-    rows = [r.row for r in results if r.row is not None]
-    table = results_markdown(rows) if rows else "(no ground truth: no metrics)"
+    written = run.path / "results.md"
+    if written.is_file():
+        table = written.read_text(encoding="utf-8").rstrip("\n") + "\n"
+    else:
+        rows = [r.row for r in results if r.row is not None]
+        table = results_markdown(rows) if rows else "(no ground truth: no metrics)"
     return f"{table}\nWritten in {run.path}/: {', '.join(run.written()) or 'nothing'}"

@@ -1,0 +1,70 @@
+"""A default run's logs: no third-party tips or deprecation warnings, and stdout's table is results.md's."""
+
+from __future__ import annotations
+
+import logging
+import os
+import subprocess
+import sys
+import warnings
+from pathlib import Path
+
+import pytest
+from pytorch_lightning.utilities.rank_zero import rank_zero_info
+
+from ltmvo.training.trainer import quiet_lightning
+
+ROOT = Path(__file__).resolve().parents[1]
+# what Lightning and torch print on a default run unless filtered, in the words they use
+THIRD_PARTY = ("Tip:", "litlogger", "LeafSpec", "deprecated", "across ranks", "Warning")
+
+
+def test_quiet_lightning_drops_the_tip_and_keeps_other_messages(caplog):
+    quiet_lightning()
+    with caplog.at_level(logging.INFO, logger="pytorch_lightning.utilities.rank_zero"):
+        rank_zero_info("💡 Tip: For seamless cloud logging, try installing litlogger")
+        rank_zero_info("GPU available: False, used: False")
+    assert [r.getMessage() for r in caplog.records] == ["GPU available: False, used: False"]
+
+
+# Lightning's warnings that a default run raises, and the modules that raise them
+LIGHTNING_WARNINGS = [
+    ("pytorch_lightning.utilities._pytree", "`isinstance(treespec, LeafSpec)` is deprecated, use ...", FutureWarning),
+    ("pytorch_lightning.utilities.data", "Total length of `list` across ranks is zero.", UserWarning),
+    ("pytorch_lightning.loops.fit_loop", "Found 172 module(s) in eval mode at the start of training.", UserWarning),
+]
+
+
+def _warn_from(module: str, message: str, category: type[Warning]) -> None:
+    code = compile(f"import warnings\nwarnings.warn({message!r}, {category.__name__})", module, "exec")
+    exec(code, {"__name__": module})
+
+
+@pytest.mark.parametrize(("module", "message", "category"), LIGHTNING_WARNINGS)
+def test_quiet_lightning_drops_lightnings_warnings_only_where_they_arise(module, message, category):
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        quiet_lightning()
+        _warn_from(module, message, category)
+        _warn_from("mypackage.train", message, category)  # the same words elsewhere still show
+    assert [w.filename for w in caught] == ["mypackage.train"]
+
+
+def test_a_default_run_prints_no_third_party_warning_and_results_md_rows(tmp_path):
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONWARNINGS"}
+    out = tmp_path / "run"
+    command = [sys.executable, str(ROOT / "recipes" / "baseline.py"), "--preset", "smoke", "--out", str(out)]
+    proc = subprocess.run(
+        command, cwd=ROOT, env={**env, "OMP_NUM_THREADS": "1"}, capture_output=True, text=True, timeout=600
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    said = [line for line in proc.stderr.splitlines() if any(word in line for word in THIRD_PARTY)]
+    assert not said, "\n".join(said)
+    assert "Modules in train mode" in proc.stderr  # Lightning's own summary is still shown
+
+    def rows(text: str) -> list[str]:
+        return [line for line in text.splitlines() if line.startswith("|")]
+
+    results = rows((out / "results.md").read_text())
+    assert any(line.startswith("| straight_line |") for line in results)
+    assert rows(proc.stdout) == results
