@@ -68,3 +68,12 @@ def test_a_default_run_prints_no_third_party_warning_and_results_md_rows(tmp_pat
     results = rows((out / "results.md").read_text())
     assert any(line.startswith("| straight_line |") for line in results)
     assert rows(proc.stdout) == results
+
+
+def test_parsing_a_recipes_command_line_warns_nothing(tmp_path):
+    from recipes.experiment.cli import parse_recipe_args, recipe_parser
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a deprecation warning of jsonargparse's fails here
+        args, _ = parse_recipe_args(recipe_parser("t"), "two_stage", ["--preset", "smoke", "--out", str(tmp_path)])
+    assert args.preset == "smoke"

@@ -6,6 +6,7 @@ import os
 import resource
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -63,8 +64,54 @@ def test_a_runs_config_yaml_round_trips_through_config_and_print_config(tmp_path
     assert exit_.value.code == 0
     printed = capsys.readouterr().out
     (tmp_path / "printed.yaml").write_text(printed)
-    assert load_config(tmp_path / "printed.yaml") == config
-    assert printed == (tmp_path / "config.yaml").read_text()
+    assert parse("--config", str(tmp_path / "printed.yaml")).config == config
+    assert printed.startswith((tmp_path / "config.yaml").read_text())  # the configuration, then run:
+    assert load_config(tmp_path / "config.yaml") == config
+
+
+def _printed(capsys, *argv: str, recipe: str = "two_stage") -> str:
+    with pytest.raises(SystemExit) as exit_:
+        parse(*argv, "--print-config", recipe=recipe)
+    assert exit_.value.code == 0
+    return capsys.readouterr().out
+
+
+def test_print_config_includes_the_run_flags_and_its_output_gives_the_same_run(tmp_path, capsys):
+    argv = [
+        "--preset", "smoke", "--logger", "tensorboard", "--out", str(tmp_path / "run"), "--test", "9",
+        "--accelerator", "cpu", "--depth", "--log-images-every", "7", "--optim.lr", "0.02", "--seed", "3",
+    ]  # fmt: skip
+    printed = _printed(capsys, *argv)
+    run = yaml.safe_load(printed)["run"]
+    assert (run["preset"], run["logger"], run["out"]) == ("smoke", "tensorboard", str(tmp_path / "run"))
+    assert (run["test"], run["accelerator"], run["depth"], run["log_images_every"]) == ("9", "cpu", True, 7)
+    (tmp_path / "printed.yaml").write_text(printed)
+    again, first = parse("--config", str(tmp_path / "printed.yaml")), parse(*argv)
+    assert replace(again, overrides={}) == replace(first, overrides={})  # every option, the config's too
+    assert again.variant_config("one_layer") == first.variant_config("one_layer")  # what ablations train
+    # a flag on the command line wins over the file's run: value
+    again = parse("--config", str(tmp_path / "printed.yaml"), "--logger", "csv")
+    assert again.trainer.logger == "csv" and again.preset == "smoke" and again.config.optim.lr == 0.02
+
+
+def test_print_config_records_a_recipes_own_flags(tmp_path, capsys):
+    def parser():
+        built = recipe_parser("t")
+        built.add_argument("--seeds", type=int, nargs="+", default=[0], help="seeds")
+        return built
+
+    with pytest.raises(SystemExit):
+        parse_recipe_args(parser(), "ablations", ["--preset", "smoke", "--seeds", "0", "1", "--print-config"])
+    printed = capsys.readouterr().out
+    assert yaml.safe_load(printed)["run"]["seeds"] == [0, 1]
+    (tmp_path / "printed.yaml").write_text(printed)
+    assert parse_recipe_args(parser(), "ablations", ["--config", str(tmp_path / "printed.yaml")])[1].seeds == [0, 1]
+
+
+def test_a_config_files_unknown_run_flag_is_named(tmp_path, capsys):
+    path = tmp_path / "c.yaml"
+    path.write_text(yaml.safe_dump({"run": {"prest": "smoke"}}))
+    assert "run.prest: not a flag of this recipe" in parse_error(capsys, "--config", str(path))
 
 
 def test_the_pose_init_flag_is_recorded_absolute_over_the_dotted_field(tmp_path, monkeypatch):

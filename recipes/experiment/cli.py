@@ -6,7 +6,10 @@ built in layers, each over the one before: the ``--preset`` of the recipe's vari
 config's field paths (``--data.batch_size 4``, ``--optim.lr 1e-3``, ``--model.first_layer_skip
 false``), then the convenience flags ``--seed``, ``--stride`` and ``--pose-init``. ``--data KIND``
 and ``--root PATH`` spell ``--data.source`` and ``--data.root``. ``--print-config`` prints the
-result as YAML that ``--config`` reads back.
+result as YAML that ``--config`` reads back, and after it a ``run:`` section with the run's other
+flags (:data:`RUN_FLAGS` and the recipe's own: ``preset``, ``out``, ``logger``, the sequences, ...);
+``--config`` of the printed file gives the same run, and a flag on the command line still wins over
+the file's ``run:`` value.
 
 The dotted options come from the dataclasses' type hints and docstrings (jsonargparse). Parsing
 imports neither torch nor Lightning, so ``--help`` is quick; every bad value is one line on stderr
@@ -63,6 +66,30 @@ PRESETS = ("paper", "tiny", "smoke")
 SECTIONS = ("model", "data", "loss", "optim", "stage2")
 # Options that spell a dotted config option.
 ALIASES = {"--data": "--data.source", "--root": "--data.root"}
+#: The flags ``--print-config`` writes in its ``run:`` section (namespace names), besides the
+#: recipe's own; the others are in the configuration (``--seed``, ``--stride``, ``--pose-init``)
+#: or say what to do with an existing run folder (``--resume``, ``--overwrite``).
+RUN_FLAGS = (
+    "preset",
+    "out",
+    "train",
+    "test",
+    "split",
+    "allow_missing",
+    "gt_dir",
+    "camera",
+    "fov_deg",
+    "max_diff",
+    "accelerator",
+    "devices",
+    "strategy",
+    "quiet",
+    "depth",
+    "logger",
+    "log_images_every",
+    "init",
+    "depth_init",
+)
 
 
 @dataclass(frozen=True)
@@ -250,6 +277,12 @@ class RecipeParser:
     def add_argument(self, *names: str, **kwargs: Any) -> None:
         self.extra.append((names, kwargs))
 
+    @property
+    def run_flags(self) -> tuple[str, ...]:
+        """The namespace names of the ``run:`` section: :data:`RUN_FLAGS`, then the recipe's own."""
+        own = [kwargs.get("dest") or names[0].lstrip("-").replace("-", "_") for names, kwargs in self.extra]
+        return (*RUN_FLAGS, *own)
+
     def build(self, base: ExperimentConfig) -> jsonargparse.ArgumentParser:
         from jsonargparse import ArgumentParser, DefaultHelpFormatter
 
@@ -261,7 +294,6 @@ class RecipeParser:
             formatter_class=Formatter,
             exit_on_error=False,
             default_env=False,
-            default_meta=False,
         )
         data = parser.add_argument_group("data")
         if not self.trains:
@@ -446,13 +478,39 @@ def _writable_folder(path: Path) -> Path:
     return path
 
 
-def _pre_parse(argv: Sequence[str]) -> tuple[str, str | None]:
-    """``--preset`` and ``--config``, which the other options' defaults depend on."""
+def _pre_parse(argv: Sequence[str]) -> tuple[str | None, str | None]:
+    """``--preset`` (None where not given) and ``--config``, which the other options' defaults depend on."""
     pre = argparse.ArgumentParser(add_help=False)
-    pre.add_argument("--preset", default="tiny")
+    pre.add_argument("--preset")
     pre.add_argument("--config")
     known, _ = pre.parse_known_args(argv)
     return known.preset, known.config
+
+
+def _run_section(config_file: str | None, flags: Sequence[str]) -> dict[str, Any]:
+    """The ``run:`` section of ``--config`` (``--print-config``'s output): flag name -> value."""
+    if config_file is None:
+        return {}
+    try:
+        section = read_config_dict(config_file).get("run", {})
+    except ConfigError as error:
+        where = "" if str(error).startswith(config_file) else f" {config_file}"
+        usage_error(f"--config{where}: {error}")
+    if not isinstance(section, dict):
+        usage_error(f"--config {config_file}: run: expected a mapping of flags, got {type(section).__name__}")
+    unknown = [key for key in section if key not in flags]
+    if unknown:
+        usage_error(f"--config {config_file}: run.{unknown[0]}: not a flag of this recipe (known: {', '.join(flags)})")
+    return section
+
+
+def _printed_config(config: ExperimentConfig, ns: Any, flags: Sequence[str], preset: str, out: Path) -> str:
+    """``--print-config``'s output: the configuration, then the ``run:`` section of the other flags."""
+    import yaml
+
+    run = {name: getattr(ns, name, None) for name in flags}
+    run.update(preset=preset, out=str(out))
+    return config_yaml(config) + yaml.safe_dump({"run": run}, sort_keys=False)
 
 
 def _nested(flat: dict[str, Any]) -> dict[str, Any]:
@@ -481,7 +539,8 @@ def _layered_config(variant: str, preset: str, config_file: str | None, ns: Any,
     overrides: dict[str, Any] = {}
     if config_file is not None:
         try:
-            from_file = _flat(merge_config_dicts({}, read_config_dict(config_file)))
+            in_file = {k: v for k, v in read_config_dict(config_file).items() if k != "run"}
+            from_file = _flat(merge_config_dicts({}, in_file))
             with_overrides(base, _nested(from_file))
         except ConfigError as error:
             where = "" if str(error).startswith(config_file) else f" {config_file}"
@@ -524,12 +583,18 @@ def parse_recipe_args(parser: RecipeParser, recipe: str, argv: Sequence[str] | N
     if parser.trains:
         argv = _rewrite_aliases(argv)
     preset_name, config_file = _pre_parse(argv)
+    run_defaults = _run_section(config_file, parser.run_flags) if parser.trains else {}
+    if preset_name is None:
+        preset_name = str(run_defaults.get("preset", "tiny"))
     if preset_name not in PRESETS:
         usage_error(f"--preset: expected one of {', '.join(PRESETS)}, got {preset_name!r}")
     variant = recipe if recipe in VARIANTS else "two_stage"
     try:
         base = experiment_preset(variant, preset_name)
-        ns = parser.build(base).parse_args(argv)
+        built = parser.build(base)
+        if run_defaults:
+            built.set_defaults({k: v for k, v in run_defaults.items() if k != "preset"})
+        ns = built.parse_args(argv)
     except ConfigError as error:
         usage_error(str(error))
     except Exception as error:  # jsonargparse's ArgumentError: a bad value or an unknown option
@@ -540,9 +605,6 @@ def parse_recipe_args(parser: RecipeParser, recipe: str, argv: Sequence[str] | N
         usage_error(f"--stride: expected a positive integer, got {ns.stride}")
     if parser.trains:
         config, overrides = _layered_config(variant, preset_name, config_file, ns, argv)
-        if ns.print_config:
-            print(config_yaml(config), end="")
-            raise SystemExit(0)
     else:
         if ns.root is not None and not Path(ns.root).exists():
             usage_error(f"--root: {ns.root} does not exist")
@@ -574,6 +636,9 @@ def parse_recipe_args(parser: RecipeParser, recipe: str, argv: Sequence[str] | N
     _check_accelerator(ns.accelerator)
     devices = _devices(ns.devices, ns.accelerator)
     out = _writable_folder(Path(ns.out) if ns.out else Path("runs") / f"{recipe}-{preset_name}")
+    if getattr(ns, "print_config", False):
+        print(_printed_config(config, ns, parser.run_flags, preset_name, out), end="")
+        raise SystemExit(0)
     checkpoint = getattr(ns, "checkpoint", None)
     args = RecipeArgs(
         config=config,
