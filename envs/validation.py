@@ -21,6 +21,10 @@ The model runs in eval mode under ``torch.inference_mode`` on the module's devic
 submodule gets back the train/eval mode it had (a frozen, eval-mode part stays in eval mode). Under
 DDP the global-zero rank evaluates and broadcasts the numbers, so every rank logs the same values.
 
+Into TensorBoard loggers (the recipes' ``--logger tensorboard``) the global-zero rank also logs each
+sequence's top-down trajectory, the Sim(3)-aligned estimate over the ground truth, as the image
+``{prefix}/trajectory/{source name}`` at the evaluation's step: stage 1 and stage 2 alike.
+
 While it runs, one bar over the frames of all sources (frames/s, on stderr) shows its progress;
 by default it follows the trainer: none when the trainer has no progress bar (``quiet``).
 """
@@ -71,6 +75,7 @@ class StreamingValidation(pl.Callback):
         results: after an evaluation, source name -> its metrics (as
             :func:`envs.evaluate.evaluate_agent` returns them: the scores of
             :func:`ltmvo.evaluation.score_trajectory`, NaN included, and ``"mean_reward"``).
+        trajectories: on the rank that evaluated, source name -> (estimate, ground truth) poses.
     """
 
     def __init__(
@@ -114,6 +119,7 @@ class StreamingValidation(pl.Callback):
         self.prefix = prefix
         self.progress = progress
         self.results: dict[str, dict[str, Any]] = {}
+        self.trajectories: dict[str, tuple[Any, Any]] = {}
 
     # -- Lightning hooks ----------------------------------------------------------------------------
 
@@ -136,7 +142,27 @@ class StreamingValidation(pl.Callback):
         logged = self.summarise(results)
         for name, value in logged.items():
             pl_module.log(name, value, on_step=False, on_epoch=True)
+        if trainer.is_global_zero:
+            self._log_trajectories(trainer)
         return logged
+
+    def _log_trajectories(self, trainer: pl.Trainer) -> None:
+        """Each sequence's aligned trajectory as a TensorBoard image (only into TensorBoard loggers)."""
+        from pytorch_lightning.loggers import TensorBoardLogger
+
+        boards = [logger for logger in trainer.loggers if isinstance(logger, TensorBoardLogger)]
+        if not boards:
+            return
+        from ltmvo.evaluation.metrics import align_trajectory
+        from ltmvo.evaluation.plots import trajectory_image
+
+        for name, (estimate, gt) in self.trajectories.items():
+            aligned = align_trajectory(gt, estimate, align="sim3")[0]
+            image = trajectory_image(gt, {"estimate (Sim(3))": aligned}, title=f"{name}, step {trainer.global_step}")
+            for board in boards:
+                board.experiment.add_image(
+                    f"{self.prefix}/trajectory/{name}", image, trainer.global_step, dataformats="HWC"
+                )
 
     def run_sequences(self, pl_module: pl.LightningModule, *, progress: bool = False) -> dict[str, dict[str, float]]:
         """Stream the module's model over every source; source name -> metrics. Restores the modes.
@@ -159,10 +185,11 @@ class StreamingValidation(pl.Callback):
             results = {}
             for source in self.sources:
                 bar.set_postfix_str(source.name, refresh=False)
-                _, _, metrics = evaluate_agent(
+                estimate, gt, metrics = evaluate_agent(
                     agent, source, length=self.length, lengths=self.lengths, step=self.step, on_frame=bar.update
                 )
                 results[source.name] = metrics
+                self.trajectories[source.name] = (estimate, gt)
         finally:
             bar.close()
             for module, training in modes.items():

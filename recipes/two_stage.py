@@ -27,7 +27,9 @@ def main(argv: list[str] | None = None) -> None:
     # of this run's own training sequences.
     cache = run_feature_cache(stage1, config, data.train, out, args.trainer)
     names = [source.name for source in data.train]
-    stage2 = run_stage2(stage1, cache, config, out, args.trainer, sequences=names, resume=args.resume)
+    stage2 = run_stage2(
+        stage1, cache, config, out, args.trainer, sequences=names, validation=data.test, resume=args.resume
+    )
 
     # Evaluation: stream every test sequence through the environment, as a deployed VO would run.
     stages = {"stage 1": out / "stage1", "stage 2": out / "stage2"}

@@ -22,7 +22,7 @@ from ltmvo.losses.photometric import identity_errors, min_reprojection
 from ltmvo.nn.vo_model import VOModel
 from ltmvo.training.image_log import IMAGE_NAMES, ImageLog, view_images
 from ltmvo.training.stage1 import Stage1System
-from ltmvo.training.trainer import LOG_IMAGES_EVERY, build_trainer
+from ltmvo.training.trainer import HPARAMS_METRICS, LOG_IMAGES_EVERY, build_trainer
 from recipes.experiment.cli import TrainerOptions, parse_recipe_args, recipe_parser
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -146,8 +146,39 @@ def test_a_two_stage_smoke_run_logs_images_in_stage_1_and_scalars_in_stage_2(tmp
         boards[stage] = EventAccumulator(str(folder), size_guidance={"images": 0, "scalars": 0})
         boards[stage].Reload()
     stage1, stage2 = (boards[stage].Tags() for stage in ("stage1", "stage2"))
-    assert set(stage1["images"]) == {f"images/{name}" for name in IMAGE_NAMES}
+    trajectory = "val/trajectory/synthetic-009"  # the streaming validation's aligned trajectory
+    assert set(stage1["images"]) == {f"images/{name}" for name in IMAGE_NAMES} | {trajectory}
     assert [image.step for image in boards["stage1"].Images("images/target")] == [0, 2, 4]  # smoke: 6 steps
     assert "train/total" in stage1["scalars"] and "val/ate_m" in stage1["scalars"]
     assert "train/long" in stage2["scalars"]  # L_long, stage 2's objective
-    assert stage2["images"] == []
+    # stage 2 streams the validation sequence too: its scores and its trajectory
+    assert {"val/ate_m", "val/t_rel_percent", "val/ate_m/synthetic-009"} <= set(stage2["scalars"])
+    assert stage2["images"] == [trajectory]
+    image = boards["stage2"].Images(trajectory)[-1]
+    assert (image.width, image.height) == (400, 400)
+    for stage, board in boards.items():
+        # the learning rate of every step, and the configuration in the HPARAMS tab against the scores
+        rates = board.Scalars("lr-Adam")
+        assert rates and rates[0].value == pytest.approx(experiment_preset("two_stage", "smoke").optim.lr), stage
+        hparams = _hparams(board)
+        assert hparams["model.variant"] == "two_layer" and hparams["data.height"] == 64, stage
+        assert _hparams_metrics(board) == set(HPARAMS_METRICS), stage
+
+
+def _hparams(board: EventAccumulator) -> dict[str, object]:
+    from tensorboard.plugins.hparams import plugin_data_pb2
+
+    content = board.PluginTagToContent("hparams")["_hparams_/session_start_info"]
+    info = plugin_data_pb2.HParamsPluginData.FromString(content).session_start_info
+    return {
+        key: value.WhichOneof("kind") and getattr(value, value.WhichOneof("kind"))
+        for key, value in info.hparams.items()
+    }
+
+
+def _hparams_metrics(board: EventAccumulator) -> set[str]:
+    from tensorboard.plugins.hparams import plugin_data_pb2
+
+    content = board.PluginTagToContent("hparams")["_hparams_/experiment"]
+    experiment = plugin_data_pb2.HParamsPluginData.FromString(content).experiment
+    return {info.name.tag for info in experiment.metric_infos}

@@ -8,7 +8,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from ltmvo.evaluation.metrics import kitti_relative_errors
-from ltmvo.evaluation.plots import plot_errors_per_length, plot_trajectories
+from ltmvo.evaluation.plots import plot_errors_per_length, plot_trajectories, trajectory_image
 from ltmvo.evaluation.trajectory import chain
 
 
@@ -75,3 +75,11 @@ def test_error_plot(tmp_path):
         plot_errors_per_length(tmp_path / "none.png", {})
     with pytest.raises(TypeError, match="KittiErrors"):
         plot_errors_per_length(tmp_path / "bad.png", {"A": 1.0})
+
+
+def test_trajectory_image_is_the_plots_pixels_as_an_array(tmp_path):
+    gt, est = loop(60, 0.0, 0), loop(60, 0.02, 1)
+    image = trajectory_image(gt, {"estimate": est}, size=(300, 200))
+    assert image.shape == (200, 300, 3) and image.dtype == np.uint8
+    written = read_png(plot_trajectories(tmp_path / "t.png", gt, {"estimate": est}, size=(300, 200)))
+    assert np.abs(written[..., ::-1].astype(int) - image).max() <= 1  # the same figure (cv2 reads BGR)

@@ -23,7 +23,7 @@ from ltmvo.files import atomic_write
 Plane = Literal["xz", "xy", "yz"]
 _AXES = {"x": 0, "y": 1, "z": 2}
 
-__all__ = ["Plane", "plot_errors_per_length", "plot_trajectories"]
+__all__ = ["Plane", "plot_errors_per_length", "plot_trajectories", "trajectory_image"]
 
 
 def _figure(size: tuple[int, int], dpi: int) -> Figure:
@@ -71,6 +71,21 @@ def plot_trajectories(
     Returns:
         The path written.
     """
+    return _save(_trajectory_figure(gt, estimates, plane=plane, title=title, size=size, dpi=dpi), path)
+
+
+def trajectory_image(gt: Any, estimates: Mapping[str, Any], *, title: str | None = None, **options: Any) -> np.ndarray:
+    """:func:`plot_trajectories`' figure as a uint8 RGB array ``[height, width, 3]`` (a TensorBoard
+    image); ``options``: its ``plane``, ``size`` (here 400 x 400 unless given) and ``dpi``."""
+    options = {"plane": "xz", "size": (400, 400), "dpi": 100, **options}
+    fig = _trajectory_figure(gt, estimates, title=title, **options)
+    fig.canvas.draw()
+    return np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
+
+
+def _trajectory_figure(
+    gt: Any, estimates: Mapping[str, Any], *, plane: Plane, title: str | None, size: tuple[int, int], dpi: int
+) -> Figure:
     if plane not in ("xz", "xy", "yz"):
         raise ValueError(f"plane: expected 'xz', 'xy' or 'yz', got {plane!r}")
     if gt is None and not estimates:
@@ -95,7 +110,7 @@ def plot_trajectories(
     if title:
         ax.set_title(title)
     fig.tight_layout()
-    return _save(fig, path)
+    return fig
 
 
 def plot_errors_per_length(

@@ -13,8 +13,10 @@ A run directory ``out_dir`` gets:
   resumed run continues its version without the rows past the checkpoint
   (:mod:`ltmvo.training.run_log`);
 - with ``logger="tensorboard"``, also ``tensorboard/version_<k>/``: TensorBoard event files of the
-  same terms and, for stage 1, every ``log_images_every`` steps the images of
-  :class:`~ltmvo.training.image_log.ImageLog` (``tensorboard --logdir out_dir/tensorboard``). The
+  same terms, the learning rate of each step (Lightning's ``LearningRateMonitor``: ``lr-Adam``),
+  the configuration as hyper-parameters (the HPARAMS tab, :class:`TensorBoardHparams`, against the
+  streaming validation's ``val/*`` scores) and, for stage 1, every ``log_images_every`` steps the
+  images of :class:`~ltmvo.training.image_log.ImageLog` (``tensorboard --logdir out_dir/tensorboard``). The
   CSV log is kept beside it: it is what a resumed run continues and what ``losses.png`` plots (a
   resumed run's TensorBoard events go to a new version, which TensorBoard shows beside the first).
 
@@ -80,7 +82,9 @@ __all__ = [
     "LOGGERS",
     "LOG_IMAGES_EVERY",
     "AtomicCheckpointIO",
+    "HPARAMS_METRICS",
     "ReseedEachStep",
+    "TensorBoardHparams",
     "build_trainer",
     "checkpoint_dir",
     "last_checkpoint",
@@ -253,6 +257,52 @@ def build_trainer(
     )
 
 
+#: the scores that TensorBoard's HPARAMS tab shows beside the hyper-parameters (streaming validation's)
+HPARAMS_METRICS = ("val/ate_m", "val/t_rel_percent", "val/r_rel_deg_per_m", "val/snippet_ate")
+
+
+def _flat_hparams(tree: dict[str, Any], prefix: str = "") -> dict[str, bool | int | float | str]:
+    """A nested config dict as TensorBoard's hyper-parameters: dotted keys, scalar values (None and
+    sequences as text)."""
+    flat: dict[str, bool | int | float | str] = {}
+    for key, value in tree.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict):
+            flat.update(_flat_hparams(value, f"{name}."))
+        else:
+            flat[name] = value if isinstance(value, bool | int | float | str) else str(value)
+    return flat
+
+
+class TensorBoardHparams(Callback):
+    """The run's configuration in TensorBoard's HPARAMS tab, with :data:`HPARAMS_METRICS` as its scores.
+
+    Lightning's ``TensorBoardLogger`` writes the hyper-parameters to ``hparams.yaml`` only when no
+    metric is named (``default_hp_metric=False``); this writes the plugin's summaries once at the start
+    of fitting, naming the scores without logging a value for them (their values are the scalars of
+    the same names, as the streaming validation logs them).
+    """
+
+    def on_fit_start(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
+        from pytorch_lightning.loggers import TensorBoardLogger
+        from torch.utils.tensorboard.summary import hparams
+
+        config = pl_module.hparams.get("config") if isinstance(pl_module.hparams, dict) else None
+        if not trainer.is_global_zero or not isinstance(config, dict):
+            return
+        params = {
+            **_flat_hparams(config),
+            "trainer.world_size": trainer.world_size,
+            "trainer.num_nodes": trainer.num_nodes,
+        }
+        summaries = hparams(params, dict.fromkeys(HPARAMS_METRICS, 0.0))
+        for logger in trainer.loggers:
+            if isinstance(logger, TensorBoardLogger):
+                writer = logger.experiment._get_file_writer()
+                for summary in summaries:
+                    writer.add_summary(summary)
+
+
 def _loggers(
     logger: bool | str | Logger | Iterable[Logger], out_dir: Path, log_images_every: int
 ) -> tuple[bool | Logger | Iterable[Logger], list[Callback]]:
@@ -266,6 +316,7 @@ def _loggers(
             raise ModuleNotFoundError(
                 "logger 'tensorboard': needs the tensorboard package (pip install 'ltmvo[tensorboard]')"
             )
+        from pytorch_lightning.callbacks import LearningRateMonitor
         from pytorch_lightning.loggers import TensorBoardLogger
 
         from ltmvo.training.image_log import ImageLog  # imports stage 1, which imports this module
@@ -274,7 +325,8 @@ def _loggers(
             RunLog(out_dir, name="logs"),
             TensorBoardLogger(out_dir, name="tensorboard", default_hp_metric=False),
         ]
-        return loggers, [ImageLog(log_images_every)] if log_images_every else []
+        callbacks: list[Callback] = [LearningRateMonitor(logging_interval="step"), TensorBoardHparams()]
+        return loggers, callbacks + ([ImageLog(log_images_every)] if log_images_every else [])
     if isinstance(logger, str):
         raise ValueError(f"logger: expected one of {', '.join(LOGGERS)}, got {logger!r}")
     return logger, []

@@ -248,10 +248,13 @@ def run_stage2(
     trainer: TrainerOptions,
     *,
     sequences: Sequence[str],
+    validation: Sequence[Source] = (),
     resume: bool = False,
 ) -> Path:
     """Stage 2: only the second layer, with L_long, on the cached ``sequences`` (the run's own
-    training sequences; nothing else under ``cache`` is read).
+    training sequences; nothing else under ``cache`` is read). After every epoch the model streams
+    through ``validation`` as in stage 1 (the sequences with ground truth; ``val/*`` scores and,
+    with TensorBoard, trajectory images).
 
     With ``resume`` a finished stage 2 (``DIR/stage2/stage2.pt``, written once training ends) is
     kept when it was trained from this ``checkpoint``'s weights; otherwise a resumed stage 2 first
@@ -270,6 +273,8 @@ def run_stage2(
     resume_from = last_checkpoint(out / "stage2") if resume else None
     if resume_from is not None:
         say(f"stage 2: resuming from {resume_from}")
+    heads = validation_sources(validation)
+    callbacks = [StreamingValidation(heads, on="train", prefix="val", lengths=VALIDATION_LENGTHS)] if heads else []
     path = train_stage2(
         checkpoint,
         cache,
@@ -277,6 +282,7 @@ def run_stage2(
         config=config,
         resume=resume,
         sequences=list(sequences),
+        callbacks=callbacks,
         **trainer.as_kwargs(),
     )
     wait_for_all_ranks()  # rank 0 writes the checkpoint that every rank returns
@@ -334,7 +340,9 @@ def run_method(
     if key2 not in runs:
         cache = run_feature_cache(stage1, config, data.train, stage1.parent, trainer)
         names = [source.name for source in data.train]
-        runs[key2] = run_stage2(stage1, cache, config, out, trainer, sequences=names, resume=resume)
+        runs[key2] = run_stage2(
+            stage1, cache, config, out, trainer, sequences=names, validation=data.test, resume=resume
+        )
     return runs[key2]
 
 
