@@ -18,6 +18,8 @@ Benchmarks (in this order, since later ones divide by figures of earlier ones):
   weights (``bench/training.py``).
 - ``cache_verify``: verifying a whole stage-2 feature cache once (manifests, chunk records, every
   file's sha256) against extracting it (``bench/cache_verify.py``).
+- ``evaluation_cli``: ``python -m ltmvo.evaluation`` against ``evo_ape`` on KITTI 00's 4541 poses,
+  whole commands (``bench/evaluation_cli.py``).
 
 A ratio is a quotient of two figures measured in the same process, close together in time, so load
 from other processes on a shared machine touches both; absolute figures are only meaningful with
@@ -52,7 +54,7 @@ import torch  # noqa: E402
 from bench import common  # noqa: E402
 from bench.common import ROOT, Options, Section  # noqa: E402
 
-BENCHMARKS = ("streaming", "memory", "efficiency", "data", "export", "training", "cache_verify")
+BENCHMARKS = ("streaming", "memory", "efficiency", "data", "export", "training", "cache_verify", "evaluation_cli")
 
 
 def _module(name: str):  # noqa: ANN202
@@ -68,6 +70,8 @@ def _module(name: str):  # noqa: ANN202
         from bench import export as module
     elif name == "cache_verify":
         from bench import cache_verify as module
+    elif name == "evaluation_cli":
+        from bench import evaluation_cli as module
     else:
         from bench import data as module
     return module

@@ -20,15 +20,25 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from evo.core import metrics
+from evo.core import filters, metrics
 from evo.core.result import Result
 from evo.core.units import Unit
 from evo.tools import file_interface
 
 from ltmvo.errors import DataError
-from ltmvo.evaluation.trajectory import to_evo
+from ltmvo.evaluation.trajectory import check_poses, to_evo
+from ltmvo.geometry.se3_numpy import rigid_inverse
 
-__all__ = ["DELTA_UNITS", "ape_result", "ape_statistics", "rpe_results", "rpe_statistics", "save_result", "statistics"]
+__all__ = [
+    "DELTA_UNITS",
+    "ape_result",
+    "ape_statistics",
+    "rotation_angles_deg",
+    "rpe_results",
+    "rpe_statistics",
+    "save_result",
+    "statistics",
+]
 
 #: ``--delta-unit`` letters and evo's units.
 DELTA_UNITS: dict[str, Unit] = {"f": Unit.frames, "m": Unit.meters}
@@ -86,20 +96,39 @@ def rpe_results(gt: Any, est: Any, *, delta: float = 1.0, delta_unit: str = "f")
         raise ValueError(f"delta_unit: expected one of {sorted(DELTA_UNITS)}, got {delta_unit!r}")
     if not (np.isfinite(delta) and delta > 0) or (delta_unit == "f" and float(delta) != int(delta)):
         raise ValueError(f"delta: expected a positive {'integer ' if delta_unit == 'f' else ''}distance, got {delta!r}")
-    ref, traj = _pair(gt, est, None)
-    relations = {
-        "translation_m": metrics.PoseRelation.translation_part,
-        "rotation_deg": metrics.PoseRelation.rotation_angle_deg,
+    unit = DELTA_UNITS[delta_unit]
+    gt_arr, est_arr = check_poses(gt, "gt"), check_poses(est, "est")
+    if gt_arr.shape[0] != est_arr.shape[0]:
+        raise DataError(f"RPE: trajectories must have the same number of poses, got {len(gt_arr)} and {len(est_arr)}")
+    translation = metrics.RPE(metrics.PoseRelation.translation_part, delta=float(delta), delta_unit=unit)
+    rotation = metrics.RPE(metrics.PoseRelation.rotation_angle_deg, delta=float(delta), delta_unit=unit)
+    try:
+        # the pairs as evo_rpe picks them (consecutive, along the estimate)
+        pairs = metrics.id_pairs_from_delta(list(est_arr), translation.delta, unit, translation.rel_delta_tol)
+    except (metrics.MetricsException, filters.FilterException) as error:
+        raise DataError(f"RPE with delta {delta:g} {delta_unit}: {error}") from None
+    # evo's error poses E_i = (Q_i^-1 Q_j)^-1 (P_i^-1 P_j) (its RPE.rpe_base), all pairs at once; then
+    # the translation norms and the rotation angles (evo: pair by pair, 2.8 s on KITTI 00's 4540 pairs)
+    first, second = (np.array(index) for index in zip(*pairs))
+    ref_rel = rigid_inverse(gt_arr[first]) @ gt_arr[second]
+    est_rel = rigid_inverse(est_arr[first]) @ est_arr[second]
+    errors = rigid_inverse(ref_rel) @ est_rel
+    for rpe in (translation, rotation):
+        rpe.E, rpe.delta_ids = list(errors), [int(j) for j in second]
+    translation.error = np.linalg.norm(errors[:, :3, 3], axis=1)
+    rotation.error = rotation_angles_deg(errors[:, :3, :3])
+    return {
+        "translation_m": translation.get_result("reference", "estimate"),
+        "rotation_deg": rotation.get_result("reference", "estimate"),
     }
-    results = {}
-    for key, relation in relations.items():
-        rpe = metrics.RPE(relation, delta=float(delta), delta_unit=DELTA_UNITS[delta_unit], all_pairs=False)
-        try:
-            rpe.process_data((ref, traj))
-        except metrics.MetricsException as error:
-            raise DataError(f"RPE with delta {delta:g} {delta_unit}: {error}") from None
-        results[key] = rpe.get_result("reference", "estimate")
-    return results
+
+
+def rotation_angles_deg(rotations: np.ndarray) -> np.ndarray:
+    """The angles (deg, >= 0) of rotation matrices ``[M, 3, 3]``, as evo's ``so3_log_angle`` gives
+    each (the norm of scipy's rotation vector), in one call."""
+    from scipy.spatial.transform import Rotation
+
+    return np.abs(np.rad2deg(Rotation.from_matrix(rotations).magnitude()))
 
 
 def rpe_statistics(results: dict[str, Result], *, delta: float, delta_unit: str) -> dict[str, Any]:

@@ -448,27 +448,32 @@ def snippet_ate(
     if num < n:
         raise ShapeError(f"gt, est: need at least n={n} poses for a snippet, got {num}")
     if chaining == "exact":
-        starts = range(num - n + 1)
+        # every snippet at once: [S, n] frame indices, positions relative to each snippet's first frame
+        count = num - n + 1
+        windows = np.arange(count)[:, None] + np.arange(n)
+        g = np.einsum("sij,skj->ski", rigid_inverse(gt_arr[:count])[:, :3], gt_arr[windows][..., 3])
+        p = np.einsum("sij,skj->ski", rigid_inverse(est_arr[:count])[:, :3], est_arr[windows][..., 3])
+        values = _snippet_errors(g, p)
     elif chaining == "monodepth2":
-        starts = range(num - 1)
         # Monodepth2's local pose between i and i+1 is inv(inv(G_i) G_{i+1}) = T_{i->i+1}.
         local_gt = rigid_inverse(gt_arr[1:]) @ gt_arr[:-1]
         local_est = rigid_inverse(est_arr[1:]) @ est_arr[:-1]
+        chained = (
+            (_chain_monodepth2(local_gt[i : i + n - 1]), _chain_monodepth2(local_est[i : i + n - 1]))
+            for i in range(num - 1)
+        )
+        values = np.concatenate([_snippet_errors(g[None], p[None]) for g, p in chained])
     else:
         raise ValueError(f"chaining: expected 'exact' or 'monodepth2', got {chaining!r}")
-    errors = []
-    for i in starts:
-        if chaining == "exact":
-            g = (rigid_inverse(gt_arr[i]) @ gt_arr[i : i + n])[:, :3, 3]
-            p = (rigid_inverse(est_arr[i]) @ est_arr[i : i + n])[:, :3, 3]
-        else:
-            g, p = _chain_monodepth2(local_gt[i : i + n - 1]), _chain_monodepth2(local_est[i : i + n - 1])
-        p = p + (g[0] - p[0])  # SfMLearner's first-point offset (zero here, kept for the definition)
-        denom = float(np.sum(p * p))
-        scale = float(np.sum(g * p)) / denom if denom > 0 else 0.0
-        errors.append(np.sqrt(np.sum((scale * p - g) ** 2)) / g.shape[0])
-    values = np.array(errors)
     return float(values.mean()), float(values.std())
+
+
+def _snippet_errors(g: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """||s p - g||_F / n of snippets' positions ``[S, n, 3]``, s each one's least-squares scale."""
+    p = p + (g[:, :1] - p[:, :1])  # SfMLearner's first-point offset (zero here, kept for the definition)
+    denom = np.sum(p * p, axis=(1, 2))
+    scale = np.divide(np.sum(g * p, axis=(1, 2)), denom, out=np.zeros_like(denom), where=denom > 0)
+    return np.sqrt(np.sum((scale[:, None, None] * p - g) ** 2, axis=(1, 2))) / g.shape[1]
 
 
 def _chain_monodepth2(local: np.ndarray) -> np.ndarray:
