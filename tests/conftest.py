@@ -58,3 +58,70 @@ def two_rank_script(tmp_path):
         return [json.loads((out / f"rank{r}.json").read_text()) for r in (0, 1)], out
 
     return run
+
+
+#: A stage-1 DDP run on two CPU processes (gloo) over four random snippets, ``python SCRIPT OUT``:
+#: two devices on this machine, or under torchrun one device on each of two "nodes"
+#: (``num_nodes=2``). Each rank writes ``OUT/rank{R}.json``: its ranks, what it saw, its weights' hash.
+DDP_STAGE1_SCRIPT = """
+import json
+import os
+import sys
+from pathlib import Path
+
+import pytorch_lightning as pl
+import torch
+
+from ltmvo.config import experiment_preset
+from ltmvo.nn.vo_model import VOModel
+from ltmvo.training.checkpoints import state_dict_hash
+from ltmvo.training.stage1 import Stage1System
+from ltmvo.training.trainer import build_trainer
+from recipes.experiment.distributed import rank_and_world_size
+
+
+class Snippets(torch.utils.data.Dataset):
+    def __init__(self):
+        self.frames = torch.rand(4, 3, 3, 64, 64, generator=torch.Generator().manual_seed(0))
+
+    def __len__(self):
+        return len(self.frames)
+
+    def __getitem__(self, i):
+        K = torch.tensor([[37.0, 0.0, 31.5], [0.0, 123.0, 31.5], [0.0, 0.0, 1.0]])
+        return {"frames": self.frames[i], "K": K, "index": i}
+
+
+class Report(pl.Callback):
+    def __init__(self):
+        self.seen = []
+
+    def on_train_batch_start(self, trainer, pl_module, batch, batch_idx):
+        self.seen += batch["index"].tolist()
+
+    def on_train_end(self, trainer, pl_module):
+        report = {
+            "world_size": trainer.world_size, "seen": self.seen, "global_step": trainer.global_step,
+            "backend": torch.distributed.get_backend(), "initial": INITIAL,
+            "parameters": state_dict_hash(dict(pl_module.model.named_parameters())),
+            "global_rank": trainer.global_rank, "node_rank": trainer.node_rank, "num_nodes": trainer.num_nodes,
+            "distributed": list(rank_and_world_size()),  # what the feature cache splits the sequences by
+        }
+        Path(sys.argv[1], f"rank{trainer.global_rank}.json").write_text(json.dumps(report))
+
+
+if __name__ == "__main__":
+    devices, num_nodes = (1, 2) if "TORCHELASTIC_RUN_ID" in os.environ else (2, 1)
+    config = experiment_preset("baseline", "smoke")
+    trainer = build_trainer(config, sys.argv[1], accelerator="cpu", devices=devices, num_nodes=num_nodes,
+                            strategy="ddp", max_epochs=1, quiet=True, callbacks=[Report()], logger=False)
+    model = VOModel.from_config(config.model)
+    INITIAL = state_dict_hash(dict(model.named_parameters()))
+    trainer.fit(Stage1System(model, config), torch.utils.data.DataLoader(Snippets(), batch_size=1))
+"""
+
+
+@pytest.fixture
+def ddp_stage1_script() -> str:
+    """:data:`DDP_STAGE1_SCRIPT`'s source."""
+    return DDP_STAGE1_SCRIPT

@@ -192,63 +192,9 @@ def test_system_checks_and_plain_hyperparameters():
     assert frames.is_contiguous() and inputs.is_contiguous() and torch.equal(frames, channels_last)
 
 
-_DDP_SCRIPT = '''
-"""Stage 1 under DDP on two CPU processes (gloo); each rank writes what it saw and its weights' hash."""
-import json
-import sys
-from pathlib import Path
-
-import pytorch_lightning as pl
-import torch
-
-from ltmvo.config import experiment_preset
-from ltmvo.nn.vo_model import VOModel
-from ltmvo.training.checkpoints import state_dict_hash
-from ltmvo.training.stage1 import Stage1System
-from ltmvo.training.trainer import build_trainer
-
-
-class Snippets(torch.utils.data.Dataset):
-    def __init__(self):
-        self.frames = torch.rand(4, 3, 3, 64, 64, generator=torch.Generator().manual_seed(0))
-
-    def __len__(self):
-        return len(self.frames)
-
-    def __getitem__(self, i):
-        K = torch.tensor([[37.0, 0.0, 31.5], [0.0, 123.0, 31.5], [0.0, 0.0, 1.0]])
-        return {"frames": self.frames[i], "K": K, "index": i}
-
-
-class Report(pl.Callback):
-    def __init__(self):
-        self.seen = []
-
-    def on_train_batch_start(self, trainer, pl_module, batch, batch_idx):
-        self.seen += batch["index"].tolist()
-
-    def on_train_end(self, trainer, pl_module):
-        report = {
-            "world_size": trainer.world_size, "seen": self.seen, "global_step": trainer.global_step,
-            "backend": torch.distributed.get_backend(), "initial": INITIAL,
-            "parameters": state_dict_hash(dict(pl_module.model.named_parameters())),
-        }
-        Path(sys.argv[1], f"rank{trainer.global_rank}.json").write_text(json.dumps(report))
-
-
-if __name__ == "__main__":
-    config = experiment_preset("baseline", "smoke")
-    trainer = build_trainer(config, sys.argv[1], devices=2, strategy="ddp", max_epochs=1, quiet=True,
-                            callbacks=[Report()], logger=False)
-    model = VOModel.from_config(config.model)
-    INITIAL = state_dict_hash(dict(model.named_parameters()))
-    trainer.fit(Stage1System(model, config), torch.utils.data.DataLoader(Snippets(), batch_size=1))
-'''
-
-
-def test_ddp_on_two_cpu_processes_splits_the_data_and_keeps_weights_in_sync(two_rank_script):
+def test_ddp_on_two_cpu_processes_splits_the_data_and_keeps_weights_in_sync(two_rank_script, ddp_stage1_script):
     # "ddp" starts the script again for rank 1, so it runs as a script of its own, not inside pytest
-    reports, out = two_rank_script(_DDP_SCRIPT)
+    reports, out = two_rank_script(ddp_stage1_script)
     assert all(r["world_size"] == 2 and r["backend"] == "gloo" and r["global_step"] == 2 for r in reports)
     seen = [set(r["seen"]) for r in reports]
     assert not seen[0] & seen[1] and seen[0] | seen[1] == {0, 1, 2, 3}  # DistributedSampler split the snippets

@@ -38,8 +38,10 @@ Checkpoints are taken at the end of each epoch, so a killed run resumes from an 
 next epoch), so stop at a multiple of ``steps_per_epoch`` to continue later. On GPUs, bilinear
 sampling's backward uses atomic additions, so runs agree only to rounding.
 
-Multi-device: ``accelerator``, ``devices`` and ``strategy`` go to Lightning as they are (e.g.
-``devices=2, strategy="ddp"``; on CPUs DDP uses the gloo backend). ``"ddp"`` launches the calling
+Multi-device: ``accelerator``, ``devices``, ``strategy`` and ``num_nodes`` go to Lightning as they
+are (e.g. ``devices=2, strategy="ddp"``; on CPUs DDP uses the gloo backend). On several machines
+each one starts its ``devices`` processes itself (torchrun, or SLURM's srun; Lightning reads their
+environment), and the global rank runs over every process of every machine. ``"ddp"`` launches the calling
 script again once per extra device, so call this from a script guarded by
 ``if __name__ == "__main__":``; ``"ddp_spawn"`` runs from anywhere but pickles the system and the
 dataloaders.
@@ -194,6 +196,7 @@ def build_trainer(
     accelerator: str = "cpu",
     devices: int | str | Sequence[int] = 1,
     strategy: str | Any = "auto",
+    num_nodes: int = 1,
     max_epochs: int | None = None,
     max_steps: int = -1,
     steps_per_epoch: int | None = None,
@@ -210,6 +213,8 @@ def build_trainer(
         accelerator: Lightning's accelerator (``"cpu"``, ``"gpu"``, ``"auto"``).
         devices: how many (or which) devices.
         strategy: Lightning's strategy (``"auto"``, ``"ddp"``, ``"ddp_spawn"``, ...).
+        num_nodes: machines of the run, each running ``devices`` processes (Lightning's
+            ``num_nodes``; the launcher on each machine, torchrun or SLURM's srun, starts them).
         max_epochs: epochs to train; None: ``config.optim.epochs`` (stage 2 passes its own).
         max_steps: stop after this many optimiser steps (-1: no limit).
         steps_per_epoch: training batches per epoch (None: the whole loader; stage 1 passes
@@ -243,6 +248,7 @@ def build_trainer(
         accelerator=accelerator,
         devices=devices,
         strategy=strategy,
+        num_nodes=num_nodes,
         max_epochs=config.optim.epochs if max_epochs is None else max_epochs,
         max_steps=max_steps,
         limit_train_batches=1.0 if steps_per_epoch is None else steps_per_epoch,

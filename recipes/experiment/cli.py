@@ -83,6 +83,7 @@ RUN_FLAGS = (
     "accelerator",
     "devices",
     "strategy",
+    "num_nodes",
     "quiet",
     "depth",
     "logger",
@@ -100,6 +101,8 @@ class TrainerOptions:
     accelerator: str = "auto"
     devices: int | str = 1
     strategy: str = "auto"
+    #: machines of the run, each with ``devices`` devices (Lightning's ``num_nodes``)
+    num_nodes: int = 1
     quiet: bool = False
     #: ``"csv"`` or ``"tensorboard"`` (the CSV log and TensorBoard event files with images).
     logger: str = "csv"
@@ -320,6 +323,12 @@ class RecipeParser:
         run.add_argument("--accelerator", type=Literal[ACCELERATORS], default="auto", help="Lightning accelerator")
         run.add_argument("--devices", type=str, default="1", help="Lightning devices: a count, -1, 'auto' or '0,1'")
         run.add_argument("--strategy", type=str, default="auto", help="Lightning strategy, e.g. ddp")
+        run.add_argument(
+            "--num-nodes",
+            type=int,
+            default=1,
+            help="Lightning num_nodes: machines of the run, one process per device on each (torchrun, SLURM)",
+        )
         run.add_argument("--quiet", action="store_true", help="no progress bars")
         run.add_argument("--depth", action="store_true", help="also score single-view depth where it has ground truth")
         run.add_argument("--overwrite", action="store_true", help="clear an earlier run in --out first")
@@ -635,6 +644,8 @@ def parse_recipe_args(parser: RecipeParser, recipe: str, argv: Sequence[str] | N
         usage_error("--depth-init: --init already gives every weight, the depth encoder's included")
     _check_accelerator(ns.accelerator)
     devices = _devices(ns.devices, ns.accelerator)
+    if ns.num_nodes < 1:
+        usage_error(f"--num-nodes: expected a positive number of machines, got {ns.num_nodes}")
     out = _writable_folder(Path(ns.out) if ns.out else Path("runs") / f"{recipe}-{preset_name}")
     if getattr(ns, "print_config", False):
         print(_printed_config(config, ns, parser.run_flags, preset_name, out), end="")
@@ -654,7 +665,12 @@ def parse_recipe_args(parser: RecipeParser, recipe: str, argv: Sequence[str] | N
         preset=preset_name,
         out=out,
         trainer=TrainerOptions(
-            accelerator=ns.accelerator, devices=devices, strategy=ns.strategy, quiet=ns.quiet, **logging
+            accelerator=ns.accelerator,
+            devices=devices,
+            strategy=ns.strategy,
+            num_nodes=ns.num_nodes,
+            quiet=ns.quiet,
+            **logging,
         ),
         resume=resume,
         overwrite=ns.overwrite,
