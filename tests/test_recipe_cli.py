@@ -220,7 +220,7 @@ def test_help_is_quick_imports_no_torch_and_prints_each_default_once(form):
 
 def test_every_recipe_has_a_main_behind_the_guard():
     for path in sorted((ROOT / "recipes").glob("*.py")):
-        if path.name == "__init__.py":
+        if path.name in ("__init__.py", "console.py"):  # console.py: the installed commands, no recipe
             continue
         text = path.read_text()
         assert "def main(" in text and 'if __name__ == "__main__":\n    run_main(main)' in text, path.name
