@@ -18,6 +18,9 @@ agent (a progress bar with frames/s on stderr) and writes into --out:
     metrics.json                   the evaluation's scores, where ground truth exists (--gt FILE:
                                    KITTI or TUM poses of a video's or folder's frames)
 
+and with --rerun FILE.rrd a Rerun recording (pip install 'ltmvo[viz]'): every frame, its depth,
+the camera poses as frustums, the path, and the ground truth's (recipes/experiment/rerun_log.py).
+
 --data video takes a video file or a folder of PNG/JPEG images (sorted by name, one size), with
 the camera's intrinsics given by exactly one of --K fx,fy,cx,cy (pixels of the stored frames),
 --calib FILE (a KITTI calib.txt, its P2 row or that of --camera, labelled or two to four bare
@@ -71,6 +74,8 @@ def main(argv: list[str] | None = None) -> None:
         help="KITTI or TUM poses of the input's frames (--data video): scores the run into metrics.json",
     )
     parser.add_argument("--video", action="store_true", help="write an MP4 of each frame beside the path")
+    rerun_help = "write a Rerun recording: frames, depth, camera frustums, the path and the ground truth's"
+    parser.add_argument("--rerun", type=str | None, default=None, metavar="FILE.rrd", help=rerun_help)
     args, ns = parse_recipe_args(parser, "predict", argv)
     # imported once the command line is parsed, so that --help needs neither torch nor Lightning
     from ltmvo.errors import ArgumentError, CheckpointError
@@ -83,6 +88,7 @@ def main(argv: list[str] | None = None) -> None:
     except ArgumentError as error:
         usage_error(str(error))
     depth_size, gt = _depth_size(ns.depth_size), _gt_file(ns.gt, args.data)
+    rerun_file = _rerun_file(ns.rerun)
     if ns.checkpoint is None:
         checkpoint = _shipped(args.quiet)
     else:
@@ -99,6 +105,7 @@ def main(argv: list[str] | None = None) -> None:
         working_data,
         write_metrics,
     )
+    from recipes.experiment.rerun_log import RerunRecording
     from recipes.experiment.run_folder import open_run
 
     try:
@@ -112,6 +119,8 @@ def main(argv: list[str] | None = None) -> None:
             f"--out {args.out} holds an earlier prediction ({', '.join(leftover)}); pass --overwrite to replace it"
         )
     run = open_run(args.out, None, resume=False, overwrite=args.overwrite)
+    recording = None if rerun_file is None else RerunRecording(rerun_file)
+    finished = False
     try:
         if args.overwrite:
             for name in PREDICT_OUTPUTS:
@@ -119,14 +128,18 @@ def main(argv: list[str] | None = None) -> None:
         agent = StreamingVO.from_model_and_config(model, config, device=args.device)
         depth_range = (config.loss.min_depth, config.loss.max_depth)
         depth = {"save_depth": ns.save_depth, "depth_size": depth_size, "depth_range": depth_range}
+        outputs = {"video": ns.video, "quiet": args.quiet, "recording": recording}
         predictions = [
-            predict_sequence(agent, source, run.path, method=config.name, **depth, video=ns.video, quiet=args.quiet)
-            for source in sources
+            predict_sequence(agent, source, run.path, method=config.name, **depth, **outputs) for source in sources
         ]
         metrics, table = write_metrics(run.path, predictions, config.name)
+        finished = True
     finally:
+        kept = None if recording is None else recording.close(keep=finished)
         run.release()
     written = [path for prediction in predictions for path in prediction.written]
+    if kept is not None:
+        written.append(kept)
     if metrics is not None:
         written.append(metrics)
     print(table or "(no ground truth: no metrics)")
@@ -152,6 +165,23 @@ def _gt_file(text: str | None, data: str) -> Path | None:
     path = Path(text)
     if not path.is_file():
         usage_error(f"--gt: {path} is not a file")
+    return path
+
+
+def _rerun_file(text: str | None) -> Path | None:
+    """``--rerun FILE.rrd``: rerun-sdk installed, a ``.rrd`` file in a folder that exists."""
+    if text is None:
+        return None
+    from recipes.experiment.rerun_log import require_rerun
+
+    missing = require_rerun()
+    if missing:
+        usage_error(missing)
+    path = Path(text)
+    if path.suffix != ".rrd" or path.is_dir():
+        usage_error(f"--rerun: expected a .rrd file to write, got {path}")
+    if not path.parent.is_dir():
+        usage_error(f"--rerun: {path.parent} is not a folder")
     return path
 
 
@@ -186,7 +216,7 @@ def _summary(out: Path, written: list[Path]) -> str:
     """The files this run wrote, relative to ``out``; a depth folder as its counts of files."""
     lines, folders = [], {}
     for path in written:
-        relative = path.relative_to(out)
+        relative = path.relative_to(out) if path.is_relative_to(out) else path  # --rerun FILE elsewhere
         if relative.parts[0] == "depth":
             counts = folders.setdefault(relative.parent, {})
             counts[path.suffix] = counts.get(path.suffix, 0) + 1

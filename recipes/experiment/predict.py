@@ -36,6 +36,7 @@ from recipes.experiment.cli import RecipeArgs
 from recipes.experiment.data import WithGroundTruth, build_data
 from recipes.experiment.intrinsics import Intrinsics
 from recipes.experiment.predict_outputs import SequenceWriter
+from recipes.experiment.rerun_log import RerunRecording
 
 __all__ = [
     "PREDICT_OUTPUTS",
@@ -174,6 +175,7 @@ def predict_sequence(
     depth_range: tuple[float, float] = (0.1, 100.0),
     video: bool = False,
     quiet: bool = False,
+    recording: RerunRecording | None = None,
 ) -> Prediction:
     """Stream ``source`` through the env with ``agent`` and write the sequence's files into ``out``.
 
@@ -191,6 +193,7 @@ def predict_sequence(
         depth_range: the ``(min_depth, max_depth)`` the model was trained with.
         video: write ``env.render()`` of every frame as ``videos/<seq>.mp4``.
         quiet: no progress bar.
+        recording: a Rerun recording that gets every frame, its depth and pose, and the paths.
     """
     writer = SequenceWriter(out, source.name)
     env = VOSequenceEnv(source, render_mode="rgb_array" if video else None)
@@ -199,9 +202,14 @@ def predict_sequence(
     size = depth_size or origin_frames(source)[0].image_size
 
     def seen(observation: dict[str, np.ndarray], index: int) -> None:
-        if save_depth:
+        if save_depth or recording is not None:
             disparity = _disparity(agent.model, observation["image"], agent.device)
+        if save_depth:
             writer.disparity(names[index], *_depth_maps(disparity, size, depth_range))
+        if recording is not None:
+            image = observation["image"]
+            depth = _depth_maps(disparity, image.shape[:2], depth_range)[1]
+            recording.frame(source.name, index, image, depth, source.K)
 
     bar = tqdm(total=len(source), desc=source.name, unit="frame", file=sys.stderr, disable=quiet, dynamic_ncols=True)
     try:
@@ -234,6 +242,8 @@ def predict_sequence(
     writer.trajectories(trajectory, gt, source.timestamps if _is_tum(source) else None)
     writer.frames(names, source.timestamps)
     writer.plots(trajectory, gt, method)
+    if recording is not None:
+        recording.sequence(source.name, trajectory, gt)
     metrics = score_trajectory(gt, trajectory) if gt is not None else {}
     return Prediction(source.name, trajectory, gt, writer.written, metrics)
 
