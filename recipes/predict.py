@@ -36,6 +36,9 @@ above the road (KITTI: 1.65): the road plane in the model's depth then scales tr
 to metres (recipes.experiment.metric_scale), and with ground truth metrics.json scores that scale
 ("metric_scale": path length ratio, per-frame scale error, ATE after SE(3)).
 
+--rerun FILE.rrd writes a Rerun recording (pip install 'ltmvo[viz]'): every frame, its depth,
+the camera poses as frustums, the path, and the ground truth's (recipes/experiment/rerun_log.py).
+
 --data video takes a video file or a folder of PNG/JPEG images (sorted by name, one size), with
 the camera's intrinsics given by exactly one of --K fx,fy,cx,cy (pixels of the stored frames),
 --calib FILE (a KITTI calib.txt, its P2 row or that of --camera, labelled or two to four bare
@@ -131,6 +134,8 @@ def main(argv: list[str] | None = None) -> None:
         metavar="METRES",
         help="the camera's height above the road (KITTI: 1.65): scales trajectory and depth to metres",
     )
+    rerun_help = "write a Rerun recording: frames, depth, camera frustums, the path and the ground truth's"
+    parser.add_argument("--rerun", type=str | None, default=None, metavar="FILE.rrd", help=rerun_help)
     args, ns = parse_recipe_args(parser, "predict", argv)
     # imported once the command line is parsed, so that --help needs neither torch nor Lightning
     from ltmvo.errors import ArgumentError, CheckpointError
@@ -152,6 +157,7 @@ def main(argv: list[str] | None = None) -> None:
         usage_error(f"--flow-checkpoint: {ns.flow_checkpoint} is not a file")
     if ns.camera_height is not None and not (math.isfinite(ns.camera_height) and 0 < ns.camera_height <= 100):
         usage_error(f"--camera-height: expected the camera's height above the road in metres, got {ns.camera_height}")
+    rerun_file = _rerun_file(ns.rerun)
     if ns.checkpoint is None:
         checkpoint = _shipped(args.quiet)
     else:
@@ -159,19 +165,12 @@ def main(argv: list[str] | None = None) -> None:
         if not checkpoint.is_file():
             usage_error(f"--checkpoint: {checkpoint} is not a file")
 
-    from ltmvo.agent import StreamingVO
-    from ltmvo.hybrid_pose import HybridVO
     from ltmvo.training.checkpoints import load_model
-    from recipes.experiment.adapt import adapt_to_source
-    from recipes.experiment.metric_scale import ground_scale
     from recipes.experiment.predict import (
-        PREDICT_OUTPUTS,
-        predict_sequence,
         predict_sources,
         working_data,
-        write_metrics,
     )
-    from recipes.experiment.run_folder import open_output
+    from recipes.experiment.rerun_log import RerunRecording
 
     try:
         model, config = load_model(checkpoint)
@@ -192,6 +191,38 @@ def main(argv: list[str] | None = None) -> None:
             )
             if warning is not None:
                 _note(f"{source.name}: {warning}", args.quiet)
+    recording = None if rerun_file is None else RerunRecording(rerun_file)
+    try:
+        metrics, table, notes, adapted, predictions, run, stage = _predict(
+            args, ns, config, checkpoint, model, sources, data, budget, depth_size, recording
+        )
+    except BaseException:
+        if recording is not None:
+            recording.close(keep=False)
+        raise
+    kept = None if recording is None else recording.close(keep=True)
+    written = [run.path / path.relative_to(stage) for path in adapted]
+    written += [run.path / path.relative_to(stage) for prediction in predictions for path in prediction.written]
+    if kept is not None:
+        written.append(kept)
+    if metrics is not None:
+        written.append(run.path / metrics.relative_to(stage))
+    print(table or "(no ground truth: no metrics)")
+    print("\n".join(["Notes:", *(f"  {line}" for line in notes)]))
+    print(_summary(run.path, written))
+
+
+def _predict(args, ns, config, checkpoint, model, sources, data, budget, depth_size, recording):
+    """Adapt (``--adapt``), scale (``--camera-height``) and stream every source into a staging folder
+    that replaces ``--out``'s prediction once all of it is written."""
+    from ltmvo.agent import StreamingVO
+    from ltmvo.hybrid_pose import HybridVO
+    from ltmvo.training.checkpoints import load_model
+    from recipes.experiment.adapt import adapt_to_source
+    from recipes.experiment.metric_scale import ground_scale
+    from recipes.experiment.predict import PREDICT_OUTPUTS, predict_sequence, write_metrics
+    from recipes.experiment.run_folder import open_output
+
     # written beside an earlier prediction and swapped in at the end: a failed run changes nothing
     with open_output(args.out, PREDICT_OUTPUTS, overwrite=args.overwrite, what="prediction") as (run, stage):
         depth_range = (config.loss.min_depth, config.loss.max_depth)
@@ -228,21 +259,12 @@ def main(argv: list[str] | None = None) -> None:
             agent = StreamingVO.from_model_and_config(streamed, config, device=args.device)
             if ns.pose == "hybrid":
                 agent = HybridVO(agent, _flownet(config, ns.flow_checkpoint, args.quiet), depth_range)
-            predictions.append(
-                predict_sequence(
-                    agent, source, stage, method=method, **depth, video=ns.video, quiet=args.quiet, scale=scale
-                )
-            )
+            outputs = {"video": ns.video, "quiet": args.quiet, "recording": recording, "scale": scale}
+            predictions.append(predict_sequence(agent, source, stage, method=method, **depth, **outputs))
             if ns.pose == "hybrid":
                 notes.append(_hybrid_summary(source.name, agent.statuses))
         metrics, table = write_metrics(stage, predictions, method)
-    written = [run.path / path.relative_to(stage) for path in adapted]
-    written += [run.path / path.relative_to(stage) for prediction in predictions for path in prediction.written]
-    if metrics is not None:
-        written.append(run.path / metrics.relative_to(stage))
-    print(table or "(no ground truth: no metrics)")
-    print("\n".join(["Notes:", *(f"  {line}" for line in notes)]))
-    print(_summary(run.path, written))
+    return metrics, table, notes, adapted, predictions, run, stage
 
 
 def _adaptation_budget(ns: object):
@@ -347,6 +369,23 @@ def _gt_file(text: str | None, data: str) -> Path | None:
     return path
 
 
+def _rerun_file(text: str | None) -> Path | None:
+    """``--rerun FILE.rrd``: rerun-sdk installed, a ``.rrd`` file in a folder that exists."""
+    if text is None:
+        return None
+    from recipes.experiment.rerun_log import require_rerun
+
+    missing = require_rerun()
+    if missing:
+        usage_error(missing)
+    path = Path(text)
+    if path.suffix != ".rrd" or path.is_dir():
+        usage_error(f"--rerun: expected a .rrd file to write, got {path}")
+    if not path.parent.is_dir():
+        usage_error(f"--rerun: {path.parent} is not a folder")
+    return path
+
+
 def _shipped(quiet: bool) -> Path:
     """The shipped checkpoint, and on stderr a line on what it is (unless ``quiet``)."""
     import sys
@@ -371,7 +410,7 @@ def _summary(out: Path, written: list[Path]) -> str:
     """The files this run wrote, relative to ``out``; a depth folder as its counts of files."""
     lines, folders = [], {}
     for path in written:
-        relative = path.relative_to(out)
+        relative = path.relative_to(out) if path.is_relative_to(out) else path  # --rerun FILE elsewhere
         if relative.parts[0] == "depth":
             counts = folders.setdefault(relative.parent, {})
             counts[path.suffix] = counts.get(path.suffix, 0) + 1

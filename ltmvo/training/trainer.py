@@ -13,8 +13,10 @@ A run directory ``out_dir`` gets:
   resumed run continues its version without the rows past the checkpoint
   (:mod:`ltmvo.training.run_log`);
 - with ``logger="tensorboard"``, also ``tensorboard/version_<k>/``: TensorBoard event files of the
-  same terms and, for stage 1, every ``log_images_every`` steps the images of
-  :class:`~ltmvo.training.image_log.ImageLog` (``tensorboard --logdir out_dir/tensorboard``). The
+  same terms, the learning rate of each step (Lightning's ``LearningRateMonitor``: ``lr-Adam``),
+  the configuration as hyper-parameters (the HPARAMS tab, :class:`TensorBoardHparams`, against the
+  streaming validation's ``val/*`` scores) and, for stage 1, every ``log_images_every`` steps the
+  images of :class:`~ltmvo.training.image_log.ImageLog` (``tensorboard --logdir out_dir/tensorboard``). The
   CSV log is kept beside it: it is what a resumed run continues and what ``losses.png`` plots (a
   resumed run's TensorBoard events go to a new version, which TensorBoard shows beside the first).
 
@@ -36,20 +38,31 @@ Checkpoints are taken at the end of each epoch, so a killed run resumes from an 
 next epoch), so stop at a multiple of ``steps_per_epoch`` to continue later. On GPUs, bilinear
 sampling's backward uses atomic additions, so runs agree only to rounding.
 
-Multi-device: ``accelerator``, ``devices`` and ``strategy`` go to Lightning as they are (e.g.
-``devices=2, strategy="ddp"``; on CPUs DDP uses the gloo backend). ``"ddp"`` launches the calling
+Multi-device: ``accelerator``, ``devices``, ``strategy`` and ``num_nodes`` go to Lightning as they
+are (e.g. ``devices=2, strategy="ddp"``; on CPUs DDP uses the gloo backend). On several machines
+each one starts its ``devices`` processes itself (torchrun, or SLURM's srun; Lightning reads their
+environment), and the global rank runs over every process of every machine. ``"ddp"`` launches the calling
 script again once per extra device, so call this from a script guarded by
 ``if __name__ == "__main__":``; ``"ddp_spawn"`` runs from anywhere but pickles the system and the
 dataloaders.
+
+Quiet: :func:`build_trainer` drops four messages of Lightning's that say nothing about the run
+(:func:`quiet_lightning`): the tip that advertises its cloud logger, the ``LeafSpec`` deprecation
+warning that its own tree utilities trigger in torch, the warning that a validation dataloader is
+empty (ltmvo's datamodules return none when there is no validation set; the streaming validation
+runs as a callback), and the warning that modules are in eval mode when training starts (stage 2
+keeps the networks it does not train frozen, in eval mode).
 """
 
 from __future__ import annotations
 
 import hashlib
 import importlib.util
+import logging
 import os
 import random
 import re
+import warnings
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
@@ -71,10 +84,13 @@ __all__ = [
     "LOGGERS",
     "LOG_IMAGES_EVERY",
     "AtomicCheckpointIO",
+    "HPARAMS_METRICS",
     "ReseedEachStep",
+    "TensorBoardHparams",
     "build_trainer",
     "checkpoint_dir",
     "last_checkpoint",
+    "quiet_lightning",
 ]
 
 #: The loggers :func:`build_trainer` builds by name (the recipes' ``--logger``).
@@ -145,6 +161,34 @@ def last_checkpoint(out_dir: str | os.PathLike[str]) -> Path | None:
     return max(steps, key=steps.__getitem__) if steps else None
 
 
+#: Lightning's loggers of rank-zero messages (pytorch_lightning's and, under it, lightning_fabric's)
+_RANK_ZERO_LOGGERS = ("pytorch_lightning.utilities.rank_zero", "lightning_fabric.utilities.rank_zero")
+#: (message regex, the module the warning is attributed to) of the warnings :func:`quiet_lightning` drops
+_LIGHTNING_WARNINGS = (
+    (r"`isinstance\(treespec, LeafSpec\)` is deprecated", r"pytorch_lightning\.utilities\._pytree"),
+    (r"Total length of `(list|tuple)` across ranks is zero", r"pytorch_lightning\."),
+    (r"Found \d+ module\(s\) in eval mode at the start of training", r"pytorch_lightning\.loops\."),
+)
+
+
+class _DropTips(logging.Filter):
+    """Drops Lightning's advertising tips (``"💡 Tip: ..."``), keeps every other record."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not str(record.msg).startswith("💡 Tip:")
+
+
+def quiet_lightning() -> None:
+    """Drop Lightning's tip and its three warnings that say nothing about the run (see the module's
+    docstring); every other message, and these messages from any other module, still shows."""
+    for name in _RANK_ZERO_LOGGERS:
+        logger = logging.getLogger(name)
+        if not any(isinstance(f, _DropTips) for f in logger.filters):
+            logger.addFilter(_DropTips())
+    for message, module in _LIGHTNING_WARNINGS:
+        warnings.filterwarnings("ignore", message=message, module=module)
+
+
 def build_trainer(
     config: ExperimentConfig,
     out_dir: str | os.PathLike[str],
@@ -152,6 +196,7 @@ def build_trainer(
     accelerator: str = "cpu",
     devices: int | str | Sequence[int] = 1,
     strategy: str | Any = "auto",
+    num_nodes: int = 1,
     max_epochs: int | None = None,
     max_steps: int = -1,
     steps_per_epoch: int | None = None,
@@ -168,6 +213,8 @@ def build_trainer(
         accelerator: Lightning's accelerator (``"cpu"``, ``"gpu"``, ``"auto"``).
         devices: how many (or which) devices.
         strategy: Lightning's strategy (``"auto"``, ``"ddp"``, ``"ddp_spawn"``, ...).
+        num_nodes: machines of the run, each running ``devices`` processes (Lightning's
+            ``num_nodes``; the launcher on each machine, torchrun or SLURM's srun, starts them).
         max_epochs: epochs to train; None: ``config.optim.epochs`` (stage 2 passes its own).
         max_steps: stop after this many optimiser steps (-1: no limit).
         steps_per_epoch: training batches per epoch (None: the whole loader; stage 1 passes
@@ -183,6 +230,7 @@ def build_trainer(
     Returns:
         the ``Trainer``; ``trainer.checkpoint_callback.dirpath`` is ``out_dir/checkpoints``.
     """
+    quiet_lightning()
     out_dir = Path(out_dir)
     logger, more = _loggers(logger, out_dir, log_images_every)  # a bad name fails before anything is written
     pl.seed_everything(config.optim.seed, workers=True, verbose=False)
@@ -200,6 +248,7 @@ def build_trainer(
         accelerator=accelerator,
         devices=devices,
         strategy=strategy,
+        num_nodes=num_nodes,
         max_epochs=config.optim.epochs if max_epochs is None else max_epochs,
         max_steps=max_steps,
         limit_train_batches=1.0 if steps_per_epoch is None else steps_per_epoch,
@@ -212,6 +261,52 @@ def build_trainer(
         num_sanity_val_steps=0,
         log_every_n_steps=1,
     )
+
+
+#: the scores that TensorBoard's HPARAMS tab shows beside the hyper-parameters (streaming validation's)
+HPARAMS_METRICS = ("val/ate_m", "val/t_rel_percent", "val/r_rel_deg_per_m", "val/snippet_ate")
+
+
+def _flat_hparams(tree: dict[str, Any], prefix: str = "") -> dict[str, bool | int | float | str]:
+    """A nested config dict as TensorBoard's hyper-parameters: dotted keys, scalar values (None and
+    sequences as text)."""
+    flat: dict[str, bool | int | float | str] = {}
+    for key, value in tree.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict):
+            flat.update(_flat_hparams(value, f"{name}."))
+        else:
+            flat[name] = value if isinstance(value, bool | int | float | str) else str(value)
+    return flat
+
+
+class TensorBoardHparams(Callback):
+    """The run's configuration in TensorBoard's HPARAMS tab, with :data:`HPARAMS_METRICS` as its scores.
+
+    Lightning's ``TensorBoardLogger`` writes the hyper-parameters to ``hparams.yaml`` only when no
+    metric is named (``default_hp_metric=False``); this writes the plugin's summaries once at the start
+    of fitting, naming the scores without logging a value for them (their values are the scalars of
+    the same names, as the streaming validation logs them).
+    """
+
+    def on_fit_start(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
+        from pytorch_lightning.loggers import TensorBoardLogger
+        from torch.utils.tensorboard.summary import hparams
+
+        config = pl_module.hparams.get("config") if isinstance(pl_module.hparams, dict) else None
+        if not trainer.is_global_zero or not isinstance(config, dict):
+            return
+        params = {
+            **_flat_hparams(config),
+            "trainer.world_size": trainer.world_size,
+            "trainer.num_nodes": trainer.num_nodes,
+        }
+        summaries = hparams(params, dict.fromkeys(HPARAMS_METRICS, 0.0))
+        for logger in trainer.loggers:
+            if isinstance(logger, TensorBoardLogger):
+                writer = logger.experiment._get_file_writer()
+                for summary in summaries:
+                    writer.add_summary(summary)
 
 
 def _loggers(
@@ -227,6 +322,7 @@ def _loggers(
             raise ModuleNotFoundError(
                 "logger 'tensorboard': needs the tensorboard package (pip install 'ltmvo[tensorboard]')"
             )
+        from pytorch_lightning.callbacks import LearningRateMonitor
         from pytorch_lightning.loggers import TensorBoardLogger
 
         from ltmvo.training.image_log import ImageLog  # imports stage 1, which imports this module
@@ -235,7 +331,8 @@ def _loggers(
             RunLog(out_dir, name="logs"),
             TensorBoardLogger(out_dir, name="tensorboard", default_hp_metric=False),
         ]
-        return loggers, [ImageLog(log_images_every)] if log_images_every else []
+        callbacks: list[Callback] = [LearningRateMonitor(logging_interval="step"), TensorBoardHparams()]
+        return loggers, callbacks + ([ImageLog(log_images_every)] if log_images_every else [])
     if isinstance(logger, str):
         raise ValueError(f"logger: expected one of {', '.join(LOGGERS)}, got {logger!r}")
     return logger, []

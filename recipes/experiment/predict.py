@@ -38,6 +38,7 @@ from recipes.experiment.cli import RecipeArgs
 from recipes.experiment.data import WithGroundTruth, build_data
 from recipes.experiment.intrinsics import Intrinsics
 from recipes.experiment.predict_outputs import SequenceWriter
+from recipes.experiment.rerun_log import RerunRecording
 
 __all__ = [
     "PREDICT_OUTPUTS",
@@ -177,6 +178,7 @@ def predict_sequence(
     video: bool = False,
     quiet: bool = False,
     scale: float = 1.0,
+    recording: RerunRecording | None = None,
 ) -> Prediction:
     """Stream ``source`` through the env with ``agent`` and write the sequence's files into ``out``.
 
@@ -198,6 +200,7 @@ def predict_sequence(
             trajectory's translations and the saved depths are multiplied by it (1: the model's
             own, arbitrary, unit). With ground truth the scores then include
             :func:`ltmvo.evaluation.scale.scale_errors` under ``"metric_scale"``.
+        recording: a Rerun recording that gets every frame, its depth and pose, and the paths.
     """
     writer = SequenceWriter(out, source.name)
     env = VOSequenceEnv(source, render_mode="rgb_array" if video else None)
@@ -206,10 +209,15 @@ def predict_sequence(
     size = depth_size or origin_frames(source)[0].image_size
 
     def seen(observation: dict[str, np.ndarray], index: int) -> None:
-        if save_depth:
+        if save_depth or recording is not None:
             disparity = _disparity(agent.model, observation["image"], agent.device)
+        if save_depth:
             disparity_map, depth_map = _depth_maps(disparity, size, depth_range)
             writer.disparity(names[index], disparity_map, depth_map * scale)
+        if recording is not None:
+            image = observation["image"]
+            depth = _depth_maps(disparity, image.shape[:2], depth_range)[1]
+            recording.frame(source.name, index, image, depth * scale, source.K)
 
     bar = tqdm(total=len(source), desc=source.name, unit="frame", file=sys.stderr, disable=quiet, dynamic_ncols=True)
     try:
@@ -243,6 +251,8 @@ def predict_sequence(
     writer.trajectories(trajectory, gt, source.timestamps if _is_tum(source) else None)
     writer.frames(names, source.timestamps)
     writer.plots(trajectory, gt, method)
+    if recording is not None:
+        recording.sequence(source.name, trajectory, gt)
     metrics = score_trajectory(gt, trajectory) if gt is not None else {}
     if gt is not None and scale != 1.0:
         metrics["metric_scale"] = {"scale": scale, **scale_errors(gt, trajectory)}
