@@ -103,3 +103,22 @@ def test_a_motion_jpeg_video_whose_frame_size_changes_is_refused_naming_the_fram
     same = b"".join(cv2.imencode(".jpg", np.full((96, 320, 3), 9 * i, np.uint8))[1].tobytes() for i in range(8))
     (tmp_path / "same.mjpeg").write_bytes(same)
     assert len(VideoFile(tmp_path / "same.mjpeg", fov_deg=60.0)) == 8
+
+
+def test_a_frame_decoded_at_another_size_is_refused_when_read(tmp_path: Path) -> None:
+    """A decoder that gives a frame its own size (not the first frame's) is refused, naming it."""
+    video = VideoFile(write_video(tmp_path / "clip.avi"), fov_deg=60.0)
+
+    class _Resized:
+        def grab(self) -> bool:
+            return True
+
+        def read(self):
+            return True, np.zeros((10, 20, 3), np.uint8)
+
+        def release(self) -> None:
+            pass
+
+    video._open = _Resized  # the capture of a stream whose size changes at frame 3
+    with pytest.raises(DataError, match=r"clip\.avi: the frame size changes within the video: frame 3 is 20x10"):
+        video.image(3)

@@ -85,7 +85,8 @@ class VideoFile(Source):
 
     A text file is refused before FFmpeg reads it (it would show the text as frames), and so is a
     Motion-JPEG video whose frame size changes (OpenCV stretches every frame to the first one's
-    size); in other codecs such a change goes unseen, as OpenCV reports no frame's own size.
+    size); in other codecs a frame that OpenCV decodes at another size than the first is refused
+    when it is read, and one that OpenCV itself scales to the first frame's size goes unseen.
 
     Raises:
         ArgumentError: neither or both of ``K`` and ``fov_deg``, or ``fov_deg`` outside (0, 180).
@@ -166,6 +167,12 @@ class VideoFile(Source):
         if not ok or frame is None:
             raise DataError(f"{self.path}: could not decode frame {index}")
         self._next += 1
+        if frame.shape[:2] != self.image_size:  # a decoder that gives a frame its own size
+            height, width = self.image_size
+            raise DataError(
+                f"{self.path}: the frame size changes within the video: frame {index} is "
+                f"{frame.shape[1]}x{frame.shape[0]}, frame 0 {width}x{height}; cut the video where its size changes"
+            )
         return to_rgb(frame, f"{self.path} frame {index}")
 
     def _describe(self, index: int) -> str:
