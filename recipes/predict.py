@@ -59,7 +59,7 @@ from pathlib import Path
 from recipes.experiment.cli import parse_recipe_args, recipe_parser, run_main, usage_error
 
 #: --adapt's default budget: steps, and the constant learning rate.
-ADAPT_STEPS, ADAPT_LR = 600, 5e-4
+ADAPT_STEPS, ADAPT_LR = 600, 1e-3
 
 
 def main(argv: list[str] | None = None) -> None:

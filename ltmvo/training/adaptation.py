@@ -61,7 +61,7 @@ class AdaptationBudget:
 
     steps: int | None = 600
     minutes: float | None = None
-    lr: float = 5e-4
+    lr: float = 1e-3
     final_fraction: float = 0.2
     batch_size: int | None = None
     steps_per_epoch: int = 50
