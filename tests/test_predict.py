@@ -401,14 +401,13 @@ def test_pose_hybrid_streams_with_a_given_flow_net_and_says_where_the_geometry_s
     flow = save_pretrained(
         tmp_path / "flownets.pt", FlowNetS.of_width(config.model.width), {"width": config.model.width}
     )
-    argv = ["--checkpoint", inputs["checkpoint"], "--data", "synthetic", "--preset", "smoke", "--pose", "hybrid"]
+    argv = ["--checkpoint", inputs["checkpoint"], "--data", "video", "--root", inputs["video"], "--K", K_TEXT]
+    argv += ["--stride", 3, "--pose", "hybrid"]
     predict(*argv, "--flow-checkpoint", flow, "--out", tmp_path / "pred")
     out = capsys.readouterr().out
-    assert "--pose hybrid: the geometry gave" in out and "-hybrid" in out
-    metrics = json.loads((tmp_path / "pred" / "metrics.json").read_text())
-    (name,) = metrics
-    poses, _ = read_trajectory(tmp_path / "pred" / "trajectories" / f"{name}.txt", fmt="kitti")
-    assert poses.shape[0] == metrics[name]["num_poses"] and np.isfinite(poses).all()
+    assert "--pose hybrid: the geometry gave" in out and f"of {len(range(0, N, 3)) - 1} poses" in out
+    poses, _ = read_trajectory(tmp_path / "pred" / "trajectories" / "video-clip-every3.txt", fmt="kitti")
+    assert poses.shape == (len(range(0, N, 3)), 4, 4) and np.isfinite(poses).all()
     with pytest.raises(SystemExit) as caught:
         predict(*argv[:-2], "--flow-checkpoint", flow, "--out", tmp_path / "other")
     assert caught.value.code == 2 and "pass --pose hybrid too" in capsys.readouterr().err
