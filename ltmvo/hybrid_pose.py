@@ -31,7 +31,7 @@ import torch
 
 from ltmvo.agent import Observation, StreamingVO
 from ltmvo.errors import ShapeError
-from ltmvo.evaluation.geometric_baseline import GeometricVOConfig, pose_from_correspondences
+from ltmvo.evaluation.geometric_baseline import GeometricVOConfig, _normalise, pose_from_correspondences
 from ltmvo.geometry import se3_numpy
 from ltmvo.nn.depth_net import disp_to_depth
 from ltmvo.nn.flownet_decoder import FlowNetS
@@ -56,11 +56,6 @@ class FlowPoseConfig:
     min_parallax_deg: float = 0.2
     min_scale_points: int = 20
     geometry: GeometricVOConfig = GeometricVOConfig(ransac_threshold_px=0.5, min_flow_px=0.3)
-
-
-def _normalised(points: np.ndarray, K: np.ndarray) -> np.ndarray:
-    hom = np.concatenate([points, np.ones((len(points), 1))], axis=1) @ np.linalg.inv(K).T
-    return hom[:, :2] / hom[:, 2:3]
 
 
 def pose_from_flow(
@@ -108,7 +103,7 @@ def pose_from_flow(
     if status != "ok":
         return status, pose
     rot, direction = pose[:3, :3], pose[:3, 3]
-    n_prev, n_cur = _normalised(prev, K), _normalised(cur, K)
+    n_prev, n_cur = _normalise(prev, K), _normalise(cur, K)
     points = cv2.triangulatePoints(np.eye(3, 4), np.hstack([rot, direction[:, None]]), n_prev.T, n_cur.T)
     with np.errstate(divide="ignore", invalid="ignore"):
         X = (points[:3] / points[3]).T  # [M, 3] in camera t-1, for |t| = 1

@@ -166,10 +166,7 @@ def main(argv: list[str] | None = None) -> None:
             usage_error(f"--checkpoint: {checkpoint} is not a file")
 
     from ltmvo.training.checkpoints import load_model
-    from recipes.experiment.predict import (
-        predict_sources,
-        working_data,
-    )
+    from recipes.experiment.predict import predict_sources, working_data
     from recipes.experiment.rerun_log import RerunRecording
 
     try:
@@ -179,9 +176,9 @@ def main(argv: list[str] | None = None) -> None:
     data, auto_stride = working_data(args, config.data), _chooses_stride(args, config, ns.adapt)
     sources = predict_sources(args, replace(data, stride=1) if auto_stride else data, intrinsics, gt)
     if auto_stride:
-        from recipes.experiment.image_motion import choose_stride, training_motion
+        from recipes.experiment.image_motion import training_motion
 
-        sources = _strided_to_fit(sources, training_motion(config.data), choose_stride, args.quiet)
+        sources = _strided_to_fit(sources, training_motion(config.data), args.quiet)
     if args.data != "synthetic":
         from recipes.experiment.field_of_view import field_of_view_warning
 
@@ -223,6 +220,7 @@ def _predict(args, ns, config, checkpoint, model, sources, data, budget, depth_s
     from recipes.experiment.predict import PREDICT_OUTPUTS, predict_sequence, write_metrics
     from recipes.experiment.run_folder import open_output
 
+    flownet = _flownet(config, ns.flow_checkpoint, args.quiet) if ns.pose == "hybrid" else None
     # written beside an earlier prediction and swapped in at the end: a failed run changes nothing
     with open_output(args.out, PREDICT_OUTPUTS, overwrite=args.overwrite, what="prediction") as (run, stage):
         depth_range = (config.loss.min_depth, config.loss.max_depth)
@@ -257,11 +255,11 @@ def _predict(args, ns, config, checkpoint, model, sources, data, budget, depth_s
                     "--camera-height METRES makes them metric"
                 )
             agent = StreamingVO.from_model_and_config(streamed, config, device=args.device)
-            if ns.pose == "hybrid":
-                agent = HybridVO(agent, _flownet(config, ns.flow_checkpoint, args.quiet), depth_range)
+            if flownet is not None:
+                agent = HybridVO(agent, flownet, depth_range)
             outputs = {"video": ns.video, "quiet": args.quiet, "recording": recording, "scale": scale}
             predictions.append(predict_sequence(agent, source, stage, method=method, **depth, **outputs))
-            if ns.pose == "hybrid":
+            if flownet is not None:
                 notes.append(_hybrid_summary(source.name, agent.statuses))
         metrics, table = write_metrics(stage, predictions, method)
     return metrics, table, notes, adapted, predictions, run, stage
@@ -305,12 +303,11 @@ def _flownet(config, path: str | None, quiet: bool):
 
 def _hybrid_summary(name: str, statuses: list[str]) -> str:
     """How many poses came from the geometry, and why the others are the learned ones."""
-    fallbacks: dict[str, int] = {}
-    for status in statuses:
-        if status != "ok":
-            fallbacks[status] = fallbacks.get(status, 0) + 1
+    from collections import Counter
+
+    fallbacks = Counter(status for status in statuses if status != "ok")
     why = ", ".join(f"{status} {count}" for status, count in sorted(fallbacks.items()))
-    learned = f"; the learned pose for {sum(fallbacks.values())} ({why})" if fallbacks else ""
+    learned = f"; the learned pose for {fallbacks.total()} ({why})" if fallbacks else ""
     return f"{name}: --pose hybrid: the geometry gave {statuses.count('ok')} of {len(statuses)} poses{learned}"
 
 
@@ -326,9 +323,10 @@ def _chooses_stride(args, config, adapt: bool) -> bool:
     )
 
 
-def _strided_to_fit(sources, reference_px: float, choose_stride, quiet: bool):
+def _strided_to_fit(sources, reference_px: float, quiet: bool):
     """Each source at the stride :func:`~recipes.experiment.image_motion.choose_stride` picks, said on stderr."""
     from envs.sources import Strided
+    from recipes.experiment.image_motion import choose_stride
 
     fitted = []
     for source in sources:

@@ -69,26 +69,18 @@ class AdaptationBudget:
     def __post_init__(self) -> None:
         if self.steps is None and self.minutes is None:
             raise ConfigError("adaptation budget: give steps, minutes or both")
-        if self.steps is not None and (isinstance(self.steps, bool) or not isinstance(self.steps, int)):
-            raise ConfigError(f"adaptation steps: expected an integer >= 1, got {self.steps!r}")
-        if self.steps is not None and self.steps < 1:
-            raise ConfigError(f"adaptation steps: expected an integer >= 1, got {self.steps!r}")
+        for name, optional in (("steps", True), ("batch_size", True), ("steps_per_epoch", False)):
+            value = getattr(self, name)
+            if optional and value is None:
+                continue
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ConfigError(f"adaptation {name}: expected an integer >= 1, got {value!r}")
         if self.minutes is not None and not (math.isfinite(self.minutes) and self.minutes > 0):
             raise ConfigError(f"adaptation minutes: expected a positive number, got {self.minutes!r}")
         if not (math.isfinite(self.lr) and self.lr > 0):
             raise ConfigError(f"adaptation lr: expected a positive number, got {self.lr!r}")
-        if self.batch_size is not None and (
-            isinstance(self.batch_size, bool) or not isinstance(self.batch_size, int) or self.batch_size < 1
-        ):
-            raise ConfigError(f"adaptation batch_size: expected an integer >= 1, got {self.batch_size!r}")
         if not (0 <= self.final_fraction < 1):
             raise ConfigError(f"adaptation final_fraction: expected a share in [0, 1), got {self.final_fraction!r}")
-        if (
-            isinstance(self.steps_per_epoch, bool)
-            or not isinstance(self.steps_per_epoch, int)
-            or self.steps_per_epoch < 1
-        ):
-            raise ConfigError(f"adaptation steps_per_epoch: expected an integer >= 1, got {self.steps_per_epoch!r}")
 
 
 class FinalRateDrop(Callback):

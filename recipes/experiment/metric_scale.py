@@ -17,6 +17,7 @@ import torch
 from envs.sources import Source
 from ltmvo.geometry.ground_plane import camera_height, metric_scale
 from ltmvo.nn.depth_net import disp_to_depth
+from recipes.experiment.predict import frame_disparity
 
 __all__ = ["GROUND_FRAMES", "MetricScale", "ground_scale"]
 
@@ -80,9 +81,6 @@ def ground_scale(
     indices = np.unique(np.linspace(0, len(source) - 1, min(frames, len(source))).round().astype(int))
     heights = []
     for index in indices:
-        image = torch.from_numpy(np.ascontiguousarray(source.image(int(index)))).to(device)
-        with torch.inference_mode():
-            disps, _ = model.depth(image.permute(2, 0, 1).float()[None, None] / 255.0)
-            _, depth = disp_to_depth(disps[0][0, 0:1].float(), *depth_range)
+        _, depth = disp_to_depth(frame_disparity(model, source.image(int(index)), device), *depth_range)
         heights.append(camera_height(depth.cpu(), K))
     return MetricScale(metric_scale(heights, camera_height_m), camera_height_m, tuple(heights))

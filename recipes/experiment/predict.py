@@ -43,6 +43,7 @@ from recipes.experiment.rerun_log import RerunRecording
 __all__ = [
     "PREDICT_OUTPUTS",
     "Prediction",
+    "frame_disparity",
     "open_frames",
     "predict_sequence",
     "predict_sources",
@@ -147,7 +148,7 @@ def _fps(stamps: np.ndarray) -> float:
     return rate if math.isfinite(rate) and 1.0 <= rate <= 240.0 else DEFAULT_FPS
 
 
-def _disparity(model: torch.nn.Module, image: np.ndarray, device: torch.device) -> torch.Tensor:
+def frame_disparity(model: torch.nn.Module, image: np.ndarray, device: torch.device) -> torch.Tensor:
     """The depth net's finest sigmoid disparity ``[1, 1, H, W]`` of one ``[H, W, 3]`` uint8 frame."""
     frames = torch.from_numpy(np.ascontiguousarray(image)).to(device).permute(2, 0, 1).float() / 255.0
     with torch.inference_mode():
@@ -210,7 +211,7 @@ def predict_sequence(
 
     def seen(observation: dict[str, np.ndarray], index: int) -> None:
         if save_depth or recording is not None:
-            disparity = _disparity(agent.model, observation["image"], agent.device)
+            disparity = frame_disparity(agent.model, observation["image"], agent.device)
         if save_depth:
             disparity_map, depth_map = _depth_maps(disparity, size, depth_range)
             writer.disparity(names[index], disparity_map, depth_map * scale)
