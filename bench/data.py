@@ -91,7 +91,7 @@ def pretraining_pairs_per_second(device: str, steps: int, warmup: int) -> float:
 
     size = size_preset("tiny")
     torch.manual_seed(0)
-    model = FlowNetS.of_width(size.width_multiplier).to(device).train()
+    model = FlowNetS.of_width(size.channel_scale).to(device).train()
     optimizer = torch.optim.Adam(model.parameters(), lr=DEFAULT_LR)
     pair = FlyingShapes(size.height, size.width, seed=0).batch(range(DEFAULT_BATCH))
     pair = type(pair)(*(x.to(device) for x in pair))

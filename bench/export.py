@@ -116,7 +116,7 @@ def run(options: Options) -> Section:
         section.ratios.append(
             Ratio(f"TorchScript step / eager step, {name}, tiny", median(times["TorchScript"]) / eager, "")
         )
-        where = f"{cfg.data.height}x{cfg.data.width}, width {cfg.model.width}"
+        where = f"{cfg.data.height}x{cfg.data.width}, width {cfg.model.channel_scale}"
         for runner in ("eager", "onnxruntime"):
             section.figures.append(
                 Figure(f"{runner} step, {name}, tiny ({where})", 1e3 * median(times[runner]), "ms", "CPU")

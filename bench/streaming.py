@@ -165,7 +165,7 @@ def run(options: Options) -> Section:
         early, late, fresh = median(r["early"]), median(r["late"]), median(r["fresh"])
         stream_in_windows = median(r["early"] + r["late"])
         rerun = median(r["rerun_early"] + r["rerun_late"])
-        where = f"{size} ({cfg.data.height}x{cfg.data.width}, width {cfg.model.width})"
+        where = f"{size} ({cfg.data.height}x{cfg.data.width}, width {cfg.model.channel_scale})"
         short = "" if plan["length"] >= 1000 else f"; a {plan['length']}-frame stream (shorter than 1000 to save time)"
         section.ratios.append(
             Ratio(

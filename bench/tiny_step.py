@@ -34,7 +34,7 @@ def main() -> None:
     torch.manual_seed(0)
 
     size = size_preset(args.preset)
-    cfg = ModelConfig(variant=args.variant, width=size.width_multiplier, memory_capacity=args.frames)
+    cfg = ModelConfig(variant=args.variant, channel_scale=size.channel_scale, memory_capacity=args.frames)
     depth_net, pose_net = build_depth_net(cfg), build_pose_net(cfg)
     params = [*depth_net.parameters(), *pose_net.parameters()]
     optimizer = torch.optim.Adam(params, lr=5e-5)
@@ -69,7 +69,7 @@ def main() -> None:
     full, nets_only = timed(True), timed(False)
     n_params = sum(p.numel() for p in params)
     print(
-        f"preset {args.preset} ({h}x{w}, width {size.width_multiplier}), variant {args.variant}, "
+        f"preset {args.preset} ({h}x{w}, width {size.channel_scale}), variant {args.variant}, "
         f"batch {b} x {n} frames, {n_params / 1e6:.2f} M parameters, {args.threads} threads:\n"
         f"  training step (L_full): median {full[len(full) // 2]:.3f} s, min {full[0]:.3f} s, max {full[-1]:.3f} s\n"
         f"  networks only (trivial loss): median {nets_only[len(nets_only) // 2]:.3f} s, min {nets_only[0]:.3f} s"

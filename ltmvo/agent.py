@@ -73,7 +73,7 @@ class StreamingVO:
 
     Example:
         >>> from ltmvo.config import ModelConfig
-        >>> agent = StreamingVO(VOModel.from_config(ModelConfig(width=0.0625)), image_size=(64, 64))
+        >>> agent = StreamingVO(VOModel.from_config(ModelConfig(channel_scale=0.0625)), image_size=(64, 64))
         >>> frames = torch.rand(4, 3, 64, 64)
         >>> agent.reset(frames[0])
         >>> agent.act(frames[1]).shape, agent.run(frames).shape

@@ -293,7 +293,7 @@ def _flownet(config, path: str | None, quiet: bool):
         model = replace(config.model, pose_init=PROCEDURAL)
         _note("--pose hybrid: the flow net is the procedural pretraining (trained on first use)", quiet)
         path = resolve_pose_init(model, config.data.height, config.data.width, progress=not quiet)
-    flownet = FlowNetS.of_width(config.model.width)
+    flownet = FlowNetS.of_width(config.model.channel_scale)
     try:
         load_flownets_weights(flownet, path)
     except (WeightsError, FileNotFoundError) as error:

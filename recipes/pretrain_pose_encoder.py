@@ -45,11 +45,11 @@ def main(argv: list[str] | None = None) -> None:
 
     size = size_preset(args.preset)
     print(
-        f"FlowNet-S of width {size.width_multiplier} on {size.height}x{size.width} flying shapes, "
+        f"FlowNet-S of width {size.channel_scale} on {size.height}x{size.width} flying shapes, "
         f"{args.steps} steps of {args.batch} pairs"
     )
     result = pretrain_flownet(
-        size.width_multiplier,
+        size.channel_scale,
         size.height,
         size.width,
         steps=args.steps,

@@ -8,25 +8,22 @@ import cv2
 import numpy as np
 import pytest
 import torch
+from test_nn_pose_net import VARIANTS as POSE_NET_VARIANTS
 
 from ltmvo.agent import StreamingVO
-from ltmvo.config import ModelConfig, experiment_preset
+from ltmvo.config import experiment_preset
 from ltmvo.errors import LtmvoError, ShapeError
 from ltmvo.geometry import se3
 from ltmvo.nn.recurrent_layers import SecondLayerInputs
 from ltmvo.nn.vo_model import VOModel
 
-WIDTH = 0.0625  # the "smoke" preset: 64 x 64 images
-H, W = 64, 64
+H, W = 64, 64  # the "smoke" preset's images, at its channel scale (test_nn_pose_net)
 N = 7
 
+# the paper's variants and ablations
 VARIANTS = {
-    "baseline": ModelConfig(variant="baseline", width=WIDTH),
-    "one_layer": ModelConfig(variant="one_layer", width=WIDTH),
-    "two_layer": ModelConfig(width=WIDTH),
-    "no_pose_features": ModelConfig(width=WIDTH, use_pose_features=False),
-    "no_depth_features": ModelConfig(width=WIDTH, use_depth_features=False),
-    "no_memory": ModelConfig(width=WIDTH, use_memory=False),
+    name: POSE_NET_VARIANTS[name]
+    for name in ("baseline", "one_layer", "two_layer", "no_pose_features", "no_depth_features", "no_memory")
 }
 
 

@@ -14,6 +14,7 @@ from ltmvo.config import (
     SIZE_PRESETS,
     VARIANTS,
     ConfigError,
+    ConfigWarning,
     DataConfig,
     ExperimentConfig,
     LossConfig,
@@ -23,6 +24,7 @@ from ltmvo.config import (
     config_from_dict,
     experiment_preset,
     load_config,
+    merge_config_dicts,
     save_config,
 )
 
@@ -55,7 +57,7 @@ def test_every_preset_round_trips_through_files(tmp_path, variant, size, suffix)
 
 def test_paper_preset_is_the_papers_setting():
     cfg = experiment_preset("two_stage", "paper")
-    assert (cfg.data.height, cfg.data.width, cfg.model.width) == (192, 640, 1.0)
+    assert (cfg.data.height, cfg.data.width, cfg.model.channel_scale) == (192, 640, 1.0)
     assert (cfg.data.snippet_length, cfg.stage2.snippets, cfg.stage2_length) == (7, 16, 97)
     assert cfg.data.batch_size == 2 and cfg.data.augment
     assert (cfg.loss.alpha, cfg.loss.norm, cfg.loss.smoothness_weight, cfg.loss.cycle_weight) == (
@@ -78,7 +80,11 @@ def test_sizes_set_image_and_width_from_the_size_preset(size):
     sizes = SIZE_PRESETS[size]
     for variant in VARIANTS:
         cfg = experiment_preset(variant, size)
-        assert (cfg.data.height, cfg.data.width, cfg.model.width) == (sizes.height, sizes.width, sizes.width_multiplier)
+        assert (cfg.data.height, cfg.data.width, cfg.model.channel_scale) == (
+            sizes.height,
+            sizes.width,
+            sizes.channel_scale,
+        )
         assert cfg.name == f"{variant}-{size}"
 
 
@@ -260,7 +266,12 @@ def experiments(draw):
         lr=draw(st.floats(1e-8, 1.0)),
     )
     return ExperimentConfig(
-        draw(st.text(min_size=1, max_size=12)), ModelConfig(), data, draw(losses), draw(optims), stage2
+        draw(st.text(min_size=1, max_size=12)),
+        ModelConfig(),
+        data,
+        draw(losses),
+        draw(optims),
+        stage2,
     )
 
 
@@ -296,7 +307,8 @@ def test_an_earlier_config_file_with_the_stage2_count_in_data_still_loads(tmp_pa
     earlier["data"]["stage2_snippets"] = earlier["stage2"].pop("snippets")  # the layout of earlier runs
     path = tmp_path / "config.yaml"
     path.write_text(yaml.safe_dump(earlier, sort_keys=False))
-    assert load_config(path) == experiment_preset("stage2_49", "smoke")
+    with pytest.warns(ConfigWarning, match=r"data\.stage2_snippets is now stage2\.snippets"):
+        assert load_config(path) == experiment_preset("stage2_49", "smoke")
     assert "stage2_snippets" not in yaml.safe_load(save_config(path, load_config(path)).read_text())["data"]
 
 
@@ -312,3 +324,43 @@ def test_stage1_and_stage2_share_one_schedule_with_its_checks():
         with pytest.raises(ConfigError, match="epochs: expected a positive integer"):
             cls(epochs=0)
     assert not {"stage2_snippets"} & {f.name for f in dataclasses.fields(DataConfig)}
+
+
+def test_an_earlier_config_file_with_retired_and_merged_fields_still_loads(tmp_path):
+    earlier = experiment_preset("two_stage", "tiny").to_dict()
+    earlier["model"].update(translation_scale=0.01, lstm_forget_bias=0.0, lstm_gate_norm=False)
+    earlier["loss"].update(automask_from_step=0, second_layer_losses_from_step=0)
+    earlier["loss"]["abs_appearance_depth_gradient"] = earlier["model"]["second_layer_input_gradient"]
+    path = tmp_path / "config.yaml"
+    path.write_text(yaml.safe_dump(earlier, sort_keys=False))
+    with pytest.warns(ConfigWarning, match=r"model\.translation_scale is retired.*") as caught:
+        assert load_config(path) == experiment_preset("two_stage", "tiny")
+    message = str(caught[0].message)
+    assert "abs_appearance_depth_gradient is now model.second_layer_input_gradient" in message
+    assert "loss.automask_from_step is retired" in message and "lstm_gate_norm is retired" in message
+
+
+@pytest.mark.parametrize(
+    ("section", "name", "value", "match"),
+    [
+        ("model", "translation_scale", 0.1, r"model\.translation_scale: retired; the code computes only"),
+        ("loss", "automask_from_step", 300, r"loss\.automask_from_step: retired"),
+        ("loss", "abs_appearance_depth_gradient", True, r"merged into|moved to model\.second_layer_input_gradient"),
+    ],
+)
+def test_an_earlier_config_at_a_value_the_code_no_longer_computes_is_refused(section, name, value, match):
+    earlier = experiment_preset("two_stage", "tiny").to_dict()  # second_layer_input_gradient False
+    earlier["loss"]["automask"] = True  # where masking is off, any automask_from_step is inert
+    earlier[section][name] = value
+    with pytest.raises(ConfigError, match=match):
+        config_from_dict(earlier)
+
+
+def test_the_memory_holds_one_snippet():
+    base = experiment_preset("two_stage", "smoke")
+    shorter = config_from_dict(merge_config_dicts(base.to_dict(), {"data": {"snippet_length": 5}}))
+    assert shorter.model.memory_capacity == shorter.data.snippet_length == 5
+    with pytest.raises(ConfigError, match=r"model\.memory_capacity: .*, data\.snippet_length = 5, got 7"):
+        config_from_dict(
+            merge_config_dicts(base.to_dict(), {"data": {"snippet_length": 5}, "model": {"memory_capacity": 7}})
+        )

@@ -13,7 +13,7 @@ from ltmvo.config import SIZE_PRESETS, ConfigError, ModelConfig, SizePreset, siz
 model_configs = st.builds(
     ModelConfig,
     variant=st.sampled_from(["baseline", "one_layer", "two_layer"]),
-    width=st.floats(0.01, 2.0),
+    channel_scale=st.floats(0.01, 2.0),
     use_memory=st.booleans(),
     use_pose_features=st.booleans(),
     use_depth_features=st.booleans(),
@@ -39,9 +39,9 @@ def test_size_presets_round_trip_and_fit_the_networks(name):
 def test_paper_preset_and_ordering():
     assert size_preset("paper") == SizePreset(192, 640, 1.0)
     tiny, smoke = size_preset("tiny"), size_preset("smoke")
-    assert tiny.height * tiny.width < 192 * 640 and tiny.width_multiplier < 1.0
+    assert tiny.height * tiny.width < 192 * 640 and tiny.channel_scale < 1.0
     assert smoke.height * smoke.width <= tiny.height * tiny.width
-    assert smoke.width_multiplier <= tiny.width_multiplier
+    assert smoke.channel_scale <= tiny.channel_scale
 
 
 def test_defaults_are_the_design_sizes():
@@ -62,8 +62,8 @@ def test_defaults_are_the_design_sizes():
         ("variant", "three_layer"),
         ("memory_query", "h_t"),
         ("depth_layers", 50),
-        ("width", 0.0),
-        ("depth_width", -0.25),
+        ("channel_scale", 0.0),
+        ("depth_channel_scale", -0.25),
         ("memory_capacity", 0),
         ("kernel_size", 4),
         ("use_memory", "yes"),
@@ -82,7 +82,7 @@ def test_query_of_previous_second_layer_needs_equal_hidden_sizes():
 
 def test_configs_are_frozen_and_presets_checked():
     with pytest.raises(dataclasses.FrozenInstanceError):
-        ModelConfig().width = 2.0  # type: ignore[misc]
+        ModelConfig().channel_scale = 2.0  # type: ignore[misc]
     with pytest.raises(ConfigError, match="height"):
         SizePreset(100, 640, 1.0)
     with pytest.raises(ConfigError, match="paper"):

@@ -72,7 +72,7 @@ def test_where_the_geometry_fails_the_agent_gives_the_learned_pose(drive):
     torch.manual_seed(0)
     config = experiment_preset("two_stage", "smoke")
     model = VOModel.from_config(config.model).eval()
-    flownet = FlowNetS.of_width(config.model.width)
+    flownet = FlowNetS.of_width(config.model.channel_scale)
     for name, parameter in flownet.decoder.named_parameters():
         if name.startswith("predict_flow2"):
             parameter.data.zero_()

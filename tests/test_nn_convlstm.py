@@ -1,4 +1,4 @@
-"""ConvLSTM cell: equals torch's LSTMCell for 1x1 kernels, zero initial state, shape checks, forget bias, gate norm."""
+"""ConvLSTM cell: equals torch's LSTMCell for 1x1 kernels, zero initial state, shape checks, the split gates."""
 
 from __future__ import annotations
 
@@ -64,34 +64,13 @@ def test_bad_state_and_kernel_are_refused():
         ConvLSTMCell(4, 6, kernel_size=2)
 
 
-def test_forget_bias_starts_the_forget_gate_open_and_survives_the_pose_nets_initialisation():
-    from ltmvo.config import ModelConfig
-    from ltmvo.nn.pose_net import build_pose_net
-
-    cell = ConvLSTMCell(4, 3, forget_bias=1.0)
-    assert torch.equal(cell.conv.bias[3:6], torch.ones(3))
-    net = build_pose_net(ModelConfig(width=0.125, hidden_channels=64, second_hidden_channels=64, lstm_forget_bias=1.0))
-    for lstm in (net.first.lstm, net.second.lstm):  # flownet_init_ zeroes every bias first
-        gates = lstm.conv.bias.view(4, -1)
-        assert torch.equal(gates[1], torch.ones_like(gates[1]))
-        assert not gates[[0, 2, 3]].any()
-
-
-def test_normalised_gates_ignore_the_scale_of_the_gate_convolution_and_split_as_the_full_step():
+def test_the_input_half_of_the_gates_then_advance_equals_the_full_step():
     torch.manual_seed(0)
-    cell = ConvLSTMCell(5, 3, gate_norm=True, forget_bias=1.0)
-    assert torch.equal(cell.norm.bias[3:6], torch.ones(3))
+    cell = ConvLSTMCell(5, 3)
     x, h, c = torch.randn(2, 5, 2, 3), torch.randn(2, 3, 2, 3), torch.randn(2, 3, 2, 3)
     out, (h1, c1) = cell(x, (h, c))
-    split, _ = cell.advance(cell.input_gates(x), (h, c))  # the x half once, the h half in the loop
+    split, (h2, c2) = cell.advance(cell.input_gates(x), (h, c))  # the x half once, the h half in the loop
     torch.testing.assert_close(split, out)
-    with torch.no_grad():  # a normalised gate sees the same input at any scale of its convolution
-        cell.conv.weight.mul_(0.1)
-        cell.conv.bias.mul_(0.1)
-    small, (_, c_small) = cell(x, (h, c))
-    torch.testing.assert_close(small, out, atol=5e-3, rtol=0)  # up to the norm's epsilon
-    plain = ConvLSTMCell(5, 3)
-    with torch.no_grad():
-        plain.conv.weight.copy_(cell.conv.weight)
-        plain.conv.bias.copy_(cell.conv.bias)
-    assert not torch.allclose(plain(x, (h, c))[0], out, atol=1e-2)  # without the norm it is not
+    torch.testing.assert_close(c2, c1)
+    fresh, _ = cell.advance(cell.input_gates(x), None)  # from a zero state no h convolution runs
+    torch.testing.assert_close(fresh, cell(x)[0])

@@ -62,7 +62,7 @@ def test_size_must_be_a_multiple_of_32():
 
 
 def test_build_from_config():
-    net = build_depth_net(ModelConfig(width=0.125, depth_layers=34))
+    net = build_depth_net(ModelConfig(channel_scale=0.125, depth_layers=34))
     assert len(net.encoder.layer3) == 6 and net.feature_channels == 64
 
 

@@ -19,14 +19,14 @@ WIDTH = 0.0625  # the "smoke" size: PEnc 64 channels, hidden 16
 H, W = 64, 64
 
 VARIANTS = {
-    "baseline": ModelConfig(variant="baseline", width=WIDTH),
-    "one_layer": ModelConfig(variant="one_layer", width=WIDTH),
-    "two_layer": ModelConfig(width=WIDTH),
-    "no_memory": ModelConfig(width=WIDTH, use_memory=False),
-    "no_pose_features": ModelConfig(width=WIDTH, use_pose_features=False),
-    "no_depth_features": ModelConfig(width=WIDTH, use_depth_features=False),
-    "query_current": ModelConfig(width=WIDTH, memory_query="current_first_layer"),
-    "residual": ModelConfig(width=WIDTH, second_layer_residual=True),
+    "baseline": ModelConfig(variant="baseline", channel_scale=WIDTH),
+    "one_layer": ModelConfig(variant="one_layer", channel_scale=WIDTH),
+    "two_layer": ModelConfig(channel_scale=WIDTH),
+    "no_memory": ModelConfig(channel_scale=WIDTH, use_memory=False),
+    "no_pose_features": ModelConfig(channel_scale=WIDTH, use_pose_features=False),
+    "no_depth_features": ModelConfig(channel_scale=WIDTH, use_depth_features=False),
+    "query_current": ModelConfig(channel_scale=WIDTH, memory_query="current_first_layer"),
+    "residual": ModelConfig(channel_scale=WIDTH, second_layer_residual=True),
 }
 
 
@@ -312,7 +312,7 @@ def test_bad_inputs_are_refused(nets):
 
 def test_build_from_config_uses_sizes_and_flags():
     cfg = ModelConfig(
-        width=0.125,
+        channel_scale=0.125,
         hidden_channels=128,
         second_hidden_channels=128,
         fusion_channels=64,
@@ -329,7 +329,7 @@ def test_build_from_config_uses_sizes_and_flags():
     assert net.second.lstm.hidden_channels == 16 and net.second.fuse[0].out_channels == 8
     assert net.second.memory_capacity == 11 and not net.uses_depth
     assert build_pose_net(ModelConfig(variant="one_layer")).second is None
-    assert isinstance(build_pose_net(ModelConfig(variant="baseline", width=WIDTH)), PairPoseNet)
+    assert isinstance(build_pose_net(ModelConfig(variant="baseline", channel_scale=WIDTH)), PairPoseNet)
 
 
 def test_paper_sizes():
@@ -363,7 +363,7 @@ def test_a_residual_second_layer_corrects_the_first_layers_chained_poses():
     from ltmvo.geometry import se3
 
     torch.manual_seed(0)
-    net = build_pose_net(ModelConfig(width=WIDTH, second_layer_residual=True))
+    net = build_pose_net(ModelConfig(channel_scale=WIDTH, second_layer_residual=True))
     frames, depth = _inputs(2, 5)
     with torch.no_grad():
         net.second.head.fc.weight.zero_()
@@ -387,7 +387,7 @@ def test_a_residual_second_layer_corrects_the_first_layers_chained_poses():
 
 
 def test_a_residual_second_layer_needs_the_first_layers_poses():
-    layer = build_pose_net(ModelConfig(width=WIDTH, second_layer_residual=True)).second
+    layer = build_pose_net(ModelConfig(channel_scale=WIDTH, second_layer_residual=True)).second
     frames, depth = _inputs(1, 3)
     inputs = SecondLayerInputs(torch.zeros(1, 2, 16, 1, 1), torch.zeros(1, 2, 64, 1, 1), depth[:, 0], depth[:, 1:])
     with pytest.raises(ValueError, match="first_rel_vec"):
@@ -395,7 +395,7 @@ def test_a_residual_second_layer_needs_the_first_layers_poses():
 
 
 def test_the_residual_chain_passes_no_gradient_to_the_first_layers_poses():
-    layer = build_pose_net(ModelConfig(width=WIDTH, second_layer_residual=True)).second
+    layer = build_pose_net(ModelConfig(channel_scale=WIDTH, second_layer_residual=True)).second
     _, depth = _inputs(1, 3)
     rel = (0.01 * torch.randn(1, 2, 6)).requires_grad_()
     hidden = torch.rand(1, 2, 16, 1, 1, requires_grad=True)
@@ -409,7 +409,7 @@ def test_the_residual_chain_passes_no_gradient_to_the_first_layers_poses():
 @pytest.mark.parametrize("input_gradient", [True, False])
 def test_second_layer_input_gradient_decides_whether_its_outputs_train_the_encoder_and_first_layer(input_gradient):
     torch.manual_seed(0)
-    net = build_pose_net(ModelConfig(width=WIDTH, second_layer_input_gradient=input_gradient))
+    net = build_pose_net(ModelConfig(channel_scale=WIDTH, second_layer_input_gradient=input_gradient))
     frames, depth = _inputs(2, 5)
     depth.requires_grad_(True)
     out = net(frames, depth)

@@ -123,12 +123,13 @@ def test_norm_and_automask_settings_change_the_appearance(snippet):
 
 
 @pytest.mark.parametrize("depth_gradient", [True, False])
-def test_abs_appearance_depth_gradient_decides_what_l_a_abs_trains(snippet, depth_gradient):
-    cfg = LossConfig(abs_appearance_depth_gradient=depth_gradient)
+def test_the_anchor_depth_gradient_decides_what_l_a_abs_trains(snippet, depth_gradient):
+    cfg = LossConfig()
     # frame 0 is never an L_A target, so its disparity reaches L_{A,abs} only (and L_S)
     disps = [d.clone().requires_grad_(True) for d in _true_disps(snippet["depth"] * 1.3, cfg)]
     noisy_abs = se3.from_vec(se3.to_vec(snippet["abs"]) + 0.01).requires_grad_(True)
-    terms = full_objective(snippet["frames"], disps, {"rel": snippet["rel"], "abs": noisy_abs}, snippet["K"], cfg)
+    poses = {"rel": snippet["rel"], "abs": noisy_abs}
+    terms = full_objective(snippet["frames"], disps, poses, snippet["K"], cfg, anchor_depth_gradient=depth_gradient)
     *disp_grad, pose_grad = torch.autograd.grad(terms["appearance_abs"], [*disps, noisy_abs], allow_unused=True)
     frame0 = [g[:, 0].abs().sum() if g is not None else torch.tensor(0.0) for g in disp_grad]
     assert pose_grad.abs().sum() > 0  # the pose net learns from L_{A,abs} either way

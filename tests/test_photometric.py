@@ -118,7 +118,7 @@ def test_photometric_error_terms(shape, seed):
     ssim_term = ((1 - monodepth2_ssim(x, y)) / 2).clamp(0, 1).mean(1, keepdim=True)
     torch.testing.assert_close(photometric_error(x, y, 1.0), ssim_term, atol=1e-11, rtol=0)
     torch.testing.assert_close(
-        photometric_error(x, y), 0.85 * ssim_term + 0.15 * diff.mean(1, keepdim=True), atol=1e-11, rtol=0
+        photometric_error(x, y), 0.85 * ssim_term + 0.15 * (diff**2).mean(1, keepdim=True), atol=1e-11, rtol=0
     )
 
 

@@ -399,7 +399,7 @@ def test_pose_hybrid_streams_with_a_given_flow_net_and_says_where_the_geometry_s
     config = experiment_preset("two_stage", "smoke")
     torch.manual_seed(0)
     flow = save_pretrained(
-        tmp_path / "flownets.pt", FlowNetS.of_width(config.model.width), {"width": config.model.width}
+        tmp_path / "flownets.pt", FlowNetS.of_width(config.model.channel_scale), {"width": config.model.channel_scale}
     )
     argv = ["--checkpoint", inputs["checkpoint"], "--data", "video", "--root", inputs["video"], "--K", K_TEXT]
     argv += ["--stride", 3, "--pose", "hybrid"]

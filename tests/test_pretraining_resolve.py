@@ -34,7 +34,7 @@ def test_a_path_or_none_is_returned_as_is(monkeypatch):
 
 def test_procedural_at_a_size_of_no_preset_names_the_sizes():
     with pytest.raises(ConfigError, match="model.pose_init: 'procedural'.*got 96x160, width 0.125"):
-        resolve_pose_init(ModelConfig(width=0.125, pose_init=PROCEDURAL), 96, 160)
+        resolve_pose_init(ModelConfig(channel_scale=0.125, pose_init=PROCEDURAL), 96, 160)
 
 
 def test_the_tiny_preset_starts_every_variant_from_the_procedural_pretraining():

@@ -102,7 +102,7 @@ def test_weights_that_are_not_the_recorded_ones_are_refused(trained, tmp_path, m
         shipped.shipped_checkpoint()
 
 
-@pytest.mark.parametrize("section, field, value", [("model", "translation_scale", 0.02), ("data", "stride", 7)])
+@pytest.mark.parametrize("section, field, value", [("model", "second_layer_residual", True), ("data", "stride", 7)])
 def test_a_changed_stored_setting_is_refused_as_the_weights_are(trained, tmp_path, monkeypatch, section, field, value):
     checkpoint, record_path = build_shipped(trained, tmp_path, **HOW)
     monkeypatch.setattr(shipped, "SHIPPED_CHECKPOINT", checkpoint)

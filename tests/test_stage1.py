@@ -92,46 +92,19 @@ def test_validation_step_logs_the_snippet_objective(tmp_path, source):
     assert math.isfinite(metrics["val/total"].item()) and metrics["val/total"] > 0
 
 
-def test_auto_masking_starts_at_the_configured_step(monkeypatch):
+def test_the_second_layer_alone_holds_frame_0s_depth_in_l_a_abs(monkeypatch):
     config = experiment_preset("two_layer", "tiny")
-    assert not config.loss.automask and config.loss.automask_from_step == 300  # the tiny preset does not mask
-    config = replace(config, loss=replace(config.loss, automask=True))
-    system = Stage1System(VOModel.from_config(config.model), config)
+    assert not config.loss.automask and not config.model.second_layer_input_gradient
     seen = []
     monkeypatch.setattr(
         "ltmvo.training.stage1.full_objective",
-        lambda *args: seen.append(args[-1].automask) or {"total": torch.zeros(())},
+        lambda *args, **kwargs: seen.append(kwargs["anchor_depth_gradient"]) or {"total": torch.zeros(())},
     )
     batch = {"frames": torch.rand(1, 3, 3, 64, 128), "K": torch.eye(3)[None]}
-    for step in (0, 299, 300, 1000):
-        monkeypatch.setattr(Stage1System, "global_step", property(lambda self, step=step: step))
-        system._shared_step(batch, "train")
-        system._shared_step(batch, "val")
-    # training masks from step 300 on; validation scores the objective as configured throughout
-    assert seen == [False, True, False, True, True, True, True, True]
-    with pytest.raises(ConfigError, match="automask_from_step"):
-        replace(config.loss, automask_from_step=-5)
-
-
-def test_second_layer_losses_join_at_the_configured_step(monkeypatch):
-    config = experiment_preset("two_layer", "tiny")
-    assert config.loss.second_layer_losses_from_step == 0  # no preset warms the first layer up alone
-    config = replace(config, loss=replace(config.loss, second_layer_losses_from_step=500))
-    system = Stage1System(VOModel.from_config(config.model), config)
-    seen = []
-    monkeypatch.setattr(
-        "ltmvo.training.stage1.full_objective",
-        lambda *args: seen.append((args[-1].use_abs_appearance, args[-1].use_cycle)) or {"total": torch.zeros(())},
-    )
-    batch = {"frames": torch.rand(1, 3, 3, 64, 128), "K": torch.eye(3)[None]}
-    for step in (0, 499, 500):
-        monkeypatch.setattr(Stage1System, "global_step", property(lambda self, step=step: step))
-        system._shared_step(batch, "train")
-        system._shared_step(batch, "val")
-    both, neither = (True, True), (False, False)
-    assert seen == [neither, both, neither, both, both, both]
-    with pytest.raises(ConfigError, match="second_layer_losses_from_step"):
-        replace(config.loss, second_layer_losses_from_step=-1)
+    for gradient in (False, True):
+        changed = replace(config, model=replace(config.model, second_layer_input_gradient=gradient))
+        Stage1System(VOModel.from_config(changed.model), changed)._shared_step(batch, "train")
+    assert seen == [False, True]
 
 
 def test_gradient_clipping_comes_from_the_config(tmp_path, source):

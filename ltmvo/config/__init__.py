@@ -26,6 +26,7 @@ from ltmvo.config.schema import (
     DATA_SOURCES,
     PROCEDURAL_POSE_INIT,
     ConfigError,
+    ConfigWarning,
     DataConfig,
     ExperimentConfig,
     LossConfig,
@@ -38,6 +39,7 @@ from ltmvo.config.schema import (
 
 __all__ = [
     "ConfigError",
+    "ConfigWarning",
     "DATA_SOURCES",
     "PROCEDURAL_POSE_INIT",
     "ModelConfig",

@@ -14,17 +14,35 @@ import math
 import os
 import types
 import typing
+import warnings
 from pathlib import Path
 from typing import Any, Literal
 
-from ltmvo.config.schema import ConfigError, ExperimentConfig
+from ltmvo.config.schema import ConfigError, ConfigWarning, ExperimentConfig
 from ltmvo.files import atomic_write
 
 __all__ = ["config_from_dict", "config_yaml", "save_config", "load_config", "read_config_dict", "merge_config_dicts"]
 
 # Keys of earlier config files that moved: old dotted key -> new dotted key. The value moves with
-# the key; both present with different values is an error naming them.
-_MOVED = {"data.stage2_snippets": "stage2.snippets"}
+# the key; both present with different values is an error naming them. A field merged into another
+# that always held the same value moves onto it.
+_MOVED = {
+    "data.stage2_snippets": "stage2.snippets",
+    "loss.abs_appearance_depth_gradient": "model.second_layer_input_gradient",
+    # the channel multipliers' own word, where ``width`` is the image's in pixels
+    "model.width": "model.channel_scale",
+    "model.depth_width": "model.depth_channel_scale",
+}
+# Fields of earlier config files that were retired: old dotted key -> (the one value the code still
+# computes, a boolean field of the same file whose False makes any value inert, or None). A file
+# that holds one at that value, or inert, loads with a warning; any other value is refused.
+_RETIRED: dict[str, tuple[bool | int | float, str | None]] = {
+    "loss.automask_from_step": (0, "loss.automask"),
+    "model.translation_scale": (0.01, None),
+    "model.lstm_forget_bias": (0.0, None),
+    "model.lstm_gate_norm": (False, None),
+    "loss.second_layer_losses_from_step": (0, None),
+}
 
 
 def _coerce(path: str, hint: Any, value: Any) -> Any:
@@ -86,15 +104,24 @@ def _from_dict(cls: type, data: Any, prefix: str = "") -> Any:
         raise
 
 
+def _pop(data: dict[str, Any], dotted: str) -> tuple[bool, Any]:
+    """Remove the dotted key ``section.name`` from ``data``: ``(found, value)``."""
+    section, name = dotted.split(".")
+    part = data.get(section)
+    if not isinstance(part, dict) or name not in part:
+        return False, None
+    return True, part.pop(name)
+
+
 def _moved_keys(data: dict[str, Any]) -> dict[str, Any]:
-    """``data`` with the keys of earlier config files at their current place (see ``_MOVED``)."""
+    """``data`` with the keys of earlier config files at their current place (see ``_MOVED``) and
+    without their retired fields (``_RETIRED``); one :class:`ConfigWarning` names every such key."""
     data = {k: dict(v) if isinstance(v, dict) else v for k, v in data.items()}
+    notes = []
     for old, new in _MOVED.items():
-        old_section, old_key = old.split(".")
-        section = data.get(old_section)
-        if not isinstance(section, dict) or old_key not in section:
+        found, value = _pop(data, old)
+        if not found:
             continue
-        value = section.pop(old_key)
         new_section, new_key = new.split(".")
         target = data.setdefault(new_section, {})
         if not isinstance(target, dict):
@@ -102,6 +129,21 @@ def _moved_keys(data: dict[str, Any]) -> dict[str, Any]:
         if new_key in target and target[new_key] != value:
             raise ConfigError(f"{old}: moved to {new}, and the two differ ({value!r} vs {target[new_key]!r})")
         target[new_key] = value
+        notes.append(f"{old} is now {new}")
+    for key, (only, inert_unless) in _RETIRED.items():
+        found, value = _pop(data, key)
+        if not found:
+            continue
+        section, name = (inert_unless or ".").split(".")
+        inert = inert_unless is not None and isinstance(data.get(section), dict) and data[section].get(name) is False
+        if not inert and _coerce(key, type(only), value) != only:
+            raise ConfigError(
+                f"{key}: retired; the code computes only {key.split('.')[1]} = {only!r}, not {value!r} "
+                "(RESULTS.md keeps the measurement of the other values)"
+            )
+        notes.append(f"{key} is retired")
+    if notes:
+        warnings.warn(f"config written with earlier fields: {'; '.join(notes)}", ConfigWarning, stacklevel=3)
     return data
 
 
@@ -111,7 +153,9 @@ def config_from_dict(data: dict[str, Any]) -> ExperimentConfig:
     Missing keys take their defaults, so a hand-written file needs only what it changes; unknown
     keys and wrongly typed values raise :class:`ConfigError` naming the dotted key
     (``"loss.alpah: unknown LossConfig key; ..."``). Keys of earlier files that moved
-    (``data.stage2_snippets``, now ``stage2.snippets``) are read at their new place.
+    (``data.stage2_snippets``, now ``stage2.snippets``) are read at their new place, and retired
+    fields at the only value the code computes are dropped, each with a :class:`ConfigWarning`; a
+    retired field at another value raises :class:`ConfigError` naming it.
     """
     if isinstance(data, dict):
         data = _moved_keys(data)
@@ -122,14 +166,27 @@ def merge_config_dicts(base: dict[str, Any], override: dict[str, Any]) -> dict[s
     """``base`` with every key of ``override`` replacing its own, section by section (a new dict).
 
     Both are nested config dicts (:meth:`ExperimentConfig.to_dict`, or a partial file): a section
-    of ``override`` changes only the keys it names.
+    of ``override`` changes only the keys it names. The memory follows the snippet: an override of
+    ``data.snippet_length`` sets ``model.memory_capacity`` too, and one that names both refuses
+    two different values (:class:`~ltmvo.config.ConfigError`).
     """
     merged = {k: dict(v) if isinstance(v, dict) else v for k, v in base.items()}
-    for key, value in _moved_keys(override).items():
+    override = _moved_keys(override)
+    for key, value in override.items():
         if isinstance(value, dict) and isinstance(merged.get(key), dict):
             merged[key].update(value)
         else:
             merged[key] = value
+    length = (override.get("data") or {}).get("snippet_length") if isinstance(override.get("data"), dict) else None
+    model = merged.get("model")
+    named = isinstance(override.get("model"), dict) and "memory_capacity" in override["model"]
+    if length is not None and isinstance(model, dict):
+        if named and override["model"]["memory_capacity"] != length:
+            raise ConfigError(
+                f"model.memory_capacity: the memory holds one snippet's frames, data.snippet_length = {length}, "
+                f"got {override['model']['memory_capacity']}"
+            )
+        model["memory_capacity"] = length
     return merged
 
 

@@ -73,12 +73,8 @@ _SIZE_OPTIM: dict[str, tuple[OptimConfig, Stage2Config, int]] = {
     ),
 }
 
-# Masking from step 0 made the tiny pose net learn motion away from the true one (LossConfig.automask_from_step);
-# the tiny preset masks not at all (LossConfig.automask), and from step 300 where masking is turned on.
-_AUTOMASK_FROM_STEP = {"paper": 0, "tiny": 300, "smoke": 0}
-
 # At twice the pose net's width the depth net left the constant depth's plateau within 300 steps
-# (ModelConfig.depth_width).
+# (ModelConfig.depth_channel_scale).
 _TINY_DEPTH_WIDTH = 0.25
 
 # Every third frame at 64 x 128 moves about as many pixels as consecutive frames at 640 x 192 (DataConfig.stride).
@@ -92,18 +88,10 @@ DEVIATIONS: tuple[tuple[str, str, object], ...] = (
     ("model", "second_layer_residual", False),
     # the paper's FlyingChairs weights cannot be had here: without this deviation PEnc starts random
     ("model", "pose_init", None),
-    ("model", "depth_width", None),
+    ("model", "depth_channel_scale", None),
     ("data", "stride", 1),
-    ("loss", "automask_from_step", 0),
     ("loss", "automask", True),
-    # a warm start of the first layer, measured on the tiny preset; no preset sets it
-    ("loss", "second_layer_losses_from_step", 0),
     ("model", "second_layer_input_gradient", True),
-    ("loss", "abs_appearance_depth_gradient", True),
-    ("model", "translation_scale", 0.01),
-    # the ConvLSTM cells' options, measured on the tiny preset; no preset sets them
-    ("model", "lstm_forget_bias", 0.0),
-    ("model", "lstm_gate_norm", False),
 )
 
 
@@ -126,13 +114,12 @@ def experiment_preset(variant: str, size: str = "tiny") -> ExperimentConfig:
 
     Sizes: ``"paper"`` (640 x 192, full width, the paper's schedule), ``"tiny"`` and ``"smoke"``
     (CPU sizes: fewer epochs, higher learning rates; ``"tiny"`` takes every third frame, see
-    :attr:`DataConfig.stride`, does not auto-mask, see :attr:`LossConfig.automask` (and where
-    masking is turned on, starts it after 300 stage-1 steps, :attr:`LossConfig.automask_from_step`),
+    :attr:`DataConfig.stride`, does not auto-mask, see :attr:`LossConfig.automask`,
     gives the recurrent nets' g1 the skip path of :attr:`ModelConfig.first_layer_skip` and g2 the residual of
     :attr:`ModelConfig.second_layer_residual`, starts PEnc from the procedural pretraining,
-    :attr:`ModelConfig.pose_init`, widens the depth net, :attr:`ModelConfig.depth_width`, and lets
+    :attr:`ModelConfig.pose_init`, widens the depth net, :attr:`ModelConfig.depth_channel_scale`, and lets
     the second layer's losses train the second layer alone,
-    :attr:`ModelConfig.second_layer_input_gradient` and :attr:`LossConfig.abs_appearance_depth_gradient`;
+    :attr:`ModelConfig.second_layer_input_gradient`;
     ``"smoke"`` also uses batch 1 and M = 2 snippets unless the variant fixes M).
 
     Example:
@@ -145,20 +132,18 @@ def experiment_preset(variant: str, size: str = "tiny") -> ExperimentConfig:
     sizes = size_preset(size)
     optim, stage2, batch = _SIZE_OPTIM[size]
     data = DataConfig(height=sizes.height, width=sizes.width, batch_size=batch, stride=_STRIDE[size])
-    model = ModelConfig(variant="two_layer", width=sizes.width_multiplier, memory_capacity=data.snippet_length)
+    model = ModelConfig(variant="two_layer", channel_scale=sizes.channel_scale, memory_capacity=data.snippet_length)
     if size == "tiny" and variant != "baseline":  # the pair net has no first layer
         model = replace(model, first_layer_skip=True)  # see ModelConfig.first_layer_skip
     if size == "tiny" and variant not in ("baseline", "one_layer"):  # a second layer
         model = replace(model, second_layer_residual=True)  # see ModelConfig.second_layer_residual
     if size == "tiny":  # every variant alike, as the paper starts every PEnc from FlowNet-S weights
         model = replace(model, pose_init=PROCEDURAL_POSE_INIT)  # see ModelConfig.pose_init
-        model = replace(model, depth_width=_TINY_DEPTH_WIDTH)  # see ModelConfig.depth_width
-    loss = LossConfig(automask=size != "tiny", automask_from_step=_AUTOMASK_FROM_STEP[size])  # LossConfig.automask
+        model = replace(model, depth_channel_scale=_TINY_DEPTH_WIDTH)  # see ModelConfig.depth_channel_scale
+    loss = LossConfig(automask=size != "tiny")  # LossConfig.automask
     if size == "tiny" and variant not in ("baseline", "one_layer"):
         # the second layer's losses train the second layer only: see ModelConfig.second_layer_input_gradient
-        # and LossConfig.abs_appearance_depth_gradient
         model = replace(model, second_layer_input_gradient=False)
-        loss = replace(loss, abs_appearance_depth_gradient=False)
     if variant in ("baseline", "one_layer"):
         model = replace(model, variant=variant)
         loss = replace(loss, use_abs_appearance=False, use_cycle=False)

@@ -20,6 +20,7 @@ from ltmvo.errors import LtmvoError
 
 __all__ = [
     "ConfigError",
+    "ConfigWarning",
     "DATA_SOURCES",
     "PROCEDURAL_POSE_INIT",
     "ModelConfig",
@@ -45,6 +46,10 @@ class ConfigError(LtmvoError, ValueError):
     """A configuration value is out of its allowed set or range."""
 
 
+class ConfigWarning(UserWarning):
+    """A config file or a checkpoint's stored config uses a field's earlier name, or a retired field."""
+
+
 def _choice(name: str, value: object, allowed: tuple[object, ...]) -> None:
     if value not in allowed:
         raise ConfigError(f"{name}: expected one of {list(allowed)}, got {value!r}")
@@ -59,16 +64,17 @@ def _positive(name: str, value: float) -> None:
 class ModelConfig:
     """The pose and depth networks (Zou et al., Sec. 3.2; sizes the paper omits: docs/design.md).
 
-    Channel counts are at width 1.0; every network multiplies them by ``width``.
+    Channel counts are at scale 1.0; every network multiplies them by ``channel_scale``.
 
     Attributes:
         variant: ``"baseline"`` (pair pose net), ``"one_layer"`` or ``"two_layer"`` ConvLSTM.
-        width: channel multiplier of all networks (1.0: FlowNet-S, ResNet-18, Monodepth2 decoder).
+        channel_scale: channel multiplier of all networks (1.0: FlowNet-S, ResNet-18, Monodepth2 decoder).
         use_memory: two-layer only: read the memory (False: "w/o memory buffer", M_t = H_t).
         use_pose_features: two-layer only: fuse PEnc(I_0, I_t) ("w/o pose features" when False).
         use_depth_features: two-layer only: fuse DEnc(I_0), DEnc(I_t) ("w/o depth features").
         memory_query: q of the readout: previous second-layer hidden state or current H_t.
-        memory_capacity: memory slots (the snippet length).
+        memory_capacity: memory slots: the snippet length, as in the paper (a recipe's or a config
+            file's ``data.snippet_length`` sets it too, unless it names its own).
         memory_temperature: softmax temperature of the readout (1.0: plain softmax of cosines).
         reduce_channels: 1x1 reduction of PEnc before layer 1 (also the baseline head's channels).
         hidden_channels: layer-1 ConvLSTM hidden channels.
@@ -77,13 +83,6 @@ class ModelConfig:
         kernel_size: ConvLSTM kernels (the paper's 3). At 64 x 128 the cells work on PEnc's last map,
             a 1 x 2 grid, where a 3 x 3 kernel reads mostly zero padding; 1 gives each cell a
             per-pixel LSTM there.
-        lstm_forget_bias: the ConvLSTM cells' forget-gate bias at initialisation. The paper does
-            not say; 0 is PyTorch's, and with FlowNet's initialisation every gate bias starts at 0.
-            Keras and TensorFlow start it at 1 (Jozefowicz et al., 2015), so the cell keeps its
-            state while its gates are untrained.
-        lstm_gate_norm: normalise each ConvLSTM gate's pre-activations (one GroupNorm group per
-            gate, Ba et al., 2016), so that the gates see unit-scale inputs however small PEnc's
-            features are at the start. The paper does not (False).
         first_layer_skip: a deviation from the paper: the first layer's pose head g1 reads
             GAP(cat(O_t, reduce(PEnc(I_{t-1}, I_t)))), the cell's output beside its input, so that the
             motion reaches g1 while the cell's gates are still untrained. The paper's g1 reads GAP(O_t)
@@ -95,22 +94,18 @@ class ModelConfig:
             adds; the chained poses are held constant, so the first layer learns from L_A alone. The
             paper's g2 regresses T^_{0->t} itself (False).
         second_layer_input_gradient: whether the second layer's losses (L_{A,abs}, L_P, L_long) train
-            what feeds it: PEnc, the first layer (through H_t) and DEnc (through its maps). The paper
-            trains end to end (True). False, a deviation: the second layer reads them as constants
-            and learns on top of them, while PEnc, the first layer and the depth net learn from L_A
-            and L_S alone, as in the one-layer net, which learns depth where the end-to-end
+            what feeds it: PEnc, the first layer (through H_t) and DEnc (through its maps and through
+            frame 0's disparity in L_{A,abs}). The paper trains end to end (True). False, a
+            deviation: the second layer reads them as constants and learns on top of them, and
+            L_{A,abs} warps with frame 0's depth held constant, while PEnc, the first layer and the
+            depth net learn from L_A and L_S alone, as in the one-layer net, which learns depth where the end-to-end
             two-layer net does not (RESULTS.md, "Depth learns").
-        translation_scale: the factor of every pose net's three translation outputs (the rotation's
-            stays 0.01). The paper's pose heads, as SfMLearner's and Monodepth2's, scale all six
-            outputs by 0.01 (0.01 here), and every preset keeps it. Larger is a deviation that was
-            measured and dropped: at 0.1 the tiny two-layer net's validation Rel. trans. was 80 % and
-            99 % after 150 and 300 steps, with a flat depth (RESULTS.md, "Depth learns").
         depth_layers: ResNet depth of the depth encoder (18 or 34).
-        depth_width: a deviation from the paper where it is set: the channel multiplier of the depth
-            net (DEnc and its decoder) alone, in place of ``width``. The paper's networks share one
-            width (1.0); at width 0.125 the decoder's finest maps have 2 channels, and the depth
-            net sits at the level of one constant depth per image for about 1000 steps (RESULTS.md,
-            "Depth learns"). ``None``: ``width``, as the paper.
+        depth_channel_scale: a deviation from the paper where it is set: the channel multiplier of
+            the depth net (DEnc and its decoder) alone, in place of ``channel_scale``. The paper's
+            networks share one scale (1.0); at 0.125 the decoder's finest maps have 2 channels, and
+            the depth net sits at the level of one constant depth per image for about 1000 steps
+            (RESULTS.md, "Depth learns"). ``None``: ``channel_scale``, as the paper.
         pose_init: a deviation from the paper where it is ``"procedural"``: PEnc starts from FlowNet-S
             pretrained on procedurally generated flow (:mod:`ltmvo.pretraining`, trained on first
             use and cached; :func:`ltmvo.pretraining.resolve_pose_init`). A file path: a FlowNet-S
@@ -120,7 +115,7 @@ class ModelConfig:
     """
 
     variant: Variant = "two_layer"
-    width: float = 1.0
+    channel_scale: float = 1.0
     use_memory: bool = True
     use_pose_features: bool = True
     use_depth_features: bool = True
@@ -132,20 +127,17 @@ class ModelConfig:
     second_hidden_channels: int = 256
     fusion_channels: int = 256
     kernel_size: int = 3
-    lstm_forget_bias: float = 0.0
-    lstm_gate_norm: bool = False
     first_layer_skip: bool = False
     second_layer_residual: bool = False
     second_layer_input_gradient: bool = True
-    translation_scale: float = 0.01
     depth_layers: int = 18
-    depth_width: float | None = None
+    depth_channel_scale: float | None = None
     pose_init: str | None = None
 
     @property
-    def depth_net_width(self) -> float:
-        """The depth net's channel multiplier: :attr:`depth_width`, or :attr:`width` when that is None."""
-        return self.width if self.depth_width is None else self.depth_width
+    def depth_net_channel_scale(self) -> float:
+        """The depth net's channel multiplier: :attr:`depth_channel_scale`, or :attr:`channel_scale` when None."""
+        return self.channel_scale if self.depth_channel_scale is None else self.depth_channel_scale
 
     def __post_init__(self) -> None:
         _choice("variant", self.variant, ("baseline", "one_layer", "two_layer"))
@@ -160,22 +152,20 @@ class ModelConfig:
             "first_layer_skip",
             "second_layer_residual",
             "second_layer_input_gradient",
-            "lstm_gate_norm",
         ):
             _choice(name, getattr(self, name), (True, False))
         for name in (
-            "width",
+            "channel_scale",
             "memory_temperature",
             "memory_capacity",
             "reduce_channels",
             "hidden_channels",
             "second_hidden_channels",
             "fusion_channels",
-            "translation_scale",
         ):
             _positive(name, getattr(self, name))
-        if self.depth_width is not None:
-            _positive("depth_width", self.depth_width)
+        if self.depth_channel_scale is not None:
+            _positive("depth_channel_scale", self.depth_channel_scale)
         if self.kernel_size < 1 or self.kernel_size % 2 == 0:
             raise ConfigError(f"kernel_size: expected an odd positive integer, got {self.kernel_size!r}")
         if (
@@ -193,24 +183,24 @@ class ModelConfig:
 
 @dataclass(frozen=True)
 class SizePreset:
-    """Input size and network width that go together.
+    """Input size and networks' channel scale that go together.
 
     Attributes:
         height: image height in pixels (a multiple of 32, for the depth decoder).
         width: image width in pixels (a multiple of 32).
-        width_multiplier: :attr:`ModelConfig.width` for this size.
+        channel_scale: :attr:`ModelConfig.channel_scale` for this size.
     """
 
     height: int
     width: int
-    width_multiplier: float
+    channel_scale: float
 
     def __post_init__(self) -> None:
         for name in ("height", "width"):
             value = getattr(self, name)
             if not isinstance(value, int) or value < 32 or value % 32:
                 raise ConfigError(f"{name}: expected a positive multiple of 32, got {value!r}")
-        _positive("width_multiplier", self.width_multiplier)
+        _positive("channel_scale", self.channel_scale)
 
 
 def _non_negative(name: str, value: float) -> None:
@@ -293,27 +283,9 @@ class LossConfig:
             from step 300 turned the two-layer net's motion into a pitch of 5.6 deg a frame
             within 150 steps; without it the net kept following the motion (RESULTS.md, "Depth
             learns").
-        automask_from_step: stage 1 masks from this optimiser step on; before it every pixel
-            enters the minimum. Trained from scratch (no ImageNet encoders), auto-masking from the
-            first step keeps only the pixels that the initial random motion happens to explain and
-            the pose net settles on that motion (lateral drift and roll instead of driving
-            forward); the tiny preset starts masking once the motion is learned. 0: from the start,
-            as Monodepth2 and the paper (with pretrained encoders).
-        second_layer_losses_from_step: stage 1 adds L_{A,abs} and L_P from this optimiser step
-            on; before it the first layer trains with L_A and L_S alone (a warm start of the
-            first layer, before the terms of the second layer's poses join it). The paper trains
-            every term from the first step (0). Validation scores the objective as configured
-            throughout. Before that step the second layer gets no gradient, so DDP needs Lightning's
-            ``strategy="ddp_find_unused_parameters_true"``.
         min_depth: the depth range of ``disp_to_depth``, near end (metres).
         max_depth: the depth range of ``disp_to_depth``, far end (metres).
         use_abs_appearance: include L_{A,abs} (two-layer variants; dropped anyway without T^_{0->t}).
-        abs_appearance_depth_gradient: whether L_{A,abs}'s gradient reaches the depth net through
-            frame 0's disparity. The paper trains every term end to end (True). False, a deviation:
-            L_{A,abs} then trains the pose net only, and the depth learns from L_A and L_S alone.
-            The tiny preset sets it with :attr:`ModelConfig.second_layer_input_gradient` False, so
-            that no loss of the second layer reaches the depth net: alone, each left the depth flat
-            or narrow (RESULTS.md, "Depth learns").
         use_cycle: include L_P (two-layer variants, not "w/o cycle consistency").
         scales: how many of the finest scales enter L_A and L_S (4: scales 0..3, as Monodepth2);
             when fewer disparities are given, all of them are used.
@@ -324,18 +296,15 @@ class LossConfig:
     smoothness_weight: float = 1e-3
     cycle_weight: float = 1e-3
     automask: bool = True
-    automask_from_step: int = 0
-    second_layer_losses_from_step: int = 0
     min_depth: float = 0.1
     max_depth: float = 100.0
     use_abs_appearance: bool = True
-    abs_appearance_depth_gradient: bool = True
     use_cycle: bool = True
     scales: int = 4
 
     def __post_init__(self) -> None:
         _choice("norm", self.norm, ("l1", "l2"))
-        for name in ("automask", "use_abs_appearance", "abs_appearance_depth_gradient", "use_cycle"):
+        for name in ("automask", "use_abs_appearance", "use_cycle"):
             _choice(name, getattr(self, name), (True, False))
         if not 0.0 <= self.alpha <= 1.0:
             raise ConfigError(f"alpha: expected a value in [0, 1], got {self.alpha!r}")
@@ -345,8 +314,6 @@ class LossConfig:
         if not self.max_depth > self.min_depth:
             raise ConfigError(f"max_depth: expected > min_depth = {self.min_depth!r}, got {self.max_depth!r}")
         _positive_int("scales", self.scales)
-        _non_negative_int("automask_from_step", self.automask_from_step)
-        _non_negative_int("second_layer_losses_from_step", self.second_layer_losses_from_step)
 
 
 @dataclass(frozen=True)

@@ -159,6 +159,8 @@ def full_objective(
     poses: dict[str, torch.Tensor],
     K: torch.Tensor,
     weights: LossConfig,
+    *,
+    anchor_depth_gradient: bool = True,
 ) -> dict[str, torch.Tensor]:
     """L_full = L_A + lambda_1 L_S + L_{A,abs} + lambda_2 L_P on a snippet (paper eq. 8).
 
@@ -171,6 +173,9 @@ def full_objective(
             variants, ``"abs"`` ``[B, N-1, 4, 4]`` (T_{0->t}).
         K: ``[B, 3, 3]`` intrinsics of the frames.
         weights: loss settings; L_{A,abs} and L_P are included when enabled and ``"abs"`` exists.
+        anchor_depth_gradient: whether L_{A,abs}'s gradient reaches frame 0's disparity (the paper's
+            end-to-end training); False holds it constant, so that L_{A,abs} trains the poses only
+            (:attr:`ltmvo.config.ModelConfig.second_layer_input_gradient`).
 
     Returns:
         dict of scalars: ``"appearance"`` (L_A), ``"smoothness"`` (L_S), ``"appearance_abs"``
@@ -238,7 +243,7 @@ def full_objective(
     if with_abs_appearance:
         # L_{A,abs}: target 0 from every later frame t; jobs ordered (scale, t)
         later = frames[:, 1:]
-        anchor_disp = full[:, :1] if weights.abs_appearance_depth_gradient else full[:, :1].detach()
+        anchor_disp = full[:, :1] if anchor_depth_gradient else full[:, :1].detach()
         anchor_jobs = _TargetJobs(
             frames[:, 0],
             later[:, None].expand(-1, count, -1, -1, -1, -1).reshape(batch, count * (n - 1), *later.shape[2:]),

@@ -231,12 +231,12 @@ class _PhotometricError(torch.autograd.Function):
 
 
 def photometric_error(
-    pred: torch.Tensor, target: torch.Tensor, alpha: float = 0.85, norm: Literal["l1", "l2"] = "l1"
+    pred: torch.Tensor, target: torch.Tensor, alpha: float = 0.85, norm: Literal["l1", "l2"] = "l2"
 ) -> torch.Tensor:
     """Per-pixel photometric error rho = alpha clamp((1 - SSIM)/2, 0, 1) + (1 - alpha) |pred - target|^p.
 
-    Both terms are averaged over channels; p = 1 for ``"l1"`` (Monodepth2), 2 for ``"l2"`` (the
-    paper's "L2 and SSIM").
+    Both terms are averaged over channels; p = 2 for ``"l2"`` (the paper's "L2 and SSIM", the
+    default, as :attr:`ltmvo.config.LossConfig.norm`'s), 1 for ``"l1"`` (Monodepth2).
 
     Args:
         pred: ``[B, C, H, W]`` synthesised image in [0, 1].
@@ -264,7 +264,7 @@ def identity_errors(
     target: torch.Tensor,
     identity: Sequence[torch.Tensor],
     alpha: float = 0.85,
-    norm: Literal["l1", "l2"] = "l1",
+    norm: Literal["l1", "l2"] = "l2",
     *,
     generator: torch.Generator | None = None,
 ) -> torch.Tensor:
@@ -312,7 +312,7 @@ def min_reprojection(
     warped: Sequence[torch.Tensor],
     identity: Sequence[torch.Tensor] | torch.Tensor | None = None,
     alpha: float = 0.85,
-    norm: Literal["l1", "l2"] = "l1",
+    norm: Literal["l1", "l2"] = "l2",
     *,
     generator: torch.Generator | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:

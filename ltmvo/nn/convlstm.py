@@ -6,11 +6,6 @@ One convolution over ``cat([x, h])`` gives the four gates, split as (input, forg
 
 The output O_t of the paper's ConvLSTM is the new hidden state h'.
 
-Two options the paper does not use, both off by default: a forget-gate bias at initialisation
-(1 in Keras and TensorFlow, after Jozefowicz et al., ICML 2015), and normalisation of each gate's
-pre-activations over its channels and pixels (one GroupNorm group per gate; the layer
-normalisation of Ba et al., 2016, applied to a convolutional cell).
-
 Over a whole sequence whose inputs are known in advance, the convolution is linear in ``cat([x, h])``,
 so its x half runs once for every step (:meth:`ConvLSTMCell.input_gates`) and only the h half runs
 inside the loop (:meth:`ConvLSTMCell.advance`): the same gates up to float rounding, in fewer and
@@ -38,10 +33,6 @@ class ConvLSTMCell(nn.Module):
         in_channels: channels of the input x.
         hidden_channels: channels of h and c.
         kernel_size: odd kernel of the gate convolution ("same" padding keeps H x W).
-        forget_bias: the forget gate's bias at initialisation (0: PyTorch's, and the paper's;
-            :meth:`reset_forget_bias` sets it again after an initialisation that zeroes biases).
-        gate_norm: normalise each gate's pre-activations (``[B, C, H, W]``) over C x H x W before
-            its nonlinearity, with a learned scale and shift (the shift then holds the forget bias).
 
     Example:
         >>> cell = ConvLSTMCell(8, 4)
@@ -50,31 +41,13 @@ class ConvLSTMCell(nn.Module):
         (torch.Size([2, 4, 3, 5]), True)
     """
 
-    def __init__(
-        self,
-        in_channels: int,
-        hidden_channels: int,
-        kernel_size: int = 3,
-        *,
-        forget_bias: float = 0.0,
-        gate_norm: bool = False,
-    ) -> None:
+    def __init__(self, in_channels: int, hidden_channels: int, kernel_size: int = 3) -> None:
         super().__init__()
         if kernel_size < 1 or kernel_size % 2 == 0:
             raise ValueError(f"kernel_size: expected an odd positive integer, got {kernel_size}")
         self.in_channels = in_channels
         self.hidden_channels = hidden_channels
-        self.forget_bias = float(forget_bias)
         self.conv = nn.Conv2d(in_channels + hidden_channels, 4 * hidden_channels, kernel_size, padding=kernel_size // 2)
-        self.norm = nn.GroupNorm(4, 4 * hidden_channels) if gate_norm else None
-        if self.forget_bias:
-            self.reset_forget_bias()
-
-    def reset_forget_bias(self) -> None:
-        """Set the forget gate's bias to :attr:`forget_bias` (the norm's shift where gates are normalised)."""
-        bias = self.conv.bias if self.norm is None else self.norm.bias
-        with torch.no_grad():
-            bias[self.hidden_channels : 2 * self.hidden_channels] = self.forget_bias
 
     def init_state(self, x: torch.Tensor) -> LSTMState:
         """Zero ``(h, c)`` for an input like ``x`` (``[B, in_channels, H, W]``)."""
@@ -124,8 +97,6 @@ class ConvLSTMCell(nn.Module):
         return self._update(x_gates + F.conv2d(h, weight, padding=self.conv.padding), c)
 
     def _update(self, gates: torch.Tensor, c: torch.Tensor | None) -> tuple[torch.Tensor, LSTMState]:
-        if self.norm is not None:  # after the x and h halves are summed: the norm is not linear
-            gates = self.norm(gates)
         i, f, o, g = torch.split(gates, self.hidden_channels, dim=1)
         written = torch.sigmoid(i) * torch.tanh(g)
         c = written if c is None else torch.sigmoid(f) * c + written  # a zero state keeps nothing

@@ -169,4 +169,4 @@ def disp_to_depth(
 
 def build_depth_net(cfg: ModelConfig) -> DepthNet:
     """The depth network a :class:`~ltmvo.config.ModelConfig` describes."""
-    return DepthNet(cfg.depth_layers, cfg.depth_net_width)
+    return DepthNet(cfg.depth_layers, cfg.depth_net_channel_scale)

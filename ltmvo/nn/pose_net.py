@@ -29,14 +29,13 @@ from typing import TYPE_CHECKING
 import torch
 from torch import nn
 
+from ltmvo.config.schema import MemoryQuery
 from ltmvo.errors import ShapeError, check_shape
 from ltmvo.geometry import se3
 from ltmvo.nn.convlstm import LSTMState
 from ltmvo.nn.flownet import FlowNetSEncoder, flownet_init_
 from ltmvo.nn.recurrent_layers import (
-    POSE_SCALE,
     FirstLayer,
-    MemoryQuery,
     SecondLayer,
     SecondLayerInputs,
     SecondLayerState,
@@ -76,12 +75,11 @@ class PairPoseNet(nn.Module):
     Args:
         width: channel multiplier of encoder and head.
         head_channels: channels of the head at width 1.0.
-        translation_scale: the factor of the translation outputs (see :func:`output_scale`).
     """
 
-    def __init__(self, width: float = 1.0, head_channels: int = 256, translation_scale: float = POSE_SCALE) -> None:
+    def __init__(self, width: float = 1.0, head_channels: int = 256) -> None:
         super().__init__()
-        self.register_buffer("scale", output_scale(translation_scale), persistent=False)
+        self.register_buffer("scale", output_scale(), persistent=False)
         self.encoder = FlowNetSEncoder(width)
         c = scaled_channels(head_channels, width)
         self.head = nn.Sequential(
@@ -178,9 +176,6 @@ class RecurrentPoseNet(nn.Module):
         second_layer_residual: g2 corrects the first layer's chained poses (see :class:`SecondLayer`).
         second_layer_input_gradient: False passes the second layer its inputs as constants, so that
             its losses train it alone (:attr:`ltmvo.config.ModelConfig.second_layer_input_gradient`).
-        translation_scale: the translation factor of g1 and g2 (see :func:`output_scale`).
-        lstm_forget_bias, lstm_gate_norm: both cells' forget-gate bias at initialisation and gate
-            normalisation (:class:`~ltmvo.nn.convlstm.ConvLSTMCell`; the paper's: 0 and off).
     """
 
     def __init__(
@@ -203,9 +198,6 @@ class RecurrentPoseNet(nn.Module):
         first_layer_skip: bool = False,
         second_layer_residual: bool = False,
         second_layer_input_gradient: bool = True,
-        translation_scale: float = POSE_SCALE,
-        lstm_forget_bias: float = 0.0,
-        lstm_gate_norm: bool = False,
     ) -> None:
         super().__init__()
         if layers not in (1, 2):
@@ -220,9 +212,6 @@ class RecurrentPoseNet(nn.Module):
             hidden,
             kernel_size,
             skip=first_layer_skip,
-            translation_scale=translation_scale,
-            forget_bias=lstm_forget_bias,
-            gate_norm=lstm_gate_norm,
         )
         self.second: SecondLayer | None = None
         if layers == 2:
@@ -240,17 +229,11 @@ class RecurrentPoseNet(nn.Module):
                 memory_capacity=memory_capacity,
                 memory_temperature=memory_temperature,
                 residual=second_layer_residual,
-                translation_scale=translation_scale,
-                forget_bias=lstm_forget_bias,
-                gate_norm=lstm_gate_norm,
             )
         # every convolution as the encoder's (see flownet_init_); the linear pose heads keep PyTorch's
         flownet_init_(self.first)
         if self.second is not None:
             flownet_init_(self.second)
-        for layer in (self.first, self.second):
-            if layer is not None:  # flownet_init_ zeroed the gate biases, the forget gate's too
-                layer.lstm.reset_forget_bias()
 
     @property
     def uses_depth(self) -> bool:
@@ -396,17 +379,17 @@ class RecurrentPoseNet(nn.Module):
 def build_pose_net(cfg: ModelConfig) -> PairPoseNet | RecurrentPoseNet:
     """The pose network a :class:`~ltmvo.config.ModelConfig` describes."""
     if cfg.variant == "baseline":
-        return PairPoseNet(cfg.width, cfg.reduce_channels, cfg.translation_scale)
+        return PairPoseNet(cfg.channel_scale, cfg.reduce_channels)
     return RecurrentPoseNet(
         1 if cfg.variant == "one_layer" else 2,
-        cfg.width,
+        cfg.channel_scale,
         use_memory=cfg.use_memory,
         use_pose_features=cfg.use_pose_features,
         use_depth_features=cfg.use_depth_features,
         memory_query=cfg.memory_query,
         memory_capacity=cfg.memory_capacity,
         memory_temperature=cfg.memory_temperature,
-        depth_channels=scaled_channels(512, cfg.depth_net_width),
+        depth_channels=scaled_channels(512, cfg.depth_net_channel_scale),
         reduce_channels=cfg.reduce_channels,
         hidden_channels=cfg.hidden_channels,
         second_hidden_channels=cfg.second_hidden_channels,
@@ -415,7 +398,4 @@ def build_pose_net(cfg: ModelConfig) -> PairPoseNet | RecurrentPoseNet:
         first_layer_skip=cfg.first_layer_skip,
         second_layer_residual=cfg.second_layer_residual,
         second_layer_input_gradient=cfg.second_layer_input_gradient,
-        translation_scale=cfg.translation_scale,
-        lstm_forget_bias=cfg.lstm_forget_bias,
-        lstm_gate_norm=cfg.lstm_gate_norm,
     )

@@ -14,12 +14,12 @@ output is a 6-vector (axis-angle, translation) scaled by 0.01, turned into a 4x4
 from __future__ import annotations
 
 from dataclasses import dataclass, fields, replace
-from typing import Literal
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
+from ltmvo.config.schema import MemoryQuery
 from ltmvo.errors import check_shape
 from ltmvo.geometry import se3
 from ltmvo.nn.convlstm import ConvLSTMCell, LSTMState
@@ -36,7 +36,6 @@ __all__ = [
     "pose_outputs",
 ]
 
-MemoryQuery = Literal["prev_second_layer", "current_first_layer"]
 POSE_SCALE = 0.01
 
 
@@ -45,10 +44,10 @@ def pose_outputs(vec: torch.Tensor, key: str) -> dict[str, torch.Tensor]:
     return {key: se3.from_vec(vec), f"{key}_vec": vec}
 
 
-def output_scale(translation_scale: float = POSE_SCALE) -> torch.Tensor:
-    """The factors of a pose net's raw 6-vector, ``[6]``: 0.01 on the axis-angle, ``translation_scale``
-    on the translation (0.01 as well in the paper, SfMLearner and Monodepth2)."""
-    return torch.tensor([POSE_SCALE] * 3 + [translation_scale] * 3)
+def output_scale() -> torch.Tensor:
+    """The factors of a pose net's raw 6-vector, ``[6]``: 0.01 on the axis-angle and on the
+    translation (the paper's, SfMLearner's and Monodepth2's)."""
+    return torch.full((6,), POSE_SCALE)
 
 
 class PoseHead(nn.Module):
@@ -56,14 +55,13 @@ class PoseHead(nn.Module):
 
     Args:
         channels: C.
-        translation_scale: the factor of the three translation outputs (see :func:`output_scale`).
     """
 
-    def __init__(self, channels: int, translation_scale: float = POSE_SCALE) -> None:
+    def __init__(self, channels: int) -> None:
         super().__init__()
         self.fc = nn.Linear(channels, 6)
         # not persistent: a constant of the architecture, so checkpoints keep their keys
-        self.register_buffer("scale", output_scale(translation_scale), persistent=False)
+        self.register_buffer("scale", output_scale(), persistent=False)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.fc(x.mean(dim=(2, 3))) * self.scale
@@ -79,8 +77,6 @@ class FirstLayer(nn.Module):
         kernel_size: ConvLSTM kernel.
         skip: g1 reads GAP(cat(O_t, reduced feature)) instead of GAP(O_t) (a deviation from the paper,
             :attr:`ltmvo.config.ModelConfig.first_layer_skip`); the recurrent state is the same.
-        translation_scale: g1's translation factor (:class:`PoseHead`).
-        forget_bias, gate_norm: the ConvLSTM cell's options (:class:`~ltmvo.nn.convlstm.ConvLSTMCell`).
     """
 
     def __init__(
@@ -91,17 +87,12 @@ class FirstLayer(nn.Module):
         kernel_size: int = 3,
         *,
         skip: bool = False,
-        translation_scale: float = POSE_SCALE,
-        forget_bias: float = 0.0,
-        gate_norm: bool = False,
     ) -> None:
         super().__init__()
         self.skip = skip
         self.reduce = nn.Sequential(nn.Conv2d(in_channels, reduce_channels, 1), nn.ReLU(inplace=True))
-        self.lstm = ConvLSTMCell(
-            reduce_channels, hidden_channels, kernel_size, forget_bias=forget_bias, gate_norm=gate_norm
-        )
-        self.head = PoseHead(hidden_channels + (reduce_channels if skip else 0), translation_scale)
+        self.lstm = ConvLSTMCell(reduce_channels, hidden_channels, kernel_size)
+        self.head = PoseHead(hidden_channels + (reduce_channels if skip else 0))
 
     def step(self, feature: torch.Tensor, state: LSTMState | None) -> tuple[torch.Tensor, LSTMState]:
         """``[B, in_channels, h, w]`` -> (6-vector of T^_{t-1->t} ``[B, 6]``, new ``(H_t, C_t)``)."""
@@ -195,8 +186,6 @@ class SecondLayer(nn.Module):
             T^_{0->t} = exp(g2) T^_{t-1->t} ... T^_{0->1} (a deviation from the paper,
             :attr:`ltmvo.config.ModelConfig.second_layer_residual`), instead of being T^_{0->t}.
             The chained poses are held constant (no gradient reaches the first layer through them).
-        translation_scale: g2's translation factor (:class:`PoseHead`).
-        forget_bias, gate_norm: the ConvLSTM cell's options (:class:`~ltmvo.nn.convlstm.ConvLSTMCell`).
     """
 
     def __init__(
@@ -215,9 +204,6 @@ class SecondLayer(nn.Module):
         memory_capacity: int = 7,
         memory_temperature: float = 1.0,
         residual: bool = False,
-        translation_scale: float = POSE_SCALE,
-        forget_bias: float = 0.0,
-        gate_norm: bool = False,
     ) -> None:
         super().__init__()
         self.residual = residual
@@ -247,10 +233,8 @@ class SecondLayer(nn.Module):
         fused += pose_channels if use_pose_features else 0
         fused += 2 * depth_channels if use_depth_features else 0
         self.fuse = nn.Sequential(nn.Conv2d(fused, fusion_channels, 3, padding=1), nn.ReLU(inplace=True))
-        self.lstm = ConvLSTMCell(
-            fusion_channels, hidden_channels, kernel_size, forget_bias=forget_bias, gate_norm=gate_norm
-        )
-        self.head = PoseHead(hidden_channels, translation_scale)
+        self.lstm = ConvLSTMCell(fusion_channels, hidden_channels, kernel_size)
+        self.head = PoseHead(hidden_channels)
 
     def init_state(self) -> SecondLayerState:
         """Zero recurrent state and an empty memory."""

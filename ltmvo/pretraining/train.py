@@ -182,7 +182,7 @@ def _setting(preset: str, *, steps: int, seed: int, lr: float, batch: int) -> di
     size = size_preset(preset)
     return {
         "preset": preset,
-        "width": size.width_multiplier,
+        "width": size.channel_scale,
         "image_size": [size.height, size.width],
         "steps": steps,
         "seed": seed,
@@ -255,7 +255,7 @@ def cached_pretrained_encoder(
                 stacklevel=2,
             )
         options = {"steps": steps, "seed": seed, "lr": lr, "batch": batch}
-        result = pretrain_flownet(size.width_multiplier, size.height, size.width, **options, progress=progress)
+        result = pretrain_flownet(size.channel_scale, size.height, size.width, **options, progress=progress)
         metadata = pretrained_metadata(preset, result, steps=steps, seed=seed, lr=lr, batch=batch)
         return save_pretrained(path, result.model, metadata)
 
@@ -294,7 +294,7 @@ def resolve_pose_init(
     """The checkpoint file that :attr:`ModelConfig.pose_init` names, pretraining it if need be.
 
     ``"procedural"`` is this module's pretraining at the size preset of ``(height, width,
-    model.width)``, trained once by :func:`cached_pretrained_encoder` and reused after; any other
+    model.channel_scale)``, trained once by :func:`cached_pretrained_encoder` and reused after; any other
     value is a file path, returned as is; None stays None. ``cache_dir``: as for
     :func:`cached_pretrained_encoder`.
 
@@ -304,10 +304,10 @@ def resolve_pose_init(
     if model.pose_init != PROCEDURAL:
         return model.pose_init
     for name, size in SIZE_PRESETS.items():
-        if (size.height, size.width, size.width_multiplier) == (height, width, model.width):
+        if (size.height, size.width, size.channel_scale) == (height, width, model.channel_scale):
             return str(cached_pretrained_encoder(name, cache_dir=cache_dir, progress=progress))
     raise ConfigError(
         f"model.pose_init: {PROCEDURAL!r} pretrains at a size preset's image size and width "
-        f"({', '.join(f'{n}: {s.height}x{s.width}, width {s.width_multiplier}' for n, s in SIZE_PRESETS.items())}), "
-        f"got {height}x{width}, width {model.width}"
+        f"({', '.join(f'{n}: {s.height}x{s.width}, width {s.channel_scale}' for n, s in SIZE_PRESETS.items())}), "
+        f"got {height}x{width}, width {model.channel_scale}"
     )

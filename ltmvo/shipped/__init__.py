@@ -12,7 +12,7 @@ a provenance file records where they come from::
      "wall_time_s": the training's wall time, "machine": where it ran}
 
 :func:`shipped_checkpoint` returns the file (its weights and its settings checked against the
-provenance's hashes: a changed ``translation_scale`` or ``stride`` is refused as a changed weight), and
+provenance's hashes: a changed ``second_layer_residual`` or ``stride`` is refused as a changed weight), and
 :func:`provenance` the record. ``python -m ltmvo.shipped RUN_DIR ...`` writes both from a finished
 run folder (:mod:`ltmvo.shipped.build`).
 

@@ -262,8 +262,8 @@ def state_dict_hash(state_dict: Mapping[str, torch.Tensor]) -> str:
 def settings_hash(config: ExperimentConfig, stage: int) -> str:
     """SHA-256 of the settings a checkpoint stores beside its weights: its configuration and stage.
 
-    The configuration decides what the weights compute (``model.translation_scale`` multiplies
-    every translation, ``data.stride`` sets the frame step), so a record of a checkpoint pins it
+    The configuration decides what the weights compute (``model.second_layer_residual`` decides
+    what g2's output means, ``data.stride`` sets the frame step), so a record of a checkpoint pins it
     with this hash beside :func:`state_dict_hash`.
 
     Returns:

@@ -147,7 +147,7 @@ class ImageLog(Callback):
         if step % self.every or not boards or not trainer.is_global_zero or not isinstance(pl_module, Stage1System):
             return
         generator = torch.Generator(device=batch["frames"].device).manual_seed(step)
-        images = snippet_images(pl_module.model, batch, pl_module.loss_settings("train"), generator=generator)
+        images = snippet_images(pl_module.model, batch, pl_module.config.loss, generator=generator)
         for board in boards:
             for name in IMAGE_NAMES:
                 board.experiment.add_image(f"{self.tag}/{name}", images[name], step, dataformats="CHW")

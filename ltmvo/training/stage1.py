@@ -27,14 +27,13 @@ from __future__ import annotations
 
 import os
 from collections.abc import Iterable
-from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import pytorch_lightning as pl
 import torch
 
-from ltmvo.config import ConfigError, ExperimentConfig, LossConfig
+from ltmvo.config import ConfigError, ExperimentConfig
 from ltmvo.errors import ShapeError, check_shape
 from ltmvo.losses.objectives import full_objective
 from ltmvo.nn.vo_model import SnippetOutputs, VOModel
@@ -105,7 +104,14 @@ class Stage1System(pl.LightningModule):
     def _shared_step(self, batch: dict[str, Any], stage: str) -> torch.Tensor:
         frames, inputs, K = split_batch(batch)
         outputs = self.model(inputs)
-        terms = full_objective(frames, outputs.disps, outputs.poses, K, self.loss_settings(stage))
+        terms = full_objective(
+            frames,
+            outputs.disps,
+            outputs.poses,
+            K,
+            self.config.loss,
+            anchor_depth_gradient=self.config.model.second_layer_input_gradient,
+        )
         on_step = stage == "train"
         for name, value in terms.items():
             self.log(
@@ -118,18 +124,6 @@ class Stage1System(pl.LightningModule):
                 sync_dist=not on_step,
             )
         return terms["total"]
-
-    def loss_settings(self, stage: str = "train") -> LossConfig:
-        """``config.loss`` as training uses it at this step: without auto-masking before
-        ``automask_from_step``, without L_{A,abs} and L_P before ``second_layer_losses_from_step``."""
-        loss = self.config.loss
-        if stage != "train":
-            return loss
-        if loss.automask and self.global_step < loss.automask_from_step:
-            loss = replace(loss, automask=False)
-        if self.global_step < loss.second_layer_losses_from_step:
-            loss = replace(loss, use_abs_appearance=False, use_cycle=False)
-        return loss
 
     def training_step(self, batch: dict[str, Any], batch_idx: int) -> torch.Tensor:
         return self._shared_step(batch, "train")
