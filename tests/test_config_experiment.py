@@ -291,10 +291,10 @@ def test_deviations_are_off_in_the_paper_preset_and_without_deviations_restores_
     assert not experiment_preset("baseline", "tiny").model.first_layer_skip  # the pair net has no first layer
     tiny = experiment_preset("two_stage", "tiny")
     paper_method = without_deviations(tiny)
-    for section, name, paper in DEVIATIONS:
-        assert getattr(getattr(paper_method, section), name) == paper
+    for deviation in DEVIATIONS:
+        assert deviation.value(paper_method) == deviation.paper
     # nothing else changes
-    changed = {(section, name) for section, name, _ in DEVIATIONS}
+    changed = {(deviation.section, deviation.field) for deviation in DEVIATIONS}
     for section in ("model", "data", "loss", "optim", "stage2"):
         ours, theirs = getattr(paper_method, section), getattr(tiny, section)
         for name in type(ours).__dataclass_fields__:

@@ -1,5 +1,6 @@
 """Configuration: the schema (:mod:`~ltmvo.config.schema`), the presets
-(:mod:`~ltmvo.config.presets`) and reading and writing config files (:mod:`~ltmvo.config.io`).
+(:mod:`~ltmvo.config.presets`, with the deviations from the paper) and reading and writing config
+files (:mod:`~ltmvo.config.io`); :mod:`~ltmvo.config.deviations` writes the deviations' tables.
 
 Every run records the :class:`ExperimentConfig` it used (``config.yaml``), and
 :func:`load_config` reads it back; :func:`experiment_preset` builds the paper's variants and
@@ -18,6 +19,7 @@ from ltmvo.config.presets import (
     DEVIATIONS,
     SIZE_PRESETS,
     VARIANTS,
+    Deviation,
     experiment_preset,
     size_preset,
     without_deviations,
@@ -54,6 +56,7 @@ __all__ = [
     "ExperimentConfig",
     "VARIANTS",
     "experiment_preset",
+    "Deviation",
     "DEVIATIONS",
     "without_deviations",
     "config_from_dict",

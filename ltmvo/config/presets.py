@@ -1,12 +1,11 @@
 """Presets: the paper's variants and ablations at a size (:func:`experiment_preset`), and the
 deviations from the paper that the CPU sizes use (:data:`DEVIATIONS`, :func:`without_deviations`).
-
-RESULTS.md gives the measurements behind each CPU-size choice.
 """
 
 from __future__ import annotations
 
-from dataclasses import replace
+from dataclasses import dataclass, replace
+from typing import Literal
 
 from ltmvo.config.schema import (
     PROCEDURAL_POSE_INIT,
@@ -20,14 +19,22 @@ from ltmvo.config.schema import (
     Stage2Config,
 )
 
-__all__ = ["SIZE_PRESETS", "size_preset", "VARIANTS", "experiment_preset", "DEVIATIONS", "without_deviations"]
+__all__ = [
+    "SIZE_PRESETS",
+    "size_preset",
+    "VARIANTS",
+    "experiment_preset",
+    "DEFAULT_RECIPE",
+    "default_recipe_config",
+    "Deviation",
+    "DEVIATIONS",
+    "without_deviations",
+]
 
 SIZE_PRESETS: dict[str, SizePreset] = {
     # the paper's KITTI setting: FlowNet-S and ResNet-18 at full width on 640 x 192
     "paper": SizePreset(192, 640, 1.0),
-    # a full stage-1 training step on two 7-frame snippets in about 0.7 s on a 2-core CPU, of
-    # which the networks take under 0.1 s and L_full (full-resolution warps at 4 scales) the rest;
-    # bench/tiny_step.py measures both
+    # the default recipe's size: trains on a CPU (bench/tiny_step.py times its stage-1 step)
     "tiny": SizePreset(64, 128, 0.125),
     # the smallest sizes the networks accept, for tests
     "smoke": SizePreset(64, 64, 0.0625),
@@ -58,7 +65,7 @@ VARIANTS: tuple[str, ...] = (
 )
 
 # Optimisation per size: "paper" is the paper's schedule; the CPU sizes train far fewer steps, so
-# at a higher rate (RESULTS.md, "The CPU presets' constants").
+# at a higher rate.
 _SIZE_OPTIM: dict[str, tuple[OptimConfig, Stage2Config, int]] = {
     "paper": (OptimConfig(), Stage2Config(), 2),
     "tiny": (
@@ -73,33 +80,127 @@ _SIZE_OPTIM: dict[str, tuple[OptimConfig, Stage2Config, int]] = {
     ),
 }
 
-# At twice the pose net's width the depth net left the constant depth's plateau within 300 steps
-# (ModelConfig.depth_channel_scale).
+# The tiny depth net at twice the pose net's channel scale (ModelConfig.depth_channel_scale, a deviation).
 _TINY_DEPTH_WIDTH = 0.25
 
-# Every third frame at 64 x 128 moves about as many pixels as consecutive frames at 640 x 192 (DataConfig.stride).
+# Every third frame at 64 x 128 moves about as many pixels as consecutive frames at 640 x 192
+# (DataConfig.stride, a deviation).
 _STRIDE = {"paper": 1, "tiny": 3, "smoke": 1}
 
 
-# Deviations from the paper, as (section, field, the paper's value); the CPU presets may set them
-# (README and RESULTS.md list each one the default recipe uses, with its measured effect).
-DEVIATIONS: tuple[tuple[str, str, object], ...] = (
-    ("model", "first_layer_skip", False),
-    ("model", "second_layer_residual", False),
-    # the paper's FlyingChairs weights cannot be had here: without this deviation PEnc starts random
-    ("model", "pose_init", None),
-    ("model", "depth_channel_scale", None),
-    ("data", "stride", 1),
-    ("loss", "automask", True),
-    ("model", "second_layer_input_gradient", True),
+#: The variant and size preset of the default recipe, ``python recipes/two_stage.py``.
+DEFAULT_RECIPE: tuple[str, str] = ("two_stage", "tiny")
+
+
+@dataclass(frozen=True)
+class Deviation:
+    """A configuration field where a preset may leave the paper.
+
+    The default recipe's value is read from its configuration (:data:`DEFAULT_RECIPE`);
+    :mod:`ltmvo.config.deviations` writes the tables of README.md and docs/design.md from these.
+
+    Attributes:
+        section: the :class:`ExperimentConfig` section that holds the field.
+        field: the field's name in that section.
+        paper: the paper's value; the ``paper`` preset keeps it.
+        why: one line: what the other value does and why a CPU preset takes it.
+        results: the heading of the RESULTS.md section that measures it.
+    """
+
+    section: Literal["model", "data", "loss"]
+    field: str
+    paper: object
+    why: str
+    results: str
+
+    @property
+    def name(self) -> str:
+        """``section.field``, as the recipes' ``--section.field`` options spell it."""
+        return f"{self.section}.{self.field}"
+
+    def value(self, config: ExperimentConfig) -> object:
+        """The field's value in ``config``."""
+        return getattr(getattr(config, self.section), self.field)
+
+    def used_by(self, config: ExperimentConfig) -> bool:
+        """Whether ``config`` sets the field away from the paper's value."""
+        return self.value(config) != self.paper
+
+
+_AGAIN = "Deviations measured again on the default recipe (2026-12-18)"
+_CANDIDATES = "The pose side's candidates, each alone and combined (2026-12-18)"
+_SECOND_LAYER_ALONE = "The method learns: the second layer's losses train the second layer alone (2026-12-17)"
+
+#: Every deviation from the paper that a preset may set; the ``paper`` preset sets none.
+DEVIATIONS: tuple[Deviation, ...] = (
+    Deviation(
+        "model",
+        "first_layer_skip",
+        False,
+        "g1 also reads the reduced PEnc feature, so the motion reaches it while the cell's gates learn",
+        "A deviation measured again at the default: `first_layer_skip`",
+    ),
+    Deviation(
+        "model",
+        "second_layer_residual",
+        False,
+        "g2 corrects the first layer's poses chained over the window instead of regressing T^_{0->t}",
+        _AGAIN,
+    ),
+    Deviation(
+        "model",
+        "pose_init",
+        None,
+        "PEnc starts from FlowNet-S pretrained on generated flow; FlyingChairs weights cannot be had here",
+        _CANDIDATES,
+    ),
+    Deviation(
+        "model",
+        "depth_channel_scale",
+        None,
+        "the depth net's own channel multiplier: at the pose net's 0.125 its finest maps have 2 channels",
+        _AGAIN,
+    ),
+    Deviation(
+        "data",
+        "stride",
+        1,
+        "every third frame at 64x128 moves about as many pixels as consecutive frames at 640x192",
+        _AGAIN,
+    ),
+    Deviation(
+        "loss",
+        "automask",
+        True,
+        "no auto-masking: nothing in the synthetic scenes moves with the camera, which is what it is for",
+        _AGAIN,
+    ),
+    Deviation(
+        "model",
+        "second_layer_input_gradient",
+        True,
+        "the second layer reads PEnc, H_t, DEnc and frame 0's depth as constants: its losses train it alone",
+        _SECOND_LAYER_ALONE,
+    ),
 )
 
 
+def default_recipe_config() -> ExperimentConfig:
+    """The configuration the default recipe trains with."""
+    return experiment_preset(*DEFAULT_RECIPE)
+
+
 def without_deviations(config: ExperimentConfig) -> ExperimentConfig:
-    """``config`` with every field of :data:`DEVIATIONS` at the paper's value."""
-    sections = {name: getattr(config, name) for name in {section for section, _, _ in DEVIATIONS}}
-    for section, name, paper in DEVIATIONS:
-        sections[section] = replace(sections[section], **{name: paper})
+    """``config`` with every field of :data:`DEVIATIONS` at the paper's value.
+
+    Example:
+        >>> tiny = default_recipe_config()
+        >>> tiny.data.stride, without_deviations(tiny).data.stride
+        (3, 1)
+    """
+    sections = {deviation.section: getattr(config, deviation.section) for deviation in DEVIATIONS}
+    for deviation in DEVIATIONS:
+        sections[deviation.section] = replace(sections[deviation.section], **{deviation.field: deviation.paper})
     return replace(config, **sections)
 
 
