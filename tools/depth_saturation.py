@@ -1,7 +1,7 @@
 """Where a checkpoint's depth net sits in its range: the sigmoid disparity and the depth it maps to.
 
 An experiment script behind RESULTS.md:
-``PYTHONPATH=. python docs/results/diagnosis/depth_saturation.py CKPT [CKPT ...]`` (ltmvo ``.pt`` or
+``PYTHONPATH=. python tools/depth_saturation.py CKPT [CKPT ...]`` (ltmvo ``.pt`` or
 Lightning ``.ckpt``). For every 100th frame of synthetic test sequence 09 (every ``stride``-th
 frame, as the recipes take it) it prints the quantiles of the sigmoid output and of the depth of
 ``disp_to_depth`` with the checkpoint's ``min_depth``/``max_depth``, and the fraction of pixels

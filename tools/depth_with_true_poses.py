@@ -8,7 +8,7 @@ scaling removes), so only the depth can be wrong. Every ``--eval-every`` steps i
 metrics on the recipes' test frames (every 10th frame of test sequences 09 and 10, median scaling,
 the exact depth, as ``recipes.experiment.report``), beside one constant depth per image.
 
-    PYTHONPATH=. python docs/results/diagnosis/depth_with_true_poses.py [--trans-scale 0.05] [--learn-scale] \
+    PYTHONPATH=. python tools/depth_with_true_poses.py [--trans-scale 0.05] [--learn-scale] \
         [--width W] [--lr LR]
 """
 
@@ -40,7 +40,7 @@ parser.add_argument("--trans-scale", type=float, default=0.05)
 # the translations' scale as one learned parameter (from --trans-scale), as a pose net's would follow
 # the depth net's scale in joint training; the true rotations and translation directions stay fixed
 parser.add_argument("--learn-scale", action="store_true")
-# the depth net's channel multiplier (the tiny preset's ModelConfig.width when absent)
+# the networks' channel multiplier (the tiny preset's ModelConfig.channel_scale when absent)
 parser.add_argument("--width", type=float, default=None)
 # the depth net's learning rate (the tiny preset's stage-1 rate when absent)
 parser.add_argument("--lr", type=float, default=None)
@@ -54,7 +54,7 @@ split = synthetic_split()
 train = [Strided(s.source(data.height, data.width), data.stride) for s in split.train]
 dataset = SnippetDataset(train, data.snippet_length, height=data.height, width=data.width, augment=True)
 tests = [s.source(data.height, data.width) for s in split.test]
-model = VOModel.from_config(replace(config.model, width=args.width or config.model.width))
+model = VOModel.from_config(replace(config.model, channel_scale=args.width or config.model.channel_scale))
 log_scale = torch.tensor(float(np.log(args.trans_scale)), requires_grad=args.learn_scale)
 params = [*model.depth_net.parameters(), *([log_scale] if args.learn_scale else [])]
 optimizer = torch.optim.Adam(params, args.lr or config.optim.lr)
@@ -98,8 +98,7 @@ for step in range(1, args.steps + 1):
     top = torch.cat([rel[..., :3, :3], rel[..., :3, 3:] * log_scale.exp()], dim=-1)
     rel = torch.cat([top, rel[..., 3:, :]], dim=-2)
     disps, _ = model.depth(inputs)
-    weights = loss if step > loss.automask_from_step else replace(loss, automask=False)
-    terms = full_objective(frames, disps, {"rel": rel}, K, weights)
+    terms = full_objective(frames, disps, {"rel": rel}, K, loss)
     optimizer.zero_grad()
     terms["total"].backward()
     optimizer.step()

@@ -8,7 +8,7 @@ pixels of the pretrained FlowNet-S, of the same network untrained, and of a zero
 
 Run from the repository root, e.g.
 
-    OMP_NUM_THREADS=1 PYTHONPATH=. python docs/results/pretraining/flow_on_synthetic_streets.py \\
+    OMP_NUM_THREADS=1 PYTHONPATH=. python tools/flow_on_synthetic_streets.py \\
         --checkpoint /tmp/pretrain/tiny.pt --sequence 9 --pairs 50 --gap 3
 """
 

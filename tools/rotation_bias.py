@@ -2,8 +2,8 @@
 
 An experiment script behind RESULTS.md:
 
-    python docs/results/diagnosis/rotation_bias.py GT.txt EST.txt
-    PYTHONPATH=. python docs/results/diagnosis/rotation_bias.py --checkpoint CKPT [--frames N]
+    python tools/rotation_bias.py GT.txt EST.txt
+    PYTHONPATH=. python tools/rotation_bias.py --checkpoint CKPT [--frames N]
 
 The first form reads KITTI-format trajectory files, as a recipe writes them; the second streams a
 checkpoint (ltmvo ``.pt`` or Lightning ``.ckpt``) over the first N frames of synthetic test
