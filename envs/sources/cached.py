@@ -1,11 +1,9 @@
 """A source whose images are kept in memory once read: what training reads many times is decoded once.
 
 Training draws random snippets from the same few thousand frames for many epochs; each draw would
-render a synthetic frame again or decode a PNG, on the training loop's own thread. A tiny 7-frame
-snippet of the synthetic training split took 18 ms rendered and 5 ms from the cache on the 2-core
-CPU (beside a training run), of a stage-1 step of about 0.45 s with two snippets.
-:class:`FrameCache` keeps the working-size images (24 KB each at 64 x 128), least recently used
-first out beyond ``max_bytes``.
+render a synthetic frame again or decode a PNG, on the training loop's own thread (RESULTS.md,
+"Measurements behind implementation choices"). :class:`FrameCache` keeps the working-size images
+(24 KB each at 64 x 128), least recently used first out beyond ``max_bytes``.
 """
 
 from __future__ import annotations

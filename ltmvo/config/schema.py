@@ -83,32 +83,31 @@ class ModelConfig:
         kernel_size: ConvLSTM kernels (the paper's 3). At 64 x 128 the cells work on PEnc's last map,
             a 1 x 2 grid, where a 3 x 3 kernel reads mostly zero padding; 1 gives each cell a
             per-pixel LSTM there.
-        first_layer_skip: a deviation from the paper: the first layer's pose head g1 reads
-            GAP(cat(O_t, reduce(PEnc(I_{t-1}, I_t)))), the cell's output beside its input, so that the
-            motion reaches g1 while the cell's gates are still untrained. The paper's g1 reads GAP(O_t)
-            alone (False); trained from scratch at 64 x 128, that head stays at a constant motion for
-            over 3000 steps (RESULTS.md, "Diagnosis").
-        second_layer_residual: a deviation from the paper: g2's 6-vector corrects the first layer's
-            poses chained over the window, T^_{0->t} = exp(g2) T^_{t-1->t} ... T^_{0->1}, so that the
-            second layer starts from the first layer's estimate and learns what long-term context
-            adds; the chained poses are held constant, so the first layer learns from L_A alone. The
-            paper's g2 regresses T^_{0->t} itself (False).
+        first_layer_skip: the first layer's pose head g1 reads GAP(cat(O_t, reduce(PEnc(I_{t-1}, I_t)))),
+            the cell's output beside its input, so that the motion reaches g1 while the cell's gates
+            are still untrained. The paper's g1 reads GAP(O_t) alone (False); True is a deviation
+            (:data:`~ltmvo.config.DEVIATIONS`).
+        second_layer_residual: g2's 6-vector corrects the first layer's poses chained over the
+            window, T^_{0->t} = exp(g2) T^_{t-1->t} ... T^_{0->1}, so that the second layer starts
+            from the first layer's estimate and learns what long-term context adds; the chained poses
+            are held constant, so the first layer learns from L_A alone. The paper's g2 regresses
+            T^_{0->t} itself (False); True is a deviation (:data:`~ltmvo.config.DEVIATIONS`).
         second_layer_input_gradient: whether the second layer's losses (L_{A,abs}, L_P, L_long) train
             what feeds it: PEnc, the first layer (through H_t) and DEnc (through its maps and through
             frame 0's disparity in L_{A,abs}). The paper trains end to end (True). False, a
-            deviation: the second layer reads them as constants and learns on top of them, and
-            L_{A,abs} warps with frame 0's depth held constant, while PEnc, the first layer and the
-            depth net learn from L_A and L_S alone, as in the one-layer net, which learns depth where the end-to-end
-            two-layer net does not (RESULTS.md, "Depth learns").
+            deviation (:data:`~ltmvo.config.DEVIATIONS`): the second layer reads them as constants
+            and learns on top of them, and L_{A,abs} warps with frame 0's depth held constant, while
+            PEnc, the first layer and the depth net learn from L_A and L_S alone, as in the
+            one-layer net.
         depth_layers: ResNet depth of the depth encoder (18 or 34).
-        depth_channel_scale: a deviation from the paper where it is set: the channel multiplier of
-            the depth net (DEnc and its decoder) alone, in place of ``channel_scale``. The paper's
-            networks share one scale (1.0); at 0.125 the decoder's finest maps have 2 channels, and
-            the depth net sits at the level of one constant depth per image for about 1000 steps
-            (RESULTS.md, "Depth learns"). ``None``: ``channel_scale``, as the paper.
-        pose_init: a deviation from the paper where it is ``"procedural"``: PEnc starts from FlowNet-S
-            pretrained on procedurally generated flow (:mod:`ltmvo.pretraining`, trained on first
-            use and cached; :func:`ltmvo.pretraining.resolve_pose_init`). A file path: a FlowNet-S
+        depth_channel_scale: the channel multiplier of the depth net (DEnc and its decoder) alone,
+            in place of ``channel_scale``; at 0.125 the decoder's finest maps have 2 channels.
+            ``None``: ``channel_scale``, as the paper, whose networks share one scale (1.0); set, a
+            deviation (:data:`~ltmvo.config.DEVIATIONS`).
+        pose_init: where PEnc's weights start. ``"procedural"``: FlowNet-S pretrained on
+            procedurally generated flow (:mod:`ltmvo.pretraining`, trained on first use and cached;
+            :func:`ltmvo.pretraining.resolve_pose_init`), a deviation
+            (:data:`~ltmvo.config.DEVIATIONS`). A file path: a FlowNet-S
             checkpoint (FlowNetPytorch's FlyingChairs weights, the paper's initialisation, which
             cannot be downloaded here, or a pretraining checkpoint). ``None``: FlowNet's random
             initialisation. Building the networks never reads it; the recipes' stage 1 does.
@@ -231,11 +230,11 @@ class DataConfig:
         height: image height in pixels (a multiple of 32).
         width: image width in pixels (a multiple of 32).
         augment: colour augmentation of the network inputs (the losses see the raw frames).
-        stride: frame step (1: consecutive frames); recipes take every ``stride``-th frame of the
-            training and the test sequences alike, so that the motion between the frames a network
-            sees is the same in both. A deviation where it is not 1: the paper uses consecutive
-            frames. The tiny preset takes every third: at 64 x 128 a 10 Hz driving sequence turns by
-            about 0.5 px per frame, too little for its pose net to learn (RESULTS.md, deviations).
+        stride: frame step (1: consecutive frames, as the paper); recipes take every ``stride``-th
+            frame of the training and the test sequences alike, so that the motion between the frames
+            a network sees is the same in both. Above 1, a deviation (:data:`~ltmvo.config.DEVIATIONS`):
+            every third frame at 64 x 128 moves about as many pixels as consecutive frames at the
+            paper's 640 x 192.
         batch_size: snippets per batch (the paper: 2).
         num_workers: DataLoader worker processes.
     """
@@ -277,12 +276,10 @@ class LossConfig:
         norm: ``"l1"`` or ``"l2"``, the pixel term of rho (the paper: L2; Monodepth2: L1).
         smoothness_weight: lambda_1 (1e-3).
         cycle_weight: lambda_2 (1e-3).
-        automask: Monodepth2's auto-masking on/off. The paper masks (True). Off, a deviation from
-            the paper: in the tiny preset on the synthetic scenes (a static world, a camera that
-            always moves, nothing that moves with it, so nothing that masking is for), masking
-            from step 300 turned the two-layer net's motion into a pitch of 5.6 deg a frame
-            within 150 steps; without it the net kept following the motion (RESULTS.md, "Depth
-            learns").
+        automask: Monodepth2's auto-masking on/off: pixels that the unwarped source explains better
+            than any warp leave the minimum. The paper masks (True). Off, a deviation
+            (:data:`~ltmvo.config.DEVIATIONS`): the synthetic scenes are a static world seen from a
+            camera that always moves, with nothing that moves with the camera, which masking is for.
         min_depth: the depth range of ``disp_to_depth``, near end (metres).
         max_depth: the depth range of ``disp_to_depth``, far end (metres).
         use_abs_appearance: include L_{A,abs} (two-layer variants; dropped anyway without T^_{0->t}).

@@ -2,16 +2,14 @@
 
 As FlowNetPytorch trains FlowNet-S on FlyingChairs: Adam (betas 0.9, 0.999), batch 8, the
 multi-scale EPE of :func:`ltmvo.losses.flow.multiscale_epe` on every pixel, and the learning rate
-halved three times. Changes for a budget of minutes rather than days, measured at the tiny preset:
+halved three times. For a budget of minutes rather than days (RESULTS.md, "Measurements behind
+implementation choices", gives the trials behind each):
 
-- the learning rate starts at 2e-3, not 1e-4: 1e-4 and 1e-3 had not left FlowNet-S's initial
-  plateau after 600 steps, 3e-3 diverged;
+- the learning rate starts at 2e-3, not 1e-4;
 - the first half of the steps sees the pairs without photometric augmentation (as the
-  simple-to-complex schedules of Mayer et al., 2018): from the start, the augmented pairs kept the
-  tiny network at the zero-flow EPE for 800 steps, while after 800 clean steps it learnt on them;
+  simple-to-complex schedules of Mayer et al., 2018);
 - the halvings come at 1/2, 2/3 and 5/6 of the steps, not at FlowNetPytorch's 1/3, 1/2 and 2/3
-  (epochs 100, 150, 200 of 300): at the default 4000 steps the held-out EPE was 0.280 of the
-  zero-flow EPE against 0.289.
+  (epochs 100, 150, 200 of 300).
 
 Every step draws fresh pairs (indices k B ... (k+1) B - 1 of the training stream), so nothing
 repeats; the held-out pairs are the generator's ``held_out`` stream (its own texture bank), with
@@ -64,7 +62,7 @@ __all__ = [
 DEFAULT_LR = 2e-3
 DEFAULT_BATCH = 8
 DEFAULT_STEPS = 4000
-"""Under 10 minutes at the tiny preset on one CPU thread, rendering included."""
+"""The default budget of optimiser steps (its time on a CPU: README, "Two commands")."""
 CLEAN_FRACTION = 0.5
 """The share of the steps, at the start, without photometric augmentation."""
 HELD_OUT_PAIRS = 64

@@ -16,8 +16,8 @@ def adam_with_step_decay(
     """Lightning's ``configure_optimizers`` answer: Adam at ``lr``, times ``drop_factor`` after
     ``drop_epoch`` epochs (the paper: 5e-5, then 5e-6 after 15 epochs); None keeps it constant.
 
-    Adam runs fused (one kernel for all parameters) on the CPU and CUDA: the same update, and on a
-    CPU a tiny-preset step spends 20 ms less in it than in the per-parameter loop."""
+    Adam runs fused (one kernel for all parameters) on the CPU and CUDA: the same update as the
+    per-parameter loop, in less time (RESULTS.md, "Measurements behind implementation choices")."""
     parameters = list(parameters)
     fused = bool(parameters) and all(p.device.type in ("cpu", "cuda") for p in parameters)
     optimizer = torch.optim.Adam(parameters, lr=lr, fused=fused)

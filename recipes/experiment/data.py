@@ -36,8 +36,7 @@ __all__ = ["ExperimentData", "WithGroundTruth", "build_data", "SMOKE_SYNTHETIC"]
 # Test sequences of the synthetic benchmark are rendered at KITTI's working resolution and resized,
 # as real frames are: the learned methods see the working size, the geometric baseline the native
 # frames (feature matching fails on 64-pixel-high images). Training sequences are rendered at the
-# working size: trained on resized 192 x 640 renders, the tiny depth net scored Abs Rel 0.238
-# against 0.211 (RESULTS.md, "Depth").
+# working size, where the tiny depth net learned the better depth (RESULTS.md, "Depth").
 SYNTHETIC_NATIVE = (192, 640)
 # Tiny synthetic sequences for --preset smoke: recipes run end to end in seconds.
 SMOKE_SYNTHETIC = {"train": ((0, 100), (1, 100)), "test": ((9, 60),)}  # 100: the 97-frame stage-2 windows

@@ -6,8 +6,8 @@ and those frame pairs are where a model that has not seen the domain fails first
 chosen from the input itself, conservatively: the largest stride at which the input's large
 motions (the 90th percentile over frame pairs) stay within the training data's small ones (its 10th
 percentile over frame pairs at the training stride), so that nearly every streamed pair moves less
-than nearly every training pair. On real KITTI frames the synthetic model errs less at every frame
-than at its training stride, although the median motions match at the latter (RESULTS.md, "Real
+than nearly every training pair: on real frames the synthetic model errs less at every frame than
+at its training stride, although the median motions match at the latter (RESULTS.md, "Real
 frames").
 
 Image motion is the median magnitude of OpenCV's DIS optical flow between two grey frames, in
