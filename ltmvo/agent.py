@@ -22,6 +22,7 @@ import cv2
 import numpy as np
 import torch
 
+from ltmvo.checkpoints import load_model
 from ltmvo.errors import LtmvoError, ShapeError
 from ltmvo.geometry import se3_numpy
 from ltmvo.nn.pose_net import PairState, RecurrentPoseNet, RecurrentState
@@ -116,8 +117,6 @@ class StreamingVO:
         The snippet length and the input size come from the checkpoint's config
         (``config.data.snippet_length``, ``config.data.height`` x ``config.data.width``).
         """
-        from ltmvo.training.checkpoints import load_model  # lazily: the agent itself needs no training code
-
         model, config = load_model(path)
         return cls.from_model_and_config(model, config, device=device)
 

@@ -19,7 +19,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--checkpoint", type=str, required=True, help="an ltmvo checkpoint (.pt) or a Lightning .ckpt")
     args, _ = parse_recipe_args(parser, "evaluate", argv)
     # imported once the command line is parsed, so that --help needs neither torch nor Lightning
-    from ltmvo.training.checkpoints import load_checkpoint
+    from ltmvo.checkpoints import load_checkpoint
     from recipes.experiment.data import build_data
     from recipes.experiment.report import evaluate_geometric, evaluate_model, write_report
     from recipes.experiment.run_folder import EVALUATION_OUTPUTS, closing_summary, open_output

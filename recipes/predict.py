@@ -165,7 +165,7 @@ def main(argv: list[str] | None = None) -> None:
         if not checkpoint.is_file():
             usage_error(f"--checkpoint: {checkpoint} is not a file")
 
-    from ltmvo.training.checkpoints import load_model
+    from ltmvo.checkpoints import load_model
     from recipes.experiment.predict import predict_sources, working_data
     from recipes.experiment.rerun_log import RerunRecording
 
@@ -213,8 +213,8 @@ def _predict(args, ns, config, checkpoint, model, sources, data, budget, depth_s
     """Adapt (``--adapt``), scale (``--camera-height``) and stream every source into a staging folder
     that replaces ``--out``'s prediction once all of it is written."""
     from ltmvo.agent import StreamingVO
+    from ltmvo.checkpoints import load_model
     from ltmvo.hybrid_pose import HybridVO
-    from ltmvo.training.checkpoints import load_model
     from recipes.experiment.adapt import adapt_to_source
     from recipes.experiment.metric_scale import ground_scale
     from recipes.experiment.predict import PREDICT_OUTPUTS, predict_sequence, write_metrics

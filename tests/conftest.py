@@ -74,7 +74,7 @@ import torch
 
 from ltmvo.config import experiment_preset
 from ltmvo.nn.vo_model import VOModel
-from ltmvo.training.checkpoints import state_dict_hash
+from ltmvo.checkpoints import state_dict_hash
 from ltmvo.training.stage1 import Stage1System
 from ltmvo.training.trainer import build_trainer
 from recipes.experiment.distributed import rank_and_world_size

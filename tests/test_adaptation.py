@@ -12,11 +12,11 @@ from envs.snippets import SnippetDataset
 from envs.sources import Resized
 from envs.sources.kitti import KittiOdometry
 from ltmvo.agent import StreamingVO
+from ltmvo.checkpoints import load_checkpoint, load_model
 from ltmvo.config import ConfigError
 from ltmvo.losses.objectives import full_objective
 from ltmvo.shipped import shipped_checkpoint
 from ltmvo.training.adaptation import AdaptationBudget, FinalRateDrop, adaptation_config
-from ltmvo.training.checkpoints import load_checkpoint, load_model
 from recipes.experiment.adapt import adapt_to_source
 from recipes.experiment.cli import TrainerOptions
 

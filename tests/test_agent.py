@@ -265,7 +265,7 @@ def test_bad_use_is_refused(models):
 
 
 def test_from_checkpoint_round_trip(tmp_path):
-    checkpoints = pytest.importorskip("ltmvo.training.checkpoints")
+    checkpoints = pytest.importorskip("ltmvo.checkpoints")
     config = experiment_preset("two_layer", "smoke")
     torch.manual_seed(1)
     model = VOModel.from_config(config.model)

@@ -18,6 +18,7 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from ltmvo.checkpoints import LIGHTNING_STAGE_KEY, load_checkpoint, load_model, save_checkpoint
 from ltmvo.config import experiment_preset
 from ltmvo.errors import CheckpointError, LtmvoError, MissingFileError
 from ltmvo.nn.flownet import FlowNetSEncoder, load_flownet_weights
@@ -25,7 +26,6 @@ from ltmvo.nn.flownet_decoder import FlowNetS
 from ltmvo.nn.vo_model import VOModel
 from ltmvo.nn.weights import WeightsError, check_finite, read_weights, state_dict_from
 from ltmvo.pretraining.checkpoint import load_pose_init, save_pretrained
-from ltmvo.training.checkpoints import LIGHTNING_STAGE_KEY, load_checkpoint, load_model, save_checkpoint
 
 CONFIG = experiment_preset("two_stage", "smoke")
 SMOKE = experiment_preset("baseline", "smoke")  # pose encoder width 0.0625

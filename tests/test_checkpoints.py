@@ -8,9 +8,7 @@ from dataclasses import replace
 import pytest
 import torch
 
-from ltmvo.config import experiment_preset
-from ltmvo.nn.vo_model import VOModel
-from ltmvo.training.checkpoints import (
+from ltmvo.checkpoints import (
     LIGHTNING_STAGE_KEY,
     CheckpointError,
     load_checkpoint,
@@ -18,6 +16,8 @@ from ltmvo.training.checkpoints import (
     save_checkpoint,
     state_dict_hash,
 )
+from ltmvo.config import experiment_preset
+from ltmvo.nn.vo_model import VOModel
 
 CONFIG = experiment_preset("two_stage", "smoke")
 

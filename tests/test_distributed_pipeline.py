@@ -26,7 +26,7 @@ from envs.sources.synthetic import SyntheticSource
 from ltmvo.config import experiment_preset
 from ltmvo.nn.vo_model import VOModel
 from ltmvo.training.cache_reader import FeatureCache
-from ltmvo.training.checkpoints import save_checkpoint
+from ltmvo.checkpoints import save_checkpoint
 
 
 def worker(rank, out, port):

@@ -15,6 +15,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from ltmvo.agent import StreamingVO
+from ltmvo.checkpoints import save_checkpoint
 from ltmvo.config import ExperimentConfig, experiment_preset
 from ltmvo.export import eager_runner, load_runner
 from ltmvo.export.cli import main
@@ -23,7 +24,6 @@ from ltmvo.export.steps import build_step, initial_value, masked_memory_readout
 from ltmvo.nn.memory import memory_readout
 from ltmvo.nn.pose_net import PairPoseNet
 from ltmvo.nn.vo_model import VOModel
-from ltmvo.training.checkpoints import save_checkpoint
 
 # the smoke preset's three variants, and the two-layer net with the residual second layer of the
 # tiny preset (one more state tensor, reset at each re-anchoring)

@@ -14,12 +14,12 @@ import pytest
 import torch
 
 from envs.sources import ImageFolder, Resized, SyntheticSource, VideoFile
+from ltmvo.checkpoints import load_model, save_checkpoint
 from ltmvo.config import experiment_preset
 from ltmvo.evaluation import score_trajectory
 from ltmvo.evaluation.trajectory import read_trajectory, write_trajectory
 from ltmvo.nn.depth_net import disp_to_depth
 from ltmvo.nn.vo_model import VOModel
-from ltmvo.training.checkpoints import load_model, save_checkpoint
 from recipes.experiment.cli import run_main
 from recipes.experiment.intrinsics import resolve_intrinsics
 from recipes.experiment.predict import open_frames, predict_sources

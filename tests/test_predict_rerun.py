@@ -11,10 +11,10 @@ from pathlib import Path
 import pytest
 import torch
 
+from ltmvo.checkpoints import save_checkpoint
 from ltmvo.config import experiment_preset
 from ltmvo.evaluation.trajectory import read_trajectory
 from ltmvo.nn.vo_model import VOModel
-from ltmvo.training.checkpoints import save_checkpoint
 from recipes.experiment.cli import run_main
 from recipes.predict import main
 

@@ -24,9 +24,9 @@ from envs.evaluate import frame_bar
 from envs.snippets import SnippetDataset
 from envs.sources.synthetic import SyntheticSource
 from envs.validation import StreamingValidation
+from ltmvo.checkpoints import save_checkpoint
 from ltmvo.config import experiment_preset
 from ltmvo.nn.vo_model import VOModel
-from ltmvo.training.checkpoints import save_checkpoint
 from ltmvo.training.stage1 import Stage1System
 from ltmvo.training.trainer import build_trainer
 from recipes.experiment import pipeline

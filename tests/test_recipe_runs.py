@@ -175,8 +175,8 @@ def test_a_refused_starting_weight_file_leaves_no_run_folder_behind(flag, tmp_pa
 
 
 def test_overwrite_refuses_an_init_from_the_run_it_would_replace(tmp_path):
+    from ltmvo.checkpoints import save_checkpoint
     from ltmvo.nn.vo_model import VOModel
-    from ltmvo.training.checkpoints import save_checkpoint
     from recipes.experiment.cli import open_experiment, recipe_parser
     from recipes.experiment.run_folder import RunFolderError
 
@@ -198,8 +198,8 @@ def test_overwrite_refuses_an_init_from_the_run_it_would_replace(tmp_path):
 
 
 def test_evaluate_into_a_training_run_is_refused_even_with_overwrite_and_keeps_it(tmp_path, capsys):
+    from ltmvo.checkpoints import save_checkpoint
     from ltmvo.nn.vo_model import VOModel
-    from ltmvo.training.checkpoints import save_checkpoint
     from recipes import evaluate
     from recipes.experiment.run_folder import RunFolderError
 

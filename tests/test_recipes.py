@@ -19,10 +19,10 @@ import pytest
 import torch
 import yaml
 
+from ltmvo.checkpoints import CheckpointError, load_checkpoint, save_checkpoint
 from ltmvo.config import experiment_preset
 from ltmvo.evaluation.trajectory import read_trajectory
 from ltmvo.nn.vo_model import VOModel
-from ltmvo.training.checkpoints import CheckpointError, load_checkpoint, save_checkpoint
 from recipes.experiment.pipeline import initial_model
 
 ROOT = Path(__file__).resolve().parents[1]

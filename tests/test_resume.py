@@ -13,9 +13,9 @@ import yaml
 
 from envs.snippets import SnippetDataModule
 from envs.sources.synthetic import SyntheticSource
+from ltmvo.checkpoints import load_checkpoint
 from ltmvo.config import ExperimentConfig, experiment_preset
 from ltmvo.nn.vo_model import VOModel
-from ltmvo.training.checkpoints import load_checkpoint
 from ltmvo.training.run_log import RunLog, read_rows
 from ltmvo.training.stage1 import Stage1System
 from ltmvo.training.trainer import build_trainer, checkpoint_dir, last_checkpoint

@@ -15,13 +15,13 @@ from envs.evaluate import evaluate_agent
 from envs.sources import synthetic_split
 from envs.sources.base import Resized, Strided
 from ltmvo.agent import StreamingVO
+from ltmvo.checkpoints import load_checkpoint, load_model, save_checkpoint, settings_hash, state_dict_hash
 from ltmvo.config import experiment_preset
 from ltmvo.errors import CheckpointError
 from ltmvo.evaluation.trajectory import read_trajectory
 from ltmvo.nn.vo_model import VOModel
 from ltmvo.shipped.build import build_shipped
 from ltmvo.shipped.build import main as build_main
-from ltmvo.training.checkpoints import load_checkpoint, load_model, save_checkpoint, settings_hash, state_dict_hash
 from recipes.experiment.cli import run_main
 from recipes.experiment.data import SYNTHETIC_NATIVE
 from recipes.predict import main as predict_main

@@ -14,10 +14,10 @@ from torch.utils.data import DataLoader
 
 from envs.snippets import SnippetDataset
 from envs.sources.synthetic import SyntheticSource
+from ltmvo.checkpoints import load_checkpoint, state_dict_hash
 from ltmvo.config import ConfigError, ExperimentConfig, experiment_preset, load_config
 from ltmvo.errors import ShapeError
 from ltmvo.nn.vo_model import VOModel
-from ltmvo.training.checkpoints import load_checkpoint, state_dict_hash
 from ltmvo.training.stage1 import Stage1System, split_batch
 from ltmvo.training.trainer import build_trainer
 

@@ -9,11 +9,11 @@ import pytest
 import torch
 
 from envs.sources.synthetic import SyntheticSource
+from ltmvo.checkpoints import load_checkpoint, load_model, save_checkpoint
 from ltmvo.config import experiment_preset
 from ltmvo.geometry import se3
 from ltmvo.losses.objectives import long_term_objective
 from ltmvo.nn.vo_model import VOModel
-from ltmvo.training.checkpoints import load_checkpoint, load_model, save_checkpoint
 from ltmvo.training.feature_cache import CacheError, CacheSequence, FeatureCache, extract
 from ltmvo.training.stage2 import (
     CacheDataModule,

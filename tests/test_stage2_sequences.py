@@ -8,9 +8,9 @@ import pytest
 import torch
 
 from envs.sources.synthetic import SyntheticSource
+from ltmvo.checkpoints import load_model, save_checkpoint
 from ltmvo.config import experiment_preset
 from ltmvo.nn.vo_model import VOModel
-from ltmvo.training.checkpoints import load_model, save_checkpoint
 from ltmvo.training.feature_cache import CacheError, CacheSequence, extract
 from ltmvo.training.stage2 import train_stage2
 

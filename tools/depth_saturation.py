@@ -14,8 +14,8 @@ import numpy as np
 import torch
 
 from envs.sources import synthetic_split
+from ltmvo.checkpoints import load_model
 from ltmvo.nn.depth_net import disp_to_depth
-from ltmvo.training.checkpoints import load_model
 
 torch.set_num_threads(1)
 for path in sys.argv[1:]:

@@ -59,7 +59,7 @@ else:
     from envs.sources import synthetic_split
     from envs.sources.base import Strided
     from ltmvo.agent import StreamingVO
-    from ltmvo.training.checkpoints import load_model
+    from ltmvo.checkpoints import load_model
 
     torch.set_num_threads(1)
     model, config = load_model(args.checkpoint)

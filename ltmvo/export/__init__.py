@@ -5,7 +5,7 @@ Command line::
     python -m ltmvo.export --format onnx --out vo_step.onnx          # the shipped model
     python -m ltmvo.export CKPT --format torchscript --out vo_step.pt
 
-``CKPT`` is an ltmvo checkpoint (:func:`ltmvo.training.checkpoints.save_checkpoint`) or a
+``CKPT`` is an ltmvo checkpoint (:func:`ltmvo.checkpoints.save_checkpoint`) or a
 Lightning ``.ckpt`` of an ltmvo training system; without it, the shipped model
 (:mod:`ltmvo.shipped`). The file holds one streaming step at batch 1 and the checkpoint's image
 size: the pose encoder, the depth encoder (two-layer nets that fuse DEnc, with batch norm folded),

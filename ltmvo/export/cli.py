@@ -14,9 +14,9 @@ import sys
 from pathlib import Path
 from typing import NoReturn
 
+from ltmvo.checkpoints import CheckpointError, load_model
 from ltmvo.export.formats import FORMATS, ExportError, export_step
 from ltmvo.files import unwritable
-from ltmvo.training.checkpoints import CheckpointError, load_model
 
 __all__ = ["main"]
 

@@ -2,7 +2,7 @@
 
 ``recipes/predict.py`` runs it when no ``--checkpoint`` is given, so that a trajectory from one's
 own video takes one command. Its weights are stored in float16 (about half the bytes of float32;
-:func:`ltmvo.training.checkpoints.load_model` loads them into the float32 networks), and beside them
+:func:`ltmvo.checkpoints.load_model` loads them into the float32 networks), and beside them
 a provenance file records where they come from::
 
     {"command": the recipe command that trained them, "commit": the tree it ran on,
@@ -60,7 +60,7 @@ def shipped_checkpoint() -> Path:
         CheckpointError: the file or its provenance is missing, or the weights or the stored
             settings differ from the ones the provenance describes.
     """
-    from ltmvo.training.checkpoints import load_checkpoint, settings_hash, state_dict_hash
+    from ltmvo.checkpoints import load_checkpoint, settings_hash, state_dict_hash
 
     record = provenance()
     if not SHIPPED_CHECKPOINT.is_file():

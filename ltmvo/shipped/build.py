@@ -66,7 +66,7 @@ def build_shipped(
     Returns:
         ``(checkpoint, provenance)`` paths.
     """
-    from ltmvo.training.checkpoints import (
+    from ltmvo.checkpoints import (
         load_checkpoint,
         load_model,
         save_checkpoint,

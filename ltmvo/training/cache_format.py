@@ -31,7 +31,7 @@ Layout of ``root/<sequence>/``: ``progress.json`` (the extraction's identity, wr
 written to a temporary name and renamed (atomic on POSIX), so a crash leaves no half-written file
 under a final name.
 
-The identity of a cache: the model's ``state_dict_hash`` (:func:`~ltmvo.training.checkpoints.state_dict_hash`
+The identity of a cache: the model's ``state_dict_hash`` (:func:`~ltmvo.checkpoints.state_dict_hash`
 of the whole stage-1 model), its ``frozen_hash`` (the same over everything but the second layer:
 what stage 2 checks, since stage 2 changes the second layer only), the model config, N, the image
 size, K and the frame count. :func:`~ltmvo.training.feature_cache.extract` refuses to add to a cache
@@ -47,8 +47,8 @@ from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from ltmvo.checkpoints import state_dict_hash
 from ltmvo.errors import LtmvoError
-from ltmvo.training.checkpoints import state_dict_hash
 
 if TYPE_CHECKING:
     from ltmvo.nn.vo_model import VOModel

@@ -32,6 +32,7 @@ from typing import Any, Protocol
 import numpy as np
 import torch
 
+from ltmvo.checkpoints import state_dict_hash
 from ltmvo.errors import DataError
 from ltmvo.files import atomic_write
 from ltmvo.nn.pose_net import RecurrentPoseNet
@@ -50,7 +51,6 @@ from ltmvo.training.cache_format import (
     sha256_file,
 )
 from ltmvo.training.cache_reader import CachedWindow, FeatureCache, WindowDataset, verify_cache
-from ltmvo.training.checkpoints import state_dict_hash
 
 __all__ = [
     "CacheError",

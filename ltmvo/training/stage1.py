@@ -33,11 +33,11 @@ from typing import Any
 import pytorch_lightning as pl
 import torch
 
+from ltmvo.checkpoints import LIGHTNING_STAGE_KEY, save_checkpoint
 from ltmvo.config import ConfigError, ExperimentConfig
 from ltmvo.errors import ShapeError, check_shape
 from ltmvo.losses.objectives import full_objective
 from ltmvo.nn.vo_model import SnippetOutputs, VOModel
-from ltmvo.training.checkpoints import LIGHTNING_STAGE_KEY, save_checkpoint
 from ltmvo.training.optim import adam_with_step_decay
 from ltmvo.training.trainer import build_trainer
 

@@ -41,6 +41,7 @@ import pytorch_lightning as pl
 import torch
 from torch.utils.data import DataLoader, Sampler
 
+from ltmvo.checkpoints import LIGHTNING_STAGE_KEY, load_model, save_checkpoint, state_dict_hash
 from ltmvo.config import ConfigError, ExperimentConfig, LossConfig
 from ltmvo.errors import ShapeError, check_shape
 from ltmvo.geometry import se3
@@ -48,7 +49,6 @@ from ltmvo.losses.objectives import long_term_frame_loss
 from ltmvo.nn.memory import MemoryBuffer
 from ltmvo.nn.recurrent_layers import SecondLayer, SecondLayerState
 from ltmvo.nn.vo_model import VOModel
-from ltmvo.training.checkpoints import LIGHTNING_STAGE_KEY, load_model, save_checkpoint, state_dict_hash
 from ltmvo.training.feature_cache import CacheError, FeatureCache, WindowDataset
 from ltmvo.training.optim import adam_with_step_decay
 from ltmvo.training.trainer import build_trainer, last_checkpoint
@@ -270,7 +270,7 @@ class Stage2System(pl.LightningModule):
             yield
 
     def save(self, path: str | os.PathLike[str], extra: dict[str, Any] | None = None) -> Path:
-        """Write the model and config as a stage-2 checkpoint (:func:`~ltmvo.training.checkpoints.save_checkpoint`)."""
+        """Write the model and config as a stage-2 checkpoint (:func:`~ltmvo.checkpoints.save_checkpoint`)."""
         return save_checkpoint(path, self.model, self.config, stage=2, extra=extra)
 
     def on_train_epoch_end(self) -> None:

@@ -7,7 +7,7 @@ A run directory ``out_dir`` gets:
   atomically; ``last.ckpt`` is overwritten, never versioned (``last-v1.ckpt``), so it is always this
   run's newest (:func:`last_checkpoint`). Resume an interrupted run with ``trainer.fit(system, ...,
   ckpt_path=last_checkpoint(out_dir), weights_only=True)`` (ltmvo's systems keep their
-  hyper-parameters plain, so this loads safely); :func:`ltmvo.training.checkpoints.load_model` reads
+  hyper-parameters plain, so this loads safely); :func:`ltmvo.checkpoints.load_model` reads
   the same files;
 - ``logs/version_<k>/metrics.csv`` (and ``hparams.yaml``): every logged term, written atomically; a
   resumed run continues its version without the rows past the checkpoint

@@ -29,13 +29,13 @@ from tqdm import tqdm
 from envs.evaluate import frame_bar
 from envs.sources.base import Source
 from envs.validation import StreamingValidation
+from ltmvo.checkpoints import CheckpointError, load_checkpoint, load_model, state_dict_hash
 from ltmvo.config import PROCEDURAL_POSE_INIT, ExperimentConfig
 from ltmvo.errors import LtmvoError
 from ltmvo.nn.resnet import load_torchvision_weights
 from ltmvo.nn.vo_model import VOModel
 from ltmvo.pretraining.checkpoint import load_pose_init
 from ltmvo.pretraining.train import resolve_pose_init
-from ltmvo.training.checkpoints import CheckpointError, load_checkpoint, load_model, state_dict_hash
 from ltmvo.training.feature_cache import CacheSequence, extract
 from ltmvo.training.stage1 import train_stage1
 from ltmvo.training.stage2 import train_stage2

@@ -38,6 +38,7 @@ from envs.sources.base import Resized, Source
 from envs.sources.kitti import KittiRaw
 from envs.sources.tum import TumRgbd
 from ltmvo.agent import StreamingVO
+from ltmvo.checkpoints import load_model
 from ltmvo.config import LossConfig
 from ltmvo.evaluation.blind import STRAIGHT_LINE, constant_depth, straight_line
 from ltmvo.evaluation.depth import evaluate_depth, resize_depth
@@ -49,7 +50,6 @@ from ltmvo.evaluation.scoring import SCORE_KEYS, score_trajectory, scores_to_jso
 from ltmvo.evaluation.trajectory import chain, write_trajectory
 from ltmvo.files import atomic_write
 from ltmvo.nn.depth_net import disp_to_depth
-from ltmvo.training.checkpoints import load_model
 from recipes.experiment.distributed import is_global_zero, rank_and_world_size
 
 __all__ = [
