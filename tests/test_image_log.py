@@ -20,8 +20,9 @@ from ltmvo.config import experiment_preset
 from ltmvo.losses.objectives import synthesise
 from ltmvo.losses.photometric import identity_errors, min_reprojection
 from ltmvo.nn.vo_model import VOModel
-from ltmvo.training.image_log import IMAGE_NAMES, ImageLog, view_images
+from ltmvo.training.image_log import IMAGE_NAMES, ImageLog, SnippetSystem, view_images
 from ltmvo.training.stage1 import Stage1System
+from ltmvo.training.stage2 import Stage2System
 from ltmvo.training.trainer import HPARAMS_METRICS, LOG_IMAGES_EVERY, build_trainer
 from recipes.experiment.cli import TrainerOptions, parse_recipe_args, recipe_parser
 
@@ -118,6 +119,13 @@ def test_options_are_checked_before_anything_is_written_and_the_recipes_default_
     assert not (tmp_path / "run").exists()
     assert TrainerOptions().log_images_every == LOG_IMAGES_EVERY
     assert TrainerOptions().logger == "csv"
+
+
+def test_the_image_log_watches_stage_1_systems_only():
+    config = experiment_preset("two_stage", "smoke")
+    model = VOModel.from_config(config.model)
+    assert isinstance(Stage1System(model, config), SnippetSystem)
+    assert not isinstance(Stage2System(model, config), SnippetSystem)
 
 
 def test_the_recipes_take_logger_and_log_images_every(tmp_path, capsys):

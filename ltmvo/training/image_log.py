@@ -16,15 +16,15 @@ target of L_A, with both neighbours as sources for N >= 3):
 
 Pose convention: ``rel[:, t]`` is T_{t->t+1}, so source t+1 warps with it and source t-1 with
 ``rel[:, t-1]^-1`` (see :mod:`ltmvo.losses.objectives`). Only the global-zero rank logs, only into
-TensorBoard loggers, and only for :class:`~ltmvo.training.stage1.Stage1System` (stage 2 logs its
-scalars). The callback draws no numbers from the global generators (its tie-breaking noise has its
+TensorBoard loggers, and only for a :class:`SnippetSystem` (stage 1's; stage 2 logs its scalars).
+The callback draws no numbers from the global generators (its tie-breaking noise has its
 own generator, seeded by the step), so a run with it trains exactly as one without.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, Protocol, runtime_checkable
 
 import pytorch_lightning as pl
 import torch
@@ -37,12 +37,26 @@ from ltmvo.geometry.camera import inverse_warp
 from ltmvo.losses.photometric import identity_errors, min_reprojection, photometric_error
 from ltmvo.nn.depth_net import disp_to_depth
 from ltmvo.nn.vo_model import VOModel
-from ltmvo.training.stage1 import Stage1System, split_batch
+from ltmvo.training.snippet_batch import split_batch
 
-__all__ = ["IMAGE_NAMES", "ImageLog", "snippet_images", "view_images"]
+__all__ = ["IMAGE_NAMES", "ImageLog", "SnippetSystem", "snippet_images", "view_images"]
 
 #: The logged images, each under ``{tag}/{name}``.
 IMAGE_NAMES = ("target", "synthesised", "disparity", "automask")
+
+
+@runtime_checkable
+class SnippetSystem(Protocol):
+    """A system that :class:`ImageLog` watches: trained on snippet batches with the stage-1 losses.
+
+    Its networks are its ``model`` (a :class:`VOModel`) and its settings its ``config``; a protocol
+    checks methods only, so the method is what marks it. :class:`~ltmvo.training.stage1.Stage1System`
+    is one; stage 2's system, trained on cached features, is not.
+    """
+
+    def snippet_losses(self, batch: dict[str, Any]) -> dict[str, torch.Tensor]:
+        """L_full's terms on a snippet batch."""
+        ...
 
 
 def view_images(
@@ -99,7 +113,7 @@ def snippet_images(
 
     Args:
         model: the networks being trained.
-        batch: a snippet batch (:func:`~ltmvo.training.stage1.split_batch`'s layout, N >= 2).
+        batch: a snippet batch (:mod:`ltmvo.training.snippet_batch`, N >= 2).
         loss: as in :func:`view_images`.
         generator: as in :func:`view_images`.
     """
@@ -144,7 +158,7 @@ class ImageLog(Callback):
     ) -> None:
         step = trainer.global_step
         boards = [logger for logger in trainer.loggers if isinstance(logger, TensorBoardLogger)]
-        if step % self.every or not boards or not trainer.is_global_zero or not isinstance(pl_module, Stage1System):
+        if step % self.every or not boards or not trainer.is_global_zero or not isinstance(pl_module, SnippetSystem):
             return
         generator = torch.Generator(device=batch["frames"].device).manual_seed(step)
         images = snippet_images(pl_module.model, batch, pl_module.config.loss, generator=generator)

@@ -4,13 +4,8 @@
 (a :class:`~ltmvo.nn.vo_model.VOModel`) are injected, the hyper-parameters are the experiment
 config only, the objective is :func:`ltmvo.losses.objectives.full_objective`.
 
-A batch is a dict (what ``envs.snippets``' datasets yield, collated):
-
-- ``"frames"``: ``[B, N, 3, H, W]`` float in [0, 1], the unaugmented snippet (what the losses see);
-- ``"frames_aug"``: ``[B, N, 3, H, W]`` the network inputs (colour-augmented ``frames``, or
-  absent: then ``frames`` themselves);
-- ``"K"``: ``[B, 3, 3]`` intrinsics of the frames;
-- anything else (ground-truth ``"poses"``, indices) is ignored: training is self-supervised.
+A batch is a snippet batch (:mod:`ltmvo.training.snippet_batch`: the frames, their augmented copies
+and the intrinsics).
 
 Every term of L_full is logged as ``"train/<term>"`` (``appearance``, ``smoothness`` and, for the
 two-layer variants, ``appearance_abs`` and ``cycle``; then ``total``). The baseline and one-layer
@@ -35,38 +30,13 @@ import torch
 
 from ltmvo.checkpoints import LIGHTNING_STAGE_KEY, save_checkpoint
 from ltmvo.config import ConfigError, ExperimentConfig
-from ltmvo.errors import ShapeError, check_shape
 from ltmvo.losses.objectives import full_objective
 from ltmvo.nn.vo_model import SnippetOutputs, VOModel
 from ltmvo.training.optim import adam_with_step_decay
+from ltmvo.training.snippet_batch import split_batch
 from ltmvo.training.trainer import build_trainer
 
 __all__ = ["Stage1System", "split_batch", "train_stage1"]
-
-
-def split_batch(batch: dict[str, Any]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """The loss frames, the network inputs and the intrinsics of a snippet batch.
-
-    Args:
-        batch: ``{"frames": [B, N, 3, H, W], "frames_aug": [B, N, 3, H, W] (optional), "K": [B, 3, 3], ...}``.
-
-    Returns:
-        ``(frames, inputs, K)``: contiguous images, K in the frames' dtype.
-    """
-    if not isinstance(batch, dict):
-        raise ShapeError(f"batch: expected a dict with 'frames' and 'K', got {type(batch).__name__}")
-    for key in ("frames", "K"):
-        if key not in batch:
-            raise ShapeError(f"batch: missing {key!r} (keys: {sorted(batch)})")
-    frames = batch["frames"]
-    check_shape(frames, ["B", "N", 3, "H", "W"], "batch['frames']")
-    inputs = batch.get("frames_aug", frames)
-    check_shape(inputs, list(frames.shape), "batch['frames_aug']")
-    K = batch["K"]
-    check_shape(K, [frames.shape[0], 3, 3], "batch['K']")
-    # Images decoded as HWC and permuted arrive with channels-last strides; with such inputs the
-    # networks' CPU backward crashed intermittently (torch 2.13), with contiguous ones never.
-    return frames.contiguous(), inputs.contiguous(), K.to(frames.dtype)
 
 
 class Stage1System(pl.LightningModule):
@@ -101,10 +71,12 @@ class Stage1System(pl.LightningModule):
         """Inference on a snippet: ``[B, N, 3, H, W]`` -> :class:`SnippetOutputs`."""
         return self.model(inputs)
 
-    def _shared_step(self, batch: dict[str, Any], stage: str) -> torch.Tensor:
+    def snippet_losses(self, batch: dict[str, Any]) -> dict[str, torch.Tensor]:
+        """L_full's terms on a snippet batch (:mod:`ltmvo.training.snippet_batch`): scalars by name,
+        ``"total"`` among them (see :func:`~ltmvo.losses.objectives.full_objective`)."""
         frames, inputs, K = split_batch(batch)
         outputs = self.model(inputs)
-        terms = full_objective(
+        return full_objective(
             frames,
             outputs.disps,
             outputs.poses,
@@ -112,12 +84,16 @@ class Stage1System(pl.LightningModule):
             self.config.loss,
             anchor_depth_gradient=self.config.model.second_layer_input_gradient,
         )
+
+    def _shared_step(self, batch: dict[str, Any], stage: str) -> torch.Tensor:
+        terms = self.snippet_losses(batch)
+        size = batch["frames"].shape[0]
         on_step = stage == "train"
         for name, value in terms.items():
             self.log(
                 f"{stage}/{name}",
                 value,
-                batch_size=frames.shape[0],
+                batch_size=size,
                 prog_bar=name == "total",
                 on_step=on_step,
                 on_epoch=not on_step,
@@ -170,7 +146,7 @@ def train_stage1(
         model: the networks to train (``config.model``), already initialised (seed, ``--init``,
             pretrained PEnc): this function seeds the trainer, not the model.
         config: the experiment (``config.optim``'s schedule and seed, ``config.loss``).
-        data: a datamodule of snippet batches (see the module docstring).
+        data: a datamodule of snippet batches (:mod:`ltmvo.training.snippet_batch`).
         out_dir: the Lightning run directory (checkpoints, logs; see
             :func:`~ltmvo.training.trainer.build_trainer`).
         target: the stage-1 checkpoint to write (global rank 0 writes it).

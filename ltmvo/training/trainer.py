@@ -77,6 +77,7 @@ from pytorch_lightning.utilities.rank_zero import rank_zero_only
 
 from ltmvo.config import ExperimentConfig, save_config
 from ltmvo.files import atomic_write
+from ltmvo.training.image_log import ImageLog
 from ltmvo.training.progress import StderrProgressBar
 from ltmvo.training.run_log import ContinueLog, RunLog
 
@@ -324,8 +325,6 @@ def _loggers(
             )
         from pytorch_lightning.callbacks import LearningRateMonitor
         from pytorch_lightning.loggers import TensorBoardLogger
-
-        from ltmvo.training.image_log import ImageLog  # imports stage 1, which imports this module
 
         loggers = [
             RunLog(out_dir, name="logs"),

@@ -21,7 +21,7 @@ from ltmvo.config import ExperimentConfig
 from ltmvo.errors import DataError
 from ltmvo.nn.vo_model import VOModel
 from ltmvo.training.adaptation import AdaptationBudget, adapt
-from recipes.experiment.cli import TrainerOptions
+from recipes.experiment.args import TrainerOptions
 
 __all__ = ["ADAPTED", "adapt_to_source"]
 

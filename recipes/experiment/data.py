@@ -29,7 +29,7 @@ from ltmvo.config import DataConfig
 from ltmvo.errors import DataError, LtmvoError
 from ltmvo.evaluation.splits import load_split, resolve_split
 from ltmvo.evaluation.trajectory import read_trajectory
-from recipes.experiment.cli import RecipeArgs
+from recipes.experiment.args import RecipeArgs
 
 __all__ = ["ExperimentData", "WithGroundTruth", "build_data", "SMOKE_SYNTHETIC"]
 

@@ -40,7 +40,7 @@ from ltmvo.training.feature_cache import CacheSequence, extract
 from ltmvo.training.stage1 import train_stage1
 from ltmvo.training.stage2 import train_stage2
 from ltmvo.training.trainer import last_checkpoint
-from recipes.experiment.cli import TrainerOptions
+from recipes.experiment.args import TrainerOptions
 from recipes.experiment.data import ExperimentData
 from recipes.experiment.distributed import is_global_zero, rank_and_world_size, wait_for_all_ranks
 from recipes.experiment.report import evaluate_geometric, evaluate_model, plot_losses, write_report

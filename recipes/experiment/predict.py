@@ -34,7 +34,7 @@ from ltmvo.evaluation.trajectory import SYNC_MAX_DIFF, associate, detect_format,
 from ltmvo.files import atomic_write
 from ltmvo.nn.depth_net import disp_to_depth
 from recipes.experiment.adapt import ADAPTED
-from recipes.experiment.cli import RecipeArgs
+from recipes.experiment.args import RecipeArgs
 from recipes.experiment.data import WithGroundTruth, build_data
 from recipes.experiment.intrinsics import Intrinsics
 from recipes.experiment.predict_outputs import SequenceWriter
