@@ -13,6 +13,8 @@ import pytest
 import torch
 from hypothesis import HealthCheck, settings
 
+from tests.helpers import ROOT
+
 # CI is a 2-core machine: no per-example deadline (torch's first calls are slow), and a bounded
 # number of examples so the whole suite stays well under its time budget.
 settings.register_profile("default", deadline=None, max_examples=25, suppress_health_check=[HealthCheck.too_slow])
@@ -21,10 +23,9 @@ settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "default"))
 
 torch.set_num_threads(min(2, torch.get_num_threads()))
 
-PROJECT_ROOT = Path(__file__).resolve().parents[1]
 #: The real test data (a KITTI odometry clip, KITTI and TUM trajectory files): ``$LTMVO_TEST_DATA``,
 #: else ``../shared/data`` beside the repository.
-SHARED_DATA = Path(os.environ.get("LTMVO_TEST_DATA") or PROJECT_ROOT.parent / "shared" / "data")
+SHARED_DATA = Path(os.environ.get("LTMVO_TEST_DATA") or ROOT.parent / "shared" / "data")
 
 
 @pytest.fixture(scope="session")

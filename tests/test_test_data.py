@@ -9,8 +9,9 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
-TEST = "tests/test_metrics.py::test_kitti_errors_short_path_gives_nan_not_an_error"
+from tests.helpers import ROOT
+
+TEST = "tests/evaluation/test_metrics.py::test_kitti_errors_short_path_gives_nan_not_an_error"
 
 
 def _run(tmp_path: Path, ci: str | None) -> subprocess.CompletedProcess:

@@ -13,9 +13,6 @@ import pytest
 import torch
 from gymnasium.error import ResetNeeded
 from gymnasium.utils.env_checker import check_env
-from test_sources_kitti import write_raw
-from test_sources_tum import write_tum
-from test_sources_video import write_video
 
 import envs
 from envs import ENV_ID, VOSequenceEnv
@@ -26,6 +23,9 @@ from ltmvo.evaluation.metrics import KITTI_LENGTHS
 from ltmvo.evaluation.scoring import SCORE_KEYS
 from ltmvo.geometry import se3
 from ltmvo.geometry.se3_numpy import rigid_inverse
+from tests.envs.sources.test_sources_kitti import write_raw
+from tests.envs.sources.test_sources_tum import write_tum
+from tests.envs.sources.test_sources_video import write_video
 
 
 def _source(kind: str, tmp_path: Path, shared_data: Path) -> Source:

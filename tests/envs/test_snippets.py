@@ -7,7 +7,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from test_sources_video import write_video
 
 from envs.snippets import (
     LongSequenceDataset,
@@ -19,6 +18,7 @@ from envs.snippets import (
 )
 from envs.sources import Resized, SyntheticSource, VideoFile
 from ltmvo.geometry import camera, se3
+from tests.envs.sources.test_sources_video import write_video
 
 
 @pytest.fixture(scope="module")

@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 import pytorch_lightning as pl
 import torch
-from test_validation_callback import Recording
 
 import envs.vo_sequence
 from envs.evaluate import evaluate_agent
@@ -29,6 +28,7 @@ from ltmvo.evaluation.scoring import SCORE_KEYS, relative_error_lengths, score_t
 from ltmvo.evaluation.trajectory import read_trajectory, write_trajectory
 from ltmvo.nn.vo_model import VOModel
 from recipes.experiment.report import _score, write_report
+from tests.envs.test_validation_callback import Recording
 
 
 @pytest.fixture(scope="module")

@@ -24,6 +24,7 @@ from ltmvo.export.steps import build_step, initial_value, masked_memory_readout
 from ltmvo.nn.memory import memory_readout
 from ltmvo.nn.pose_net import PairPoseNet
 from ltmvo.nn.vo_model import VOModel
+from tests.helpers import ROOT
 
 # the smoke preset's three variants, and the two-layer net with the residual second layer of the
 # tiny preset (one more state tensor, reset at each re-anchoring)
@@ -291,7 +292,7 @@ def test_the_module_runs_as_a_command(checkpoints, tmp_path):
 
 def _readme_block(heading: str, language: str) -> str:
     """The first ``language`` code block of the README's section ``heading``."""
-    text = (Path(__file__).parents[1] / "README.md").read_text()
+    text = (ROOT / "README.md").read_text()
     section = text.split(f"\n## {heading}\n", 1)[1].split("\n## ", 1)[0]
     return section.split(f"```{language}\n", 1)[1].split("\n```", 1)[0]
 

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import pytest
 import torch
-from test_nn_flownet import FLOWNETS_DECODER, FLOWNETS_ENCODER  # FlowNetPytorch's FlowNetS(batchNorm=False)
 
 from ltmvo.nn.flownet import FlowNetSEncoder, load_flownet_weights
 from ltmvo.nn.flownet_decoder import FlowNetS, FlowNetSDecoder, flownets_state_dict, load_flownets_weights
 from ltmvo.nn.weights import WeightsError
+from tests.nn.test_nn_flownet import FLOWNETS_DECODER, FLOWNETS_ENCODER  # FlowNetPytorch's FlowNetS(batchNorm=False)
 
 
 @pytest.fixture(scope="module")

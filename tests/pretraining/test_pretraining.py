@@ -26,8 +26,8 @@ from ltmvo.pretraining.checkpoint import checkpoint_metadata, save_pretrained
 from recipes.experiment import pipeline
 from recipes.experiment.cli import parse_recipe_args, recipe_parser
 from recipes.experiment.run_folder import open_run
+from tests.helpers import ROOT
 
-ROOT = Path(__file__).resolve().parents[1]
 SMOKE = experiment_preset("baseline", "smoke")  # 64 x 64, width 0.0625
 
 

@@ -7,14 +7,14 @@ import importlib
 import os
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
 import yaml
 
+from tests.helpers import ROOT
+
 tomllib = pytest.importorskip("tomllib")  # Python 3.11 on
 
-ROOT = Path(__file__).resolve().parents[1]
 SCRIPTS = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["scripts"]
 
 

@@ -328,9 +328,8 @@ def test_an_earlier_prediction_is_kept_unless_overwrite(inputs, tmp_path, capsys
 
 
 def test_a_tum_sequence_gives_a_tum_trajectory_with_its_timestamps(inputs, tmp_path):
-    from test_sources_tum import write_tum
-
     from envs.sources import TumRgbd
+    from tests.envs.sources.test_sources_tum import write_tum
 
     folder = write_tum(tmp_path / "tum")
     out = tmp_path / "pred"

@@ -17,8 +17,7 @@ from ltmvo.evaluation.trajectory import read_trajectory
 from ltmvo.nn.vo_model import VOModel
 from recipes.experiment.cli import run_main
 from recipes.predict import main
-
-ROOT = Path(__file__).resolve().parents[1]
+from tests.helpers import ROOT
 
 
 @pytest.fixture(scope="module")

@@ -17,8 +17,7 @@ import yaml
 from ltmvo.config import experiment_preset, save_config
 from ltmvo.nn.resnet import ResNetEncoder
 from recipes.experiment.pipeline import starting_model
-
-ROOT = Path(__file__).resolve().parents[1]
+from tests.helpers import ROOT
 
 
 def run_recipe(name: str, *args: str, timeout: float = 300) -> subprocess.CompletedProcess:

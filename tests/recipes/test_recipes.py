@@ -24,8 +24,7 @@ from ltmvo.config import experiment_preset
 from ltmvo.evaluation.trajectory import read_trajectory
 from ltmvo.nn.vo_model import VOModel
 from recipes.experiment.pipeline import initial_model
-
-ROOT = Path(__file__).resolve().parents[1]
+from tests.helpers import ROOT
 
 
 def run_recipe(name: str, *args: str, timeout: float = 300) -> subprocess.CompletedProcess:

@@ -8,7 +8,6 @@ from dataclasses import replace
 import numpy as np
 import pytest
 import torch
-from test_predict import K_TEXT, N, inputs  # noqa: F401 (a fixture)
 
 import ltmvo.shipped as shipped
 from envs.evaluate import evaluate_agent
@@ -25,6 +24,7 @@ from ltmvo.shipped.build import main as build_main
 from recipes.experiment.cli import run_main
 from recipes.experiment.data import SYNTHETIC_NATIVE
 from recipes.predict import main as predict_main
+from tests.recipes.test_predict import K_TEXT, N, inputs  # noqa: F401 (a fixture)
 
 HOW = {"command": "python recipes/two_stage.py", "commit": "0123456789abcdef", "wall_time_s": 12.4, "machine": "m"}
 

@@ -7,7 +7,6 @@ import os
 import subprocess
 import sys
 from dataclasses import replace
-from pathlib import Path
 
 import pytest
 import torch
@@ -25,8 +24,7 @@ from ltmvo.training.stage1 import Stage1System
 from ltmvo.training.stage2 import Stage2System
 from ltmvo.training.trainer import HPARAMS_METRICS, LOG_IMAGES_EVERY, build_trainer
 from recipes.experiment.cli import TrainerOptions, parse_recipe_args, recipe_parser
-
-ROOT = Path(__file__).resolve().parents[1]
+from tests.helpers import ROOT
 
 
 def _config():

@@ -9,15 +9,13 @@ import socket
 import subprocess
 import sys
 import textwrap
-from pathlib import Path
 
 import pytest
 
 from ltmvo.config import experiment_preset
 from ltmvo.training.trainer import build_trainer
 from recipes.experiment.cli import parse_recipe_args, recipe_parser
-
-ROOT = Path(__file__).resolve().parents[1]
+from tests.helpers import ROOT
 
 
 def _free_port() -> int:

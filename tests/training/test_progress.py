@@ -10,7 +10,6 @@ import re
 import subprocess
 import sys
 from dataclasses import replace
-from pathlib import Path
 
 import pytest
 import torch
@@ -32,8 +31,8 @@ from ltmvo.training.trainer import build_trainer
 from recipes.experiment import pipeline
 from recipes.experiment.cli import TrainerOptions
 from recipes.experiment.report import evaluate_geometric, evaluate_model
+from tests.helpers import ROOT
 
-ROOT = Path(__file__).resolve().parents[1]
 #: What a tqdm bar leaves in a stream: carriage returns, a rate, block characters.
 BAR_MARKS = ("\r", "it/s", "frame/s", "s/it", "s/frame", "█")
 

@@ -7,14 +7,13 @@ import os
 import subprocess
 import sys
 import warnings
-from pathlib import Path
 
 import pytest
 from pytorch_lightning.utilities.rank_zero import rank_zero_info
 
 from ltmvo.training.trainer import quiet_lightning
+from tests.helpers import ROOT
 
-ROOT = Path(__file__).resolve().parents[1]
 # what Lightning and torch print on a default run unless filtered, in the words they use
 THIRD_PARTY = ("Tip:", "litlogger", "LeafSpec", "deprecated", "across ranks", "Warning")
 

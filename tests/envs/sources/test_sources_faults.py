@@ -11,12 +11,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_sources_kitti import write_odometry, write_raw
-from test_sources_tum import write_tum
-from test_sources_video import write_video
 
 from envs.sources import KittiOdometry, KittiRaw, Resized, Strided, TumRgbd, VideoFile
 from ltmvo.errors import ArgumentError, DataError, LtmvoError
+from tests.envs.sources.test_sources_kitti import write_odometry, write_raw
+from tests.envs.sources.test_sources_tum import write_tum
+from tests.envs.sources.test_sources_video import write_video
 
 IDENTITY_P = "P0: 1 0 0 0 0 1 0 0 0 0 1 0"
 LATIN1 = "P0: 7.070912e+02 0 6.018873e+02 0 0 7.070912e+02 1.831104e+02 0 0 0 1 0 # r\xe9f\xe9rence\n"

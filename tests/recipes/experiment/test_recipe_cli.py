@@ -7,15 +7,13 @@ import resource
 import subprocess
 import sys
 from dataclasses import replace
-from pathlib import Path
 
 import pytest
 import yaml
 
 from ltmvo.config import experiment_preset, load_config, save_config
 from recipes.experiment.cli import parse_recipe_args, recipe_parser
-
-ROOT = Path(__file__).resolve().parents[1]
+from tests.helpers import ROOT
 
 
 def parse(*argv: str, recipe: str = "two_stage"):

@@ -7,7 +7,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from test_sources_kitti import _raw_calibration, write_raw
 
 import recipes.experiment.report as report
 from envs.sources.base import Resized
@@ -16,6 +15,7 @@ from envs.sources.synthetic import SyntheticSource
 from ltmvo.agent import StreamingVO
 from ltmvo.config import LossConfig, experiment_preset
 from ltmvo.nn.vo_model import VOModel
+from tests.envs.sources.test_sources_kitti import _raw_calibration, write_raw
 
 
 @pytest.fixture
