@@ -8,7 +8,6 @@ import cv2
 import numpy as np
 import pytest
 import torch
-from test_nn_pose_net import VARIANTS as POSE_NET_VARIANTS
 
 from ltmvo.agent import StreamingVO
 from ltmvo.config import experiment_preset
@@ -16,6 +15,7 @@ from ltmvo.errors import LtmvoError, ShapeError
 from ltmvo.geometry import se3
 from ltmvo.nn.recurrent_layers import SecondLayerInputs
 from ltmvo.nn.vo_model import VOModel
+from tests.nn.test_nn_pose_net import VARIANTS as POSE_NET_VARIANTS
 
 H, W = 64, 64  # the "smoke" preset's images, at its channel scale (test_nn_pose_net)
 N = 7

@@ -7,7 +7,6 @@ import dataclasses
 import doctest
 import re
 import shutil
-from pathlib import Path
 
 import pytest
 
@@ -25,8 +24,8 @@ from ltmvo.config.deviations import (
 )
 from ltmvo.config.presets import DEFAULT_RECIPE, default_recipe_config
 from recipes.experiment.cli import parse_recipe_args, recipe_parser
+from tests.helpers import ROOT
 
-ROOT = Path(__file__).parents[1]
 SECTIONS = {"model": ModelConfig, "data": DataConfig, "loss": LossConfig}
 
 
