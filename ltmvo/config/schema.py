@@ -237,12 +237,6 @@ class DataConfig:
             paper's 640 x 192.
         batch_size: snippets per batch (the paper: 2).
         num_workers: DataLoader worker processes.
-        domain_randomisation: the synthetic training sequences vary, seed by seed, in the camera's
-            response (grey or colour, contrast, exposure, gamma, vignetting, noise), its lens
-            (focal length, principal point) and their streets' look (window grids on plain walls,
-            the road's texture, the sky's brightness), as real cameras and streets do; the test
-            sequences stay as the benchmark renders them. For the synthetic source only; the
-            paper trains on KITTI and has no such choice.
     """
 
     source: DataSource = "synthetic"
@@ -254,7 +248,6 @@ class DataConfig:
     stride: int = 1
     batch_size: int = 2
     num_workers: int = 0
-    domain_randomisation: bool = False
 
     def __post_init__(self) -> None:
         _choice("source", self.source, DATA_SOURCES)
@@ -272,7 +265,6 @@ class DataConfig:
                 raise ConfigError(f"{name}: expected a positive multiple of 32, got {value!r}")
         _non_negative_int("num_workers", self.num_workers)
         _choice("augment", self.augment, (True, False))
-        _choice("domain_randomisation", self.domain_randomisation, (True, False))
 
 
 @dataclass(frozen=True)

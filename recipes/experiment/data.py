@@ -76,21 +76,20 @@ class WithGroundTruth(Source):
         return self.source.image(index)
 
 
-def _synthetic(args: RecipeArgs, height: int, width: int, varied: bool) -> tuple[list[Source], list[Source]]:
-    # ``varied`` changes the training sequences only: the test sequences stay the benchmark's.
+def _synthetic(args: RecipeArgs, height: int, width: int) -> tuple[list[Source], list[Source]]:
     if args.preset == "smoke" and not (args.train or args.test):
-        train = [SyntheticSource(seed, n, height, width, varied=varied) for seed, n in SMOKE_SYNTHETIC["train"]]
+        train = [SyntheticSource(seed, n, height, width) for seed, n in SMOKE_SYNTHETIC["train"]]
         test = [SyntheticSource(seed, n, *SYNTHETIC_NATIVE) for seed, n in SMOKE_SYNTHETIC["test"]]
         return train, test
     split = synthetic_split()
     lengths = {s.seed: s.length for s in (*split.train, *split.test)}
 
-    def pick(names: tuple[str, ...], default, size: tuple[int, int], varied: bool = False) -> list[Source]:
+    def pick(names: tuple[str, ...], default, size: tuple[int, int]) -> list[Source]:
         if not names:
-            return [s.source(*size, varied=varied) for s in default]
-        return [SyntheticSource(int(n), lengths.get(int(n), 1000), *size, varied=varied) for n in names]
+            return [s.source(*size) for s in default]
+        return [SyntheticSource(int(n), lengths.get(int(n), 1000), *size) for n in names]
 
-    return pick(args.train, split.train, (height, width), varied), pick(args.test, split.test, SYNTHETIC_NATIVE)
+    return pick(args.train, split.train, (height, width)), pick(args.test, split.test, SYNTHETIC_NATIVE)
 
 
 def _kitti_raw(root: Path, name: str, camera: int) -> Source:
@@ -158,7 +157,7 @@ def _build_data(args: RecipeArgs, data: DataConfig) -> ExperimentData:
     root = None if data.root is None else Path(data.root)
     skipped: tuple[str, ...] = ()
     if data.source == "synthetic":
-        train, test = _synthetic(args, height, width, data.domain_randomisation)
+        train, test = _synthetic(args, height, width)
     elif data.source == "video":
         if root is None or not root.is_file():
             raise LtmvoError(f"--root: expected a video file for --data video, got {root}")

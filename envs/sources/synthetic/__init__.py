@@ -17,7 +17,6 @@ from typing import Any
 import numpy as np
 
 from envs.sources.base import Source
-from envs.sources.synthetic.camera import CameraResponse, varied_intrinsics
 from envs.sources.synthetic.path import DrivingPath, PathConfig
 from envs.sources.synthetic.render import Renderer
 from envs.sources.synthetic.scene import StreetScene
@@ -43,12 +42,6 @@ class SyntheticSource(Source):
         length: number of frames (10 Hz; about 8 m/s on average, so 1000 frames are ~800 m).
         height, width: image size; any size, intrinsics from :func:`kitti_like_intrinsics`.
         path_config: speeds, turns, stops, pitch and roll of the path.
-        varied: the look varies with the seed, as real cameras and streets do (domain
-            randomisation): the camera's response and lens
-            (:mod:`envs.sources.synthetic.camera`) and window grids on plain walls
-            (:class:`StreetScene`'s ``windows``). The path and the boxes are the unvaried
-            sequence's (the depth differs through the lens); the name gets the suffix
-            ``-varied``.
 
     Example:
         >>> src = SyntheticSource(seed=0, length=20, height=64, width=208)
@@ -65,7 +58,6 @@ class SyntheticSource(Source):
         width: int = 416,
         *,
         path_config: PathConfig = PathConfig(),
-        varied: bool = False,
     ) -> None:
         if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
             raise ValueError(f"seed: expected a non-negative integer, got {seed!r}")
@@ -73,16 +65,12 @@ class SyntheticSource(Source):
             raise ValueError(f"length: expected a positive number of frames, got {length!r}")
         if int(height) < 8 or int(width) < 8:
             raise ValueError(f"height, width: expected at least 8x8 pixels, got {height}x{width}")
-        self._args = (int(seed), int(length), int(height), int(width), path_config, bool(varied))
+        self._args = (int(seed), int(length), int(height), int(width), path_config)
         self.seed = int(seed)
-        self.varied = bool(varied)
         self.path = DrivingPath(self.seed, int(length), path_config)
         K = kitti_like_intrinsics(int(height), int(width))
-        if self.varied:
-            K = varied_intrinsics(K, self.seed, int(height), int(width))
-        self.response = CameraResponse.sample(self.seed) if self.varied else None
         super().__init__(
-            name=f"synthetic-{self.seed:03d}" + ("-varied" if self.varied else ""),
+            name=f"synthetic-{self.seed:03d}",
             K=K,
             timestamps=self.path.times,
             poses=self.path.poses,
@@ -91,7 +79,7 @@ class SyntheticSource(Source):
         self._build()
 
     def _build(self) -> None:
-        self.scene = StreetScene(self.path, self.seed, windows=self.varied)
+        self.scene = StreetScene(self.path, self.seed)
         self._renderer = Renderer(self.scene, self._K, *self._image_size, texture_seed=self.seed)
         self._rendered: OrderedDict[int, tuple[np.ndarray, np.ndarray]] = OrderedDict()
 
@@ -109,8 +97,7 @@ class SyntheticSource(Source):
         return self._render(self._index(index))[1].copy()
 
     def _read_image(self, index: int) -> np.ndarray:
-        image = self._render(index)[0]
-        return image.copy() if self.response is None else self.response.apply(image, index)
+        return self._render(index)[0].copy()
 
     def _render(self, index: int) -> tuple[np.ndarray, np.ndarray]:
         # Image and depth come from one ray cast; keep the last few so src[i] + depth(i) cast once.
@@ -127,8 +114,8 @@ class SyntheticSource(Source):
         return {"args": self._args}
 
     def __setstate__(self, state: dict[str, Any]) -> None:
-        seed, length, height, width, config, varied = state["args"]
-        self.__init__(seed, length, height, width, path_config=config, varied=varied)
+        seed, length, height, width, config = state["args"]
+        self.__init__(seed, length, height, width, path_config=config)
 
 
 @dataclass(frozen=True)
@@ -138,9 +125,9 @@ class SyntheticSequence:
     seed: int
     length: int
 
-    def source(self, height: int = 128, width: int = 416, *, varied: bool = False) -> SyntheticSource:
-        """The sequence rendered at ``height`` x ``width`` (``varied``: see :class:`SyntheticSource`)."""
-        return SyntheticSource(self.seed, self.length, height, width, varied=varied)
+    def source(self, height: int = 128, width: int = 416) -> SyntheticSource:
+        """The sequence rendered at ``height`` x ``width``."""
+        return SyntheticSource(self.seed, self.length, height, width)
 
 
 @dataclass(frozen=True)

@@ -22,28 +22,9 @@ from numba.extending import intrinsic
 __all__ = ["TABLE_COLUMNS", "sample_wrapped", "shade_pixels"]
 
 #: Columns of the per-surface table, see :meth:`~envs.sources.synthetic.shade.Shader.surface_table`.
-TABLE_COLUMNS = (
-    "ex",
-    "ez",
-    "off_u",
-    "off_v",
-    "m0",
-    "m2",
-    "r",
-    "g",
-    "b",
-    "shade_mid",
-    "shade_half",
-    "contrast",
-    "window_u",
-    "window_v",
-    "window_duty_u",
-    "window_duty_v",
-    "window_dark",
-)
+TABLE_COLUMNS = ("ex", "ez", "off_u", "off_v", "m0", "m2", "r", "g", "b", "shade_mid", "shade_half", "contrast")
 _EX, _EZ, _OFF_U, _OFF_V, _M0, _M2 = (TABLE_COLUMNS.index(c) for c in ("ex", "ez", "off_u", "off_v", "m0", "m2"))
-_LOOKS = TABLE_COLUMNS.index("r")  # r g b shade_mid shade_half contrast window_*: what the colour stage needs
-_LOOK_COUNT = len(TABLE_COLUMNS) - _LOOKS
+_LOOKS = TABLE_COLUMNS.index("r")  # r g b shade_mid shade_half contrast: what the colour stage needs
 
 _ZERO = np.float32(0.0)
 _ONE = np.float32(1.0)
@@ -110,26 +91,6 @@ def _fmod_positive(a: np.float32, period: np.float32) -> np.float32:  # pragma: 
 
 
 @njit(cache=True)
-def _pulse_integral(x: np.float32, duty: np.float32) -> np.float32:  # pragma: no cover
-    """Integral over [0, x] (in periods) of a pulse train that is 1 on [k, k + duty) and 0 elsewhere."""
-    whole = np.floor(x)
-    return whole * duty + min(x - whole, duty)
-
-
-@njit(cache=True)
-def _box_filtered_pulse(x: np.float32, footprint: np.float32, duty: np.float32) -> np.float32:  # pragma: no cover
-    """The pulse train of :func:`_pulse_integral` averaged over ``footprint`` periods around ``x``.
-
-    The exact box filter of the pattern over the pixel's footprint: sharp edges where a pixel is
-    small against the period, the mean ``duty`` where it spans several periods, no aliasing between.
-    """
-    half = max(footprint, np.float32(1e-3)) * _HALF
-    mean = (_pulse_integral(x + half, duty) - _pulse_integral(x - half, duty)) / (half + half)
-    # float32 differences of nearby integrals can step a hair outside [0, 1]
-    return min(max(mean, _ZERO), _ONE)
-
-
-@njit(cache=True)
 def sample_wrapped(tile: np.ndarray, x: np.ndarray, y: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover
     """The tile sampling of :func:`shade_pixels`: bilinear, wrapping around the tile's edges.
 
@@ -172,10 +133,7 @@ def shade_pixels(
         d: ``[3, tiles, lanes]`` float32 world ray directions (camera z = 1).
         t: ``[tiles, lanes]`` float32 camera z of each pixel's surface.
         surface: ``[tiles, lanes]`` int32 its row in ``table``.
-        table: ``[rows, 17]`` float32 per-surface table, columns :data:`TABLE_COLUMNS`; a surface with
-            ``window_dark`` > 0 is darkened by that fraction inside a grid of windows, ``window_u``
-            and ``window_v`` periods per texel of tile A along u and v (whole periods per tile, so
-            the grid survives the wrap), ``window_duty_*`` the window's share of each period.
+        table: ``[rows, 12]`` float32 per-surface table, columns :data:`TABLE_COLUMNS`.
         ray_sq: ``[tiles, lanes]`` float32 |K^-1 [u, v, 1]|^2.
         min_cos: ``[tiles, lanes]`` float32 smallest |N.d| a footprint is computed with (grazing views).
         tile_a, tile_b: ``[512, 512, 4]`` float32 noise tiles (octaves 0-3 and 4-7).
@@ -199,7 +157,7 @@ def shade_pixels(
     nd = np.empty(lanes, np.float32)  # N.d
     per_metre = np.empty(lanes, np.float32)
     octaves = np.empty((_OCTAVES, lanes), np.float32)
-    looks = np.empty((_LOOK_COUNT, lanes), np.float32)
+    looks = np.empty((6, lanes), np.float32)
     rgb = np.empty((3, lanes), np.float32)
     for tile in range(t.shape[0]):
         backdrop_seen = False
@@ -217,7 +175,7 @@ def shade_pixels(
             nd[i] = n - v
             tex_v[i] = (v + dy) * tt + table[s, _OFF_V]
             backdrop_seen |= s == _BACKDROP
-            for j in range(_LOOK_COUNT):  # copied per lane so that the colour stage needs no lookups
+            for j in range(6):  # copied per lane so that the colour stage needs no lookups
                 looks[j, i] = table[s, _LOOKS + j]
         if backdrop_seen:  # the backdrop cylinder: u is arc length around its axis, v the height, N radial
             for i in range(lanes):
@@ -256,13 +214,6 @@ def shade_pixels(
             sign = _ONE if n > _ZERO else (-_ONE if n < _ZERO else _ZERO)
             shade = looks[3, i] - sign * looks[4, i]
             contrast = looks[5, i]
-            dark = looks[10, i]
-            if dark > _ZERO:  # windows: a box-filtered grid in texels of tile A, footprint from per_metre
-                footprint = scale_a / pm
-                wu, wv = looks[6, i], looks[7, i]
-                inside = _box_filtered_pulse(tex_u[i] * wu, footprint * wu, looks[8, i])
-                inside = inside * _box_filtered_pulse(tex_v[i] * wv, footprint * wv, looks[9, i])
-                shade = shade * (_ONE - dark * inside)
             for c in range(3):
                 colour = (((hue * chroma[c] + lum) * contrast + _ONE) * looks[c, i]) * shade + _HALF
                 rgb[c, i] = min(max(colour, _ZERO), _WHITE)

@@ -119,7 +119,7 @@ class Renderer:
             self._d,
             self._t,
             self._surface,
-            Shader.surface_table(vis, centre, scene.ground_contrast, scene.backdrop_colour),
+            Shader.surface_table(vis, centre),
             centre,
             scene.backdrop_centre,
             scene.backdrop_radius,

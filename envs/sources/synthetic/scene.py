@@ -45,30 +45,8 @@ OCTAVE_WAVELENGTHS = np.array([20.48, 10.24, 5.12, 2.56, 1.28, 0.64, 0.32, 0.16]
 
 #: Columns of a box row: centre (x, z), unit "across" axis e1 = (ex, ez) (the along axis is
 #: e2 = (-ez, ex)), half sizes along e1 and e2, y of top and bottom (y down), colour, texture
-#: contrast, texture offsets (m), and the window grid of its walls: periods per texel of tile A
-#: along the wall and up it, the windows' share of each period, and how much darker a window is
-#: than the wall (0: no windows).
-BOX_COLUMNS = (
-    "cx",
-    "cz",
-    "ex",
-    "ez",
-    "h1",
-    "h2",
-    "ytop",
-    "ybot",
-    "r",
-    "g",
-    "b",
-    "contrast",
-    "tu",
-    "tv",
-    "window_u",
-    "window_v",
-    "window_duty_u",
-    "window_duty_v",
-    "window_dark",
-)
+#: contrast and texture offsets (m).
+BOX_COLUMNS = ("cx", "cz", "ex", "ez", "h1", "h2", "ytop", "ybot", "r", "g", "b", "contrast", "tu", "tv")
 _COL = {name: i for i, name in enumerate(BOX_COLUMNS)}
 
 _FACADE_COLOURS = np.array(
@@ -140,13 +118,6 @@ class StreetScene:
     Args:
         path: the driving path the street follows.
         seed: the scene's seed (cells hash it with their index).
-        windows: give buildings window grids on plain walls (:meth:`_add_windows`), and draw the
-            road's texture contrast (0.08-0.3 against 0.3) and the sky's brightness (1-1.8 times,
-            so that it may saturate, as a real camera's sky often does) from the seed.
-
-    Attributes:
-        ground_contrast: the road's texture contrast.
-        backdrop_colour: ``[3]`` RGB of the backdrop (the sky and the far distance).
 
     Attributes:
         ground_y: y of the ground plane (world, y down).
@@ -154,15 +125,9 @@ class StreetScene:
         backdrop_radius: its radius (m).
     """
 
-    def __init__(self, path: DrivingPath, seed: int, *, windows: bool = False) -> None:
+    def __init__(self, path: DrivingPath, seed: int) -> None:
         self.path = path
         self.seed = int(seed)
-        self.windows = bool(windows)
-        self.ground_contrast, self.backdrop_colour = GROUND_CONTRAST, BACKDROP_COLOUR
-        if self.windows:
-            look = np.random.default_rng([self.seed, 0x5C1E]).random(2)
-            self.ground_contrast = 0.08 + 0.22 * look[0]
-            self.backdrop_colour = BACKDROP_COLOUR * (1.0 + 0.8 * look[1])
         self.ground_y = CAMERA_HEIGHT
         span = (path.line_s >= path.arc[0] - 100.0) & (path.line_s <= path.arc[-1] + 500.0)
         pts = path.line_xz[span]
@@ -225,11 +190,6 @@ class StreetScene:
                     contrast,
                     rng.uniform(0, 40.96),
                     rng.uniform(0, 40.96),
-                    0.0,
-                    0.0,
-                    0.0,
-                    0.0,
-                    0.0,
                 ]
             )
 
@@ -286,33 +246,7 @@ class StreetScene:
                     0.3,
                 )
         boxes = np.array(rows, dtype=np.float64).reshape(-1, len(BOX_COLUMNS))
-        if self.windows:
-            self._add_windows(boxes, index)
         return boxes[self._clear_of_road(boxes, s_mid)]
-
-    def _add_windows(self, boxes: np.ndarray, index: int) -> None:
-        """Window grids on the buildings of a cell, in place; their walls lose most of their texture.
-
-        From a generator of its own, so that a scene without windows draws what it always drew.
-        A building (taller than 4 m, wider than 2 m) gets windows with probability 0.75: periods
-        of 40.96 m / n, n in 10..27 along the wall (1.5-4.1 m) and 12..16 up it (2.6-3.4 m), so
-        that whole periods fit the texture tile; windows take 30-65 % of each period and are
-        25-70 % darker than the wall, whose noise texture keeps 25-60 % of its contrast (a
-        rendered wall with large plain areas and sharp edges, as a real facade).
-        """
-        rng = np.random.default_rng([self.seed, index + (1 << 30), 0x3147])
-        c = _COL
-        building = (boxes[:, c["ybot"]] - boxes[:, c["ytop"]] > 4.0) & (boxes[:, c["h2"]] > 1.0)
-        for row in np.flatnonzero(building):
-            draws = rng.random(8)
-            if draws[0] >= 0.75:
-                continue
-            boxes[row, c["window_u"]] = (10 + int(draws[1] * 18)) / TILE_SIZE
-            boxes[row, c["window_v"]] = (12 + int(draws[2] * 5)) / TILE_SIZE
-            boxes[row, c["window_duty_u"]] = 0.3 + 0.35 * draws[3]
-            boxes[row, c["window_duty_v"]] = 0.3 + 0.35 * draws[4]
-            boxes[row, c["window_dark"]] = 0.25 + 0.45 * draws[5]
-            boxes[row, c["contrast"]] *= 0.25 + 0.35 * draws[6]
 
     def _clear_of_road(self, boxes: np.ndarray, s_mid: float) -> np.ndarray:
         """Which boxes keep ``_CLEARANCE`` from the centre line within 160 m of arc of the cell."""

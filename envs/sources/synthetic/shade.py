@@ -40,11 +40,10 @@ __all__ = ["FADE_END", "FADE_START", "Shader"]
 FADE_START, FADE_END = 2.0, 4.0
 _C = {name: i for i, name in enumerate(BOX_COLUMNS)}
 # Columns of the per-surface table (see Shader.surface_table); the kernel defines the layout.
-_EX, _EZ, _OFF_U, _OFF_V, _M0, _M2, _RGB, _SHADE_MID, _SHADE_HALF, _CONTRAST, _WINDOW = (
+_EX, _EZ, _OFF_U, _OFF_V, _M0, _M2, _RGB, _SHADE_MID, _SHADE_HALF, _CONTRAST = (
     TABLE_COLUMNS.index(c)
-    for c in ("ex", "ez", "off_u", "off_v", "m0", "m2", "r", "shade_mid", "shade_half", "contrast", "window_u")
+    for c in ("ex", "ez", "off_u", "off_v", "m0", "m2", "r", "shade_mid", "shade_half", "contrast")
 )
-_WINDOW_COLUMNS = ("window_u", "window_v", "window_duty_u", "window_duty_v", "window_dark")
 _COLUMNS = len(TABLE_COLUMNS)
 
 
@@ -81,32 +80,24 @@ class Shader:
         )
 
     @staticmethod
-    def surface_table(
-        vis: dict[str, np.ndarray],
-        centre: np.ndarray,
-        ground_contrast: float = GROUND_CONTRAST,
-        backdrop_colour: np.ndarray = BACKDROP_COLOUR,
-    ) -> np.ndarray:
-        """Per surface: texture frame, colour, shading and windows, ``[2 + 3 n, 17]`` float32.
+    def surface_table(vis: dict[str, np.ndarray], centre: np.ndarray) -> np.ndarray:
+        """Per surface: texture frame, colour and shading, ``[2 + 3 n, 12]`` float32.
 
-        Columns: ex ez a b m0 m2 rgb(3) shade_mid shade_half contrast, then the window grid of the
-        walls (:data:`~envs.sources.synthetic.scene.BOX_COLUMNS`' ``window_*``; zero on the tops,
-        the ground and the backdrop). With p1 = e1.d, p2 = e2.d
+        Columns: ex ez a b m0 m2 rgb(3) shade_mid shade_half contrast. With p1 = e1.d, p2 = e2.d
         (e1 = (ex, ez), e2 = (-ez, ex) horizontal) and py = d_y, a pixel at ray parameter t has
         (u, v) = t (p2, py) + (a, b) on faces across e1 (m0 = 1), t (p1, py) + (a, b) on faces across
         e2 and t (p1, p2) + (a, b) on tops and the ground (m2 = 1); its normal axis is the remaining
         component. Offsets are reduced modulo the texture period. Row 0 is the ground (e1 = x), row 1
         the backdrop (cylindrical coordinates, computed per pixel), then per box the faces across e1,
-        across e2 and the top. ``ground_contrast`` and ``backdrop_colour``: the scene's (by default
-        :data:`~envs.sources.synthetic.scene.GROUND_CONTRAST` and ``BACKDROP_COLOUR``). Shading is
-        shade_mid - shade_half sign(N.d): the face a pixel sees has outward normal -sign(N.d) N.
+        across e2 and the top. Shading is shade_mid - shade_half sign(N.d): the face a pixel sees has
+        outward normal -sign(N.d) N.
         """
         b = vis["boxes"]
         n = b.shape[0]
         table = np.zeros((2 + 3 * n, _COLUMNS))
         up = np.array([0.0, -1.0, 0.0])
-        table[0, :_WINDOW] = [1, 0, centre[0], centre[2], 0, 1, *GROUND_COLOUR, _shade(up), 0.0, ground_contrast]
-        table[1, _RGB:_WINDOW] = [*backdrop_colour, 1.0, 0.0, BACKDROP_CONTRAST]
+        table[0] = [1, 0, centre[0], centre[2], 0, 1, *GROUND_COLOUR, _shade(up), 0.0, GROUND_CONTRAST]
+        table[1, _RGB:] = [*BACKDROP_COLOUR, 1.0, 0.0, BACKDROP_CONTRAST]
         zero, one = np.zeros(n), np.ones(n)
         axes = {
             "e1": np.stack([vis["e1"][:, 0], zero, vis["e1"][:, 1]], -1),
@@ -127,8 +118,6 @@ class Shader:
             rows[:, _RGB : _RGB + 3] = b[:, [_C["r"], _C["g"], _C["b"]]]
             rows[:, _SHADE_MID], rows[:, _SHADE_HALF] = 0.5 * (plus + minus), 0.5 * (plus - minus)
             rows[:, _CONTRAST] = b[:, _C["contrast"]]
-            if axis != "y":  # windows are on the walls only
-                rows[:, _WINDOW : _WINDOW + len(_WINDOW_COLUMNS)] = b[:, [_C[c] for c in _WINDOW_COLUMNS]]
         table[:, [_OFF_U, _OFF_V]] = np.mod(table[:, [_OFF_U, _OFF_V]], TILE_PERIODS[0])
         return table.astype(np.float32)
 
@@ -152,7 +141,7 @@ class Shader:
             d: ``[3, tiles, lanes]`` float32 world ray directions (camera z = 1), tile-major.
             t: ``[tiles, lanes]`` float32 ray parameter (camera z) of each pixel's surface.
             surface: ``[tiles, lanes]`` int32 its row in ``table``.
-            table: ``[rows, 17]`` float32 :meth:`surface_table`.
+            table: ``[rows, 12]`` float32 :meth:`surface_table`.
             centre: ``[3]`` world camera centre.
             backdrop_centre: ``[2]`` world (x, z) of the backdrop cylinder's axis.
             backdrop_radius: its radius (m).

@@ -71,16 +71,3 @@ def test_training_sources_keep_their_frames_and_test_frames_are_resized_from_the
     assert isinstance(train.source, Strided) and train.image_size == size
     assert isinstance(test, Resized) and test.source.image_size == SYNTHETIC_NATIVE
     np.testing.assert_array_equal(train.image(0), train.source.image(0))
-
-
-def test_domain_randomisation_varies_the_training_sequences_and_not_the_test_ones(tmp_path):
-    args, _ = parse_recipe_args(recipe_parser("t"), "two_stage", ["--preset", "smoke", "--out", str(tmp_path)])
-    data = experiment_preset("two_stage", "smoke").data
-    plain = build_data(args, replace(data, stride=1, domain_randomisation=False))
-    varied = build_data(args, replace(data, stride=1, domain_randomisation=True))
-    assert [s.name for s in varied.train] == [f"{s.name}-varied" for s in plain.train]
-    assert not np.array_equal(varied.train[0].image(5), plain.train[0].image(5))
-    assert not np.allclose(varied.train[0].K, plain.train[0].K)
-    np.testing.assert_array_equal(varied.train[0].poses, plain.train[0].poses)
-    assert [s.name for s in varied.test] == [s.name for s in plain.test]
-    np.testing.assert_array_equal(varied.test[0].image(5), plain.test[0].image(5))
