@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import importlib
 import re
+import shlex
 
 import numpy as np
 import pytest
@@ -44,3 +46,53 @@ def test_the_gymnasium_block_runs_the_shipped_model(capsys):
 def test_the_evaluation_cli_examples_give_json_a_path(line):
     if "--json" in line:
         assert re.search(r"--json \S+", line), line
+
+
+def _shell_commands() -> list[list[str]]:
+    """The README's shell commands that run a recipe or a module, as argv lists (continuations
+    joined, comments dropped), from the program on: ``[program, flag, ...]``."""
+    commands = []
+    for block in re.findall(r"```bash\n(.*?)```", README, re.S):
+        for line in block.replace("\\\n", " ").splitlines():
+            words = shlex.split(line, comments=True)
+            for i, word in enumerate(words):
+                if word.startswith("recipes/") and word.endswith(".py"):
+                    commands.append([word, *words[i + 1 :]])
+                elif word == "-m" and i + 1 < len(words):
+                    commands.append([f"-m {words[i + 1]}", *words[i + 2 :]])
+    return commands
+
+
+def _help(program: str, capsys) -> str:
+    module = program.removeprefix("-m ") if program.startswith("-m ") else program.removesuffix(".py").replace("/", ".")
+    main = _entry_point(module)
+    with pytest.raises(SystemExit) as exit_info:
+        main(["--help"])
+    assert exit_info.value.code == 0
+    return capsys.readouterr().out
+
+
+def _entry_point(module: str):
+    """``module``'s ``main``, or its package's ``__main__.main`` (what ``python -m`` runs)."""
+    imported = importlib.import_module(module)
+    if hasattr(imported, "__path__"):  # a package: python -m runs its __main__
+        imported = importlib.import_module(f"{module}.__main__")
+    return imported.main
+
+
+COMMANDS = _shell_commands()
+
+
+def test_the_readme_runs_every_recipe_and_module_it_names():
+    programs = {command[0] for command in COMMANDS}
+    assert {"recipes/two_stage.py", "recipes/predict.py", "-m ltmvo.evaluation"} <= programs
+
+
+@pytest.mark.parametrize("command", COMMANDS, ids=[" ".join(c)[:60] for c in COMMANDS])
+def test_every_flag_of_a_readme_command_is_one_its_parser_takes(command, capsys):
+    text = _help(command[0], capsys)
+    flags = {word.split("=")[0] for word in command[1:] if word.startswith("--")}
+    unknown = sorted(
+        flag for flag in flags if not re.search(rf"(^|[\s,\[]){re.escape(flag)}(?=[\s,=\]]|$)", text, re.M)
+    )
+    assert unknown == [], f"{' '.join(command)}: not in --help: {unknown}"
