@@ -7,6 +7,7 @@ import os
 import subprocess
 import sys
 import textwrap
+from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
@@ -40,6 +41,38 @@ def shared_data() -> Path:
             pytest.fail(message)
         pytest.skip(message)
     return SHARED_DATA
+
+
+@dataclass(frozen=True)
+class SmokeRun:
+    """A recipe's smoke run, once per test session: its ``--out`` folder and its process."""
+
+    out: Path
+    proc: subprocess.CompletedProcess
+
+
+def _smoke_run(out: Path, recipe: str, *flags: str, env: dict[str, str]) -> SmokeRun:
+    command = [sys.executable, str(ROOT / "recipes" / f"{recipe}.py"), "--preset", "smoke", "--out", str(out), *flags]
+    proc = subprocess.run(command, cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, f"{recipe} failed:\n{proc.stdout[-3000:]}\n{proc.stderr[-5000:]}"
+    return SmokeRun(out, proc)
+
+
+@pytest.fixture(scope="session")
+def smoke_two_stage(tmp_path_factory) -> SmokeRun:
+    """``recipes/two_stage.py --preset smoke`` with TensorBoard logging images every 2 steps, quiet:
+    the outputs' tests, the evaluation's and the image log's read it."""
+    env = {**os.environ, "OMP_NUM_THREADS": "2", "PYTHONWARNINGS": "ignore"}
+    flags = ("--logger", "tensorboard", "--log-images-every", "2", "--quiet")
+    return _smoke_run(tmp_path_factory.mktemp("two_stage") / "run", "two_stage", *flags, env=env)
+
+
+@pytest.fixture(scope="session")
+def smoke_baseline(tmp_path_factory) -> SmokeRun:
+    """``recipes/baseline.py --preset smoke`` as a user runs it (progress bars, Python's default
+    warning filters): the outputs' tests, the console's and the warnings' read it."""
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONWARNINGS"}
+    return _smoke_run(tmp_path_factory.mktemp("baseline") / "run", "baseline", env={**env, "OMP_NUM_THREADS": "1"})
 
 
 @pytest.fixture

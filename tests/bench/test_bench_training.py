@@ -11,6 +11,21 @@ from bench.common import ROOT
 from bench.training import compare_steps, terms_disagreement, worktree
 
 
+def test_one_tree_times_its_steps_and_reports_its_terms_and_its_ltmvo():
+    times, terms, origins = compare_steps({"this tree": ROOT}, "smoke", 1, steps=1, warmup=0, threads=1)
+    assert len(times["this tree"]) == 1 and times["this tree"][0] > 0
+    assert {"appearance", "smoothness", "total"} <= set(terms["this tree"])
+    assert origins["this tree"] == str(ROOT / "ltmvo")
+
+
+def test_a_worktree_of_a_revision_holds_its_files_and_is_removed_afterwards():
+    with worktree("HEAD") as other:
+        assert (other / "ltmvo" / "__init__.py").is_file()
+    assert not other.exists()
+
+
+# in the default run: one tree's steps and a worktree, each on its own (the two tests above)
+@pytest.mark.slow
 def test_against_a_worktree_times_both_trees_on_the_same_computation():
     with worktree("HEAD") as other:
         assert (other / "ltmvo" / "__init__.py").is_file()

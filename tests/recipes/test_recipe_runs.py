@@ -75,6 +75,9 @@ def test_a_video_without_ground_truth_trains_and_says_validation_is_skipped(tmp_
     assert "No test sequence has ground truth: trajectories only." in proc.stdout  # results.md, as written
 
 
+# in the default run: the refusal and the resume of a run folder in-process
+# (tests/recipes/experiment/test_run_folder.py, tests/training/test_resume.py)
+@pytest.mark.slow
 def test_a_run_folder_is_refused_then_resumed_from_its_newest_checkpoint(tmp_path):
     out = tmp_path / "run"
     ran(run_recipe("baseline", "--preset", "smoke", "--quiet", "--out", str(out)))

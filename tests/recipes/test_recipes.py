@@ -73,11 +73,9 @@ def assert_run_folder(out: Path, method: str, sequences: list[str], *, stages: t
     return metrics
 
 
-@pytest.fixture(scope="module")
-def two_stage_run(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("two_stage")
-    assert_ran(run_recipe("two_stage", "--preset", "smoke", "--quiet", "--out", str(out)))
-    return out
+@pytest.fixture
+def two_stage_run(smoke_two_stage) -> Path:
+    return smoke_two_stage.out
 
 
 def test_two_stage_writes_every_output(two_stage_run):
@@ -88,7 +86,14 @@ def test_two_stage_writes_every_output(two_stage_run):
     assert metrics["synthetic-009"]["still_camera_ate_m"] > 1.0
 
 
-@pytest.mark.parametrize("recipe", ["baseline", "one_layer", "two_layer"])
+def test_the_baseline_recipe_writes_every_output(smoke_baseline):
+    assert_run_folder(smoke_baseline.out, "baseline", ["synthetic-009"], stages=("stage1",))
+    assert not (smoke_baseline.out / "stage2").exists()
+
+
+# the same main as the baseline's with another preset variant (recipes/one_layer.py, two_layer.py)
+@pytest.mark.slow
+@pytest.mark.parametrize("recipe", ["one_layer", "two_layer"])
 def test_stage1_recipes_write_every_output(recipe, tmp_path):
     assert_ran(run_recipe(recipe, "--preset", "smoke", "--quiet", "--out", str(tmp_path)))
     assert_run_folder(tmp_path, recipe, ["synthetic-009"], stages=("stage1",))
@@ -207,6 +212,19 @@ def test_a_missing_sequence_names_its_folder(shared_data, tmp_path):
     assert "07" in proc.stderr and "sequence" in proc.stderr
 
 
+def test_ablations_of_two_variants_share_stage_1_and_write_their_rows(tmp_path):
+    proc = run_recipe(
+        "ablations", "--preset", "smoke", "--quiet", "--out", str(tmp_path), "--variants", "two_layer", "two_stage",
+        timeout=900,
+    )  # fmt: skip
+    assert_ran(proc)
+    table1 = (tmp_path / "table1.md").read_text()
+    assert "| 2-layer ConvLSTM |" in table1 and "| 2-layer + two-stage |" in table1 and "| Baseline |" not in table1
+    assert (tmp_path / "two_layer" / "stage1.pt").is_file() and not (tmp_path / "two_stage" / "stage1.pt").exists()
+    assert "### 2-layer + two-stage\n\nSeeds: 0." in (tmp_path / "seeds.md").read_text()
+
+
+@pytest.mark.slow  # test_ablations_of_two_variants_share_stage_1_and_write_their_rows covers it in the default run
 def test_ablations_write_the_papers_tables(tmp_path):
     proc = run_recipe(
         "ablations", "--preset", "smoke", "--quiet", "--out", str(tmp_path), "--seed", "3", "--seeds", "3", timeout=900

@@ -3,9 +3,6 @@ file, the auto-mask image as the loss defines it, and training unchanged by the 
 
 from __future__ import annotations
 
-import os
-import subprocess
-import sys
 from dataclasses import replace
 
 import pytest
@@ -24,7 +21,6 @@ from ltmvo.training.stage1 import Stage1System
 from ltmvo.training.stage2 import Stage2System
 from ltmvo.training.trainer import HPARAMS_METRICS, LOG_IMAGES_EVERY, build_trainer
 from recipes.experiment.cli import TrainerOptions, parse_recipe_args, recipe_parser
-from tests.helpers import ROOT
 
 
 def _config():
@@ -139,13 +135,8 @@ def test_the_recipes_take_logger_and_log_images_every(tmp_path, capsys):
         assert stopped.value.code == 2 and option in capsys.readouterr().err
 
 
-def test_a_two_stage_smoke_run_logs_images_in_stage_1_and_scalars_in_stage_2(tmp_path):
-    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONWARNINGS": "ignore"}
-    out = tmp_path / "D"
-    command = [sys.executable, str(ROOT / "recipes" / "two_stage.py"), "--preset", "smoke", "--out", str(out)]
-    command += ["--logger", "tensorboard", "--log-images-every", "2", "--quiet"]
-    proc = subprocess.run(command, cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
-    assert proc.returncode == 0, proc.stderr[-3000:]
+def test_a_two_stage_smoke_run_logs_images_in_stage_1_and_scalars_in_stage_2(smoke_two_stage):
+    out = smoke_two_stage.out  # --logger tensorboard --log-images-every 2
     boards = {}
     for stage in ("stage1", "stage2"):
         (folder,) = (out / stage / "tensorboard").glob("version_*")

@@ -24,6 +24,8 @@ def _free_port() -> int:
         return sock.getsockname()[1]
 
 
+# in the default run: the same script on two devices of one node (tests/training/test_stage1.py)
+@pytest.mark.slow
 def test_two_nodes_over_localhost_train_one_stage_1_with_the_same_weights(tmp_path, ddp_stage1_script):
     script, out = tmp_path / "node.py", tmp_path / "run"
     script.write_text(textwrap.dedent(ddp_stage1_script))

@@ -5,10 +5,7 @@ holds its results table and nothing else."""
 from __future__ import annotations
 
 import io
-import os
 import re
-import subprocess
-import sys
 from dataclasses import replace
 
 import pytest
@@ -31,7 +28,6 @@ from ltmvo.training.trainer import build_trainer
 from recipes.experiment import pipeline
 from recipes.experiment.cli import TrainerOptions
 from recipes.experiment.report import evaluate_geometric, evaluate_model
-from tests.helpers import ROOT
 
 #: What a tqdm bar leaves in a stream: carriage returns, a rate, block characters.
 BAR_MARKS = ("\r", "it/s", "frame/s", "s/it", "s/frame", "█")
@@ -135,12 +131,9 @@ def test_the_cache_bar_counts_each_chunks_frames(frames):
         assert bar.n == sum(frames)
 
 
-def test_a_smoke_recipe_prints_only_its_table_on_stdout(tmp_path):
+def test_a_smoke_recipe_prints_only_its_table_on_stdout(smoke_baseline):
     """``python recipes/baseline.py --preset smoke > table.txt`` leaves the table in the file."""
-    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONWARNINGS": "ignore"}
-    command = [sys.executable, str(ROOT / "recipes" / "baseline.py"), "--preset", "smoke", "--out", str(tmp_path / "D")]
-    proc = subprocess.run(command, cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
-    assert proc.returncode == 0, proc.stderr[-3000:]
+    proc = smoke_baseline.proc
     assert not any(mark in proc.stdout for mark in BAR_MARKS), proc.stdout
     table = [line for line in proc.stdout.splitlines() if line.startswith("|")]
     assert table[0].startswith("| Method |") and any(line.startswith("| baseline |") for line in table)

@@ -3,16 +3,12 @@
 from __future__ import annotations
 
 import logging
-import os
-import subprocess
-import sys
 import warnings
 
 import pytest
 from pytorch_lightning.utilities.rank_zero import rank_zero_info
 
 from ltmvo.training.trainer import quiet_lightning
-from tests.helpers import ROOT
 
 # what Lightning and torch print on a default run unless filtered, in the words they use
 THIRD_PARTY = ("Tip:", "litlogger", "LeafSpec", "deprecated", "across ranks", "Warning")
@@ -49,14 +45,8 @@ def test_quiet_lightning_drops_lightnings_warnings_only_where_they_arise(module,
     assert [w.filename for w in caught] == ["mypackage.train"]
 
 
-def test_a_default_run_prints_no_third_party_warning_and_results_md_rows(tmp_path):
-    env = {k: v for k, v in os.environ.items() if k != "PYTHONWARNINGS"}
-    out = tmp_path / "run"
-    command = [sys.executable, str(ROOT / "recipes" / "baseline.py"), "--preset", "smoke", "--out", str(out)]
-    proc = subprocess.run(
-        command, cwd=ROOT, env={**env, "OMP_NUM_THREADS": "1"}, capture_output=True, text=True, timeout=600
-    )
-    assert proc.returncode == 0, proc.stderr[-3000:]
+def test_a_default_run_prints_no_third_party_warning_and_results_md_rows(smoke_baseline):
+    out, proc = smoke_baseline.out, smoke_baseline.proc  # Python's default warning filters
     said = [line for line in proc.stderr.splitlines() if any(word in line for word in THIRD_PARTY)]
     assert not said, "\n".join(said)
     assert "Modules in train mode" in proc.stderr  # Lightning's own summary is still shown

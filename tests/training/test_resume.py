@@ -179,6 +179,9 @@ if __name__ == "__main__":
 '''
 
 
+# in the default run: the seeded sampler in one process (the tests above) and DDP's split of the data
+# (tests/training/test_stage1.py)
+@pytest.mark.slow
 def test_ddp_keeps_the_seeded_sampler_and_splits_its_items(two_rank_script):
     reports, _ = two_rank_script(_DDP_SCRIPT)
     assert all(r["sampler"] == "SeededSampler" and r["replicas"] == 2 for r in reports)  # not replaced by Lightning

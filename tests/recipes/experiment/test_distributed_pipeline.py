@@ -6,6 +6,8 @@ processes by hand and run the pipeline's feature-cache step and the report funct
 
 from __future__ import annotations
 
+import pytest
+
 from recipes.experiment.cli import TrainerOptions
 from recipes.experiment.distributed import is_global_zero, process_device, rank_and_world_size, wait_for_all_ranks
 
@@ -69,6 +71,9 @@ if __name__ == "__main__":
 """
 
 
+# in the default run: rank 0 alone writes (tests/recipes/experiment/test_report_writes.py) and DDP
+# stage 1 on two processes (tests/training/test_stage1.py)
+@pytest.mark.slow
 def test_two_ranks_share_the_cache_extraction_and_only_rank_0_evaluates_and_writes(two_rank_script):
     ranks, _ = two_rank_script(_SCRIPT)
     names = ["synthetic-000", "synthetic-001", "synthetic-002"]
