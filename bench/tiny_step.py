@@ -34,7 +34,7 @@ def main() -> None:
     torch.manual_seed(0)
 
     size = size_preset(args.preset)
-    cfg = ModelConfig(variant=args.variant, channel_scale=size.channel_scale, memory_capacity=args.frames)
+    cfg = ModelConfig(pose_net=args.variant, channel_scale=size.channel_scale, memory_capacity=args.frames)
     depth_net, pose_net = build_depth_net(cfg), build_pose_net(cfg)
     params = [*depth_net.parameters(), *pose_net.parameters()]
     optimizer = torch.optim.Adam(params, lr=5e-5)

@@ -152,7 +152,7 @@ class _Calls:
 def test_constant_work_per_frame(models, name):
     model = models[name]
     cfg = VARIANTS[name]
-    two_layer = cfg.variant == "two_layer"
+    two_layer = cfg.pose_net == "two_layer"
     frames = _frames(20, seed=3)
     agent = StreamingVO(model, snippet_length=N)
     denc, decoder = _Calls(model.depth_net.encoder), _Calls(model.depth_net.decoder)
@@ -205,7 +205,7 @@ def test_depth_encoder_is_a_folded_copy_made_at_reset_where_depth_is_read(models
     assert agent.depth_encoder is None  # before reset
     frames = _frames(2, seed=3)
     agent.reset(frames[0])
-    reads_depth = VARIANTS[name].variant == "two_layer" and VARIANTS[name].use_depth_features
+    reads_depth = VARIANTS[name].pose_net == "two_layer" and VARIANTS[name].use_depth_features
     if not reads_depth:
         assert agent.depth_encoder is None
         return

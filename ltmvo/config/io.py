@@ -32,6 +32,8 @@ _MOVED = {
     # the channel multipliers' own word, where ``width`` is the image's in pixels
     "model.width": "model.channel_scale",
     "model.depth_width": "model.depth_channel_scale",
+    # the pose net's kind, where a variant is an experiment's (VARIANTS)
+    "model.variant": "model.pose_net",
 }
 # Fields of earlier config files that were retired: old dotted key -> (the one value the code still
 # computes, a boolean field of the same file whose False makes any value inert, or None). A file

@@ -233,7 +233,7 @@ def experiment_preset(variant: str, size: str = "tiny") -> ExperimentConfig:
     sizes = size_preset(size)
     optim, stage2, batch = _SIZE_OPTIM[size]
     data = DataConfig(height=sizes.height, width=sizes.width, batch_size=batch, stride=_STRIDE[size])
-    model = ModelConfig(variant="two_layer", channel_scale=sizes.channel_scale, memory_capacity=data.snippet_length)
+    model = ModelConfig(pose_net="two_layer", channel_scale=sizes.channel_scale, memory_capacity=data.snippet_length)
     if size == "tiny" and variant != "baseline":  # the pair net has no first layer
         model = replace(model, first_layer_skip=True)  # see ModelConfig.first_layer_skip
     if size == "tiny" and variant not in ("baseline", "one_layer"):  # a second layer
@@ -246,7 +246,7 @@ def experiment_preset(variant: str, size: str = "tiny") -> ExperimentConfig:
         # the second layer's losses train the second layer only: see ModelConfig.second_layer_input_gradient
         model = replace(model, second_layer_input_gradient=False)
     if variant in ("baseline", "one_layer"):
-        model = replace(model, variant=variant)
+        model = replace(model, pose_net=variant)
         loss = replace(loss, use_abs_appearance=False, use_cycle=False)
         stage2 = replace(stage2, enabled=False)
     elif variant == "two_layer":

@@ -33,7 +33,7 @@ __all__ = [
     "ExperimentConfig",
 ]
 
-Variant = Literal["baseline", "one_layer", "two_layer"]
+PoseNetKind = Literal["baseline", "one_layer", "two_layer"]
 MemoryQuery = Literal["prev_second_layer", "current_first_layer"]
 DataSource = Literal["synthetic", "kitti_odometry", "kitti_raw", "tum", "video"]
 # The frame sources ``envs`` provides, by the name a config records (ltmvo itself never reads frames).
@@ -67,7 +67,8 @@ class ModelConfig:
     Channel counts are at scale 1.0; every network multiplies them by ``channel_scale``.
 
     Attributes:
-        variant: ``"baseline"`` (pair pose net), ``"one_layer"`` or ``"two_layer"`` ConvLSTM.
+        pose_net: ``"baseline"`` (pair pose net), ``"one_layer"`` or ``"two_layer"`` ConvLSTM (an
+            experiment's variant, :data:`~ltmvo.config.VARIANTS`, is one of these with its settings).
         channel_scale: channel multiplier of all networks (1.0: FlowNet-S, ResNet-18, Monodepth2 decoder).
         use_memory: two-layer only: read the memory (False: "w/o memory buffer", M_t = H_t).
         use_pose_features: two-layer only: fuse PEnc(I_0, I_t) ("w/o pose features" when False).
@@ -113,7 +114,7 @@ class ModelConfig:
             initialisation. Building the networks never reads it; the recipes' stage 1 does.
     """
 
-    variant: Variant = "two_layer"
+    pose_net: PoseNetKind = "two_layer"
     channel_scale: float = 1.0
     use_memory: bool = True
     use_pose_features: bool = True
@@ -139,7 +140,7 @@ class ModelConfig:
         return self.channel_scale if self.depth_channel_scale is None else self.depth_channel_scale
 
     def __post_init__(self) -> None:
-        _choice("variant", self.variant, ("baseline", "one_layer", "two_layer"))
+        _choice("pose_net", self.pose_net, ("baseline", "one_layer", "two_layer"))
         _choice("memory_query", self.memory_query, ("prev_second_layer", "current_first_layer"))
         _choice("depth_layers", self.depth_layers, (18, 34))
         if self.pose_init is not None and (not isinstance(self.pose_init, str) or not self.pose_init):
@@ -168,7 +169,7 @@ class ModelConfig:
         if self.kernel_size < 1 or self.kernel_size % 2 == 0:
             raise ConfigError(f"kernel_size: expected an odd positive integer, got {self.kernel_size!r}")
         if (
-            self.variant == "two_layer"
+            self.pose_net == "two_layer"
             and self.use_memory
             and self.memory_query == "prev_second_layer"
             and self.second_hidden_channels != self.hidden_channels
@@ -420,9 +421,9 @@ class ExperimentConfig:
         ):
             if not isinstance(getattr(self, name), cls):
                 raise ConfigError(f"{name}: expected a {cls.__name__}, got {type(getattr(self, name)).__name__}")
-        if self.stage2.enabled and self.model.variant != "two_layer":
+        if self.stage2.enabled and self.model.pose_net != "two_layer":
             raise ConfigError(
-                f"stage2.enabled: stage 2 trains the second layer, which a {self.model.variant!r} model lacks"
+                f"stage2.enabled: stage 2 trains the second layer, which a {self.model.pose_net!r} model lacks"
             )
 
     @property

@@ -86,7 +86,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{PROG}: error: the export failed: {str(error).strip().splitlines()[0]}", file=sys.stderr)
         return 1
     print(
-        f"wrote {path}: the {config.model.variant} step as {args.format}, frames 1x3x{size[0]}x{size[1]}, "
+        f"wrote {path}: the {config.model.pose_net} step as {args.format}, frames 1x3x{size[0]}x{size[1]}, "
         f"snippet length {config.data.snippet_length}"
     )
     return 0

@@ -378,10 +378,10 @@ class RecurrentPoseNet(nn.Module):
 
 def build_pose_net(cfg: ModelConfig) -> PairPoseNet | RecurrentPoseNet:
     """The pose network a :class:`~ltmvo.config.ModelConfig` describes."""
-    if cfg.variant == "baseline":
+    if cfg.pose_net == "baseline":
         return PairPoseNet(cfg.channel_scale, cfg.reduce_channels)
     return RecurrentPoseNet(
-        1 if cfg.variant == "one_layer" else 2,
+        1 if cfg.pose_net == "one_layer" else 2,
         cfg.channel_scale,
         use_memory=cfg.use_memory,
         use_pose_features=cfg.use_pose_features,

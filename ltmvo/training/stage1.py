@@ -52,7 +52,7 @@ class Stage1System(pl.LightningModule):
         >>> from ltmvo.config import experiment_preset
         >>> config = experiment_preset("baseline", "smoke")
         >>> system = Stage1System(VOModel.from_config(config.model), config)
-        >>> system.hparams["config"]["model"]["variant"]
+        >>> system.hparams["config"]["model"]["pose_net"]
         'baseline'
     """
 

@@ -91,7 +91,7 @@ def test_sizes_set_image_and_width_from_the_size_preset(size):
 @pytest.mark.parametrize("variant", ["baseline", "one_layer"])
 def test_variants_without_a_second_layer_have_no_second_layer_terms_or_stage2(variant):
     cfg = experiment_preset(variant, "tiny")
-    assert cfg.model.variant == variant
+    assert cfg.model.pose_net == variant
     assert not cfg.loss.use_abs_appearance and not cfg.loss.use_cycle
     assert not cfg.stage2.enabled
 
@@ -149,7 +149,7 @@ def test_unknown_variant_and_size():
     [
         ({"modle": {}}, "modle"),
         ({"loss": {"alpah": 0.5}}, "loss.alpah"),
-        ({"model": {"variant": "baseline", "hidden": 3}}, "model.hidden"),
+        ({"model": {"pose_net": "baseline", "hidden": 3}}, "model.hidden"),
         ({"stage2": {"truncate": 2}}, "stage2.truncate"),
     ],
 )
@@ -177,14 +177,14 @@ def test_unknown_key_in_a_file_names_file_and_key(tmp_path):
         ({"loss": {"min_depth": 10.0, "max_depth": 5.0}}, r"loss\.max_depth"),
         ({"optim": {"lr": 0}}, r"optim\.lr: expected > 0"),
         ({"optim": {"gradient_clip": -1.0}}, r"optim\.gradient_clip"),
-        ({"model": {"variant": "three_layer"}}, r"model\.variant"),
+        ({"model": {"pose_net": "three_layer"}}, r"model\.pose_net"),
         ({"model": []}, r"model: expected a mapping of ModelConfig fields"),
         ({"data": {"source": "kitty"}}, r"data\.source: expected one of \['synthetic', 'kitti_odometry'"),
         (
             {"data": {"stage2_snippets": 8}, "stage2": {"snippets": 4}},
             r"data\.stage2_snippets: moved to stage2\.snippets",
         ),
-        ({"model": {"variant": "one_layer"}}, r"stage2\.enabled: stage 2 trains the second layer"),
+        ({"model": {"pose_net": "one_layer"}}, r"stage2\.enabled: stage 2 trains the second layer"),
     ],
 )
 def test_bad_values_name_the_dotted_key(data, message):

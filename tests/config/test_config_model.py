@@ -12,7 +12,7 @@ from ltmvo.config import SIZE_PRESETS, ConfigError, ModelConfig, SizePreset, siz
 
 model_configs = st.builds(
     ModelConfig,
-    variant=st.sampled_from(["baseline", "one_layer", "two_layer"]),
+    pose_net=st.sampled_from(["baseline", "one_layer", "two_layer"]),
     channel_scale=st.floats(0.01, 2.0),
     use_memory=st.booleans(),
     use_pose_features=st.booleans(),
@@ -46,7 +46,7 @@ def test_paper_preset_and_ordering():
 
 def test_defaults_are_the_design_sizes():
     cfg = ModelConfig()
-    assert (cfg.variant, cfg.reduce_channels, cfg.hidden_channels, cfg.fusion_channels, cfg.kernel_size) == (
+    assert (cfg.pose_net, cfg.reduce_channels, cfg.hidden_channels, cfg.fusion_channels, cfg.kernel_size) == (
         "two_layer",
         256,
         256,
@@ -59,7 +59,7 @@ def test_defaults_are_the_design_sizes():
 @pytest.mark.parametrize(
     ("field", "value"),
     [
-        ("variant", "three_layer"),
+        ("pose_net", "three_layer"),
         ("memory_query", "h_t"),
         ("depth_layers", 50),
         ("channel_scale", 0.0),

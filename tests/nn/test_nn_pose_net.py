@@ -19,8 +19,8 @@ WIDTH = 0.0625  # the "smoke" size: PEnc 64 channels, hidden 16
 H, W = 64, 64
 
 VARIANTS = {
-    "baseline": ModelConfig(variant="baseline", channel_scale=WIDTH),
-    "one_layer": ModelConfig(variant="one_layer", channel_scale=WIDTH),
+    "baseline": ModelConfig(pose_net="baseline", channel_scale=WIDTH),
+    "one_layer": ModelConfig(pose_net="one_layer", channel_scale=WIDTH),
     "two_layer": ModelConfig(channel_scale=WIDTH),
     "no_memory": ModelConfig(channel_scale=WIDTH, use_memory=False),
     "no_pose_features": ModelConfig(channel_scale=WIDTH, use_pose_features=False),
@@ -50,7 +50,7 @@ def test_output_shapes(nets, name, n, h, w):
     out = nets[name](frames, depth)
     assert out["rel"].shape == (2, n - 1, 4, 4) and out["rel_vec"].shape == (2, n - 1, 6)
     torch.testing.assert_close(out["rel"], se3.from_vec(out["rel_vec"]))
-    two_layer = VARIANTS[name].variant == "two_layer"
+    two_layer = VARIANTS[name].pose_net == "two_layer"
     assert ("abs" in out) == two_layer
     if two_layer:
         assert out["abs"].shape == (2, n - 1, 4, 4)
@@ -97,7 +97,7 @@ def test_streaming_equals_snippet_and_encodes_only_new_pairs(nets, name):
                     torch.testing.assert_close(value, snippet[key][:, t - 1, ..., : value.shape[-1]], atol=1e-5, rtol=0)
                 # only the new frame's pairs: (I_{t-1}, I_t) and, if fused, (I_0, I_t) (the same pair at t = 1),
                 # both in one encoder call
-                wants_anchor = VARIANTS[name].variant == "two_layer" and VARIANTS[name].use_pose_features and t > 1
+                wants_anchor = VARIANTS[name].pose_net == "two_layer" and VARIANTS[name].use_pose_features and t > 1
                 assert len(recorder.calls) == 1
                 earlier, later = recorder.calls[0]
                 expected = [frames[:, t - 1], frames[:, 0]] if wants_anchor else [frames[:, t - 1]]
@@ -144,7 +144,7 @@ def test_gradients_reach_every_trainable_parameter(name):
     for pname, p in pose_net.named_parameters():
         assert p.grad is not None and p.grad.abs().sum() > 0, pname
     depth_reached = depth_net.encoder.layer4[1].conv2.weight.grad
-    if cfg.variant == "two_layer" and cfg.use_depth_features:
+    if cfg.pose_net == "two_layer" and cfg.use_depth_features:
         assert depth_reached is not None and depth_reached.abs().sum() > 0
     else:
         assert depth_reached is None
@@ -328,8 +328,8 @@ def test_build_from_config_uses_sizes_and_flags():
     assert net.first.lstm.conv.kernel_size == (5, 5)
     assert net.second.lstm.hidden_channels == 16 and net.second.fuse[0].out_channels == 8
     assert net.second.memory_capacity == 11 and not net.uses_depth
-    assert build_pose_net(ModelConfig(variant="one_layer")).second is None
-    assert isinstance(build_pose_net(ModelConfig(variant="baseline", channel_scale=WIDTH)), PairPoseNet)
+    assert build_pose_net(ModelConfig(pose_net="one_layer")).second is None
+    assert isinstance(build_pose_net(ModelConfig(pose_net="baseline", channel_scale=WIDTH)), PairPoseNet)
 
 
 def test_paper_sizes():

@@ -12,7 +12,7 @@ from ltmvo.nn.vo_model import VOModel
 @pytest.mark.parametrize("variant", ["baseline", "one_layer", "two_layer"])
 def test_snippet_outputs_have_the_documented_shapes(variant):
     size = size_preset("smoke")
-    model = VOModel.from_config(ModelConfig(variant=variant, channel_scale=size.channel_scale))
+    model = VOModel.from_config(ModelConfig(pose_net=variant, channel_scale=size.channel_scale))
     b, n = 2, 4
     out = model(torch.rand(b, n, 3, size.height, size.width))
     assert [tuple(d.shape) for d in out.disps] == [(b, n, 1, size.height // 2**s, size.width // 2**s) for s in range(4)]
@@ -25,7 +25,7 @@ def test_depth_features_reach_the_second_layer():
     """The DEnc map the model passes is the one the pose net fuses: changing it changes T_{0->t}."""
     size = size_preset("smoke")
     torch.manual_seed(0)
-    model = VOModel.from_config(ModelConfig(variant="two_layer", channel_scale=size.channel_scale)).eval()
+    model = VOModel.from_config(ModelConfig(pose_net="two_layer", channel_scale=size.channel_scale)).eval()
     frames = torch.rand(1, 3, 3, size.height, size.width)
     out = model(frames)
     _, features = model.depth(frames)
@@ -36,9 +36,9 @@ def test_depth_features_reach_the_second_layer():
 
 def test_depth_width_widens_the_depth_net_alone_and_the_second_layer_reads_its_channels():
     size = size_preset("smoke")
-    narrow = VOModel.from_config(ModelConfig(variant="two_layer", channel_scale=size.channel_scale))
+    narrow = VOModel.from_config(ModelConfig(pose_net="two_layer", channel_scale=size.channel_scale))
     wide = VOModel.from_config(
-        ModelConfig(variant="two_layer", channel_scale=size.channel_scale, depth_channel_scale=0.25)
+        ModelConfig(pose_net="two_layer", channel_scale=size.channel_scale, depth_channel_scale=0.25)
     )
     assert wide.depth_net.feature_channels == 4 * narrow.depth_net.feature_channels == 128
     pose_params = [p.shape for p in narrow.pose_net.encoder.parameters()]

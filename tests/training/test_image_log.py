@@ -158,7 +158,7 @@ def test_a_two_stage_smoke_run_logs_images_in_stage_1_and_scalars_in_stage_2(smo
         rates = board.Scalars("lr-Adam")
         assert rates and rates[0].value == pytest.approx(experiment_preset("two_stage", "smoke").optim.lr), stage
         hparams = _hparams(board)
-        assert hparams["model.variant"] == "two_layer" and hparams["data.height"] == 64, stage
+        assert hparams["model.pose_net"] == "two_layer" and hparams["data.height"] == 64, stage
         assert _hparams_metrics(board) == set(HPARAMS_METRICS), stage
 
 

@@ -145,7 +145,7 @@ def test_resume_from_last_ckpt_equals_an_uninterrupted_run(tmp_path, source):
 
 def test_system_checks_and_plain_hyperparameters():
     config = _config("two_layer", gradient_clip=None)
-    other = VOModel.from_config(replace(config.model, variant="one_layer"))
+    other = VOModel.from_config(replace(config.model, pose_net="one_layer"))
     with pytest.raises(ConfigError, match="config.model"):
         Stage1System(other, config)
     system = Stage1System(VOModel.from_config(config.model), config)
