@@ -172,7 +172,7 @@ def test_a_wrong_root_is_a_clear_error(tmp_path):
 def test_init_weights_of_other_networks_are_refused_naming_what_differs(tmp_path):
     config = experiment_preset("baseline", "smoke")
     save_checkpoint(tmp_path / "baseline.pt", VOModel.from_config(config.model), config, stage=1)
-    with pytest.raises(CheckpointError, match=r"baseline\.pt: --init needs the same networks.*variant"):
+    with pytest.raises(CheckpointError, match=r"baseline\.pt: --init needs the same networks.*pose_net"):
         initial_model(tmp_path / "baseline.pt", experiment_preset("two_stage", "smoke"))
     model = initial_model(tmp_path / "baseline.pt", config)
     assert model.training and all(
