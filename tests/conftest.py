@@ -22,7 +22,9 @@ settings.register_profile("default", deadline=None, max_examples=25, suppress_he
 settings.register_profile("thorough", deadline=None, max_examples=300, suppress_health_check=[HealthCheck.too_slow])
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "default"))
 
-torch.set_num_threads(min(2, torch.get_num_threads()))
+# One thread: the tests' tensors are small, where a second thread costs more than it gives, and
+# the recipes the tests start in subprocesses then have the other core.
+torch.set_num_threads(1)
 
 #: The real test data (a KITTI odometry clip, KITTI and TUM trajectory files): ``$LTMVO_TEST_DATA``,
 #: else ``../shared/data`` beside the repository.
