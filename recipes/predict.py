@@ -28,8 +28,8 @@ the given weights as they are unless asked to train them. On the 2-core CPU 600 
 4 minutes at 64x128 (README, "Real video").
 
 Without --stride, real frames (not the synthetic scenes) are streamed at the stride their image
-motion fits (recipes.experiment.image_motion, said on stderr); with --adapt, at the stride the
-model was trained at.
+motion fits (recipes.experiment.image_motion, said on stderr), and --adapt trains on them at that
+stride; the adapted checkpoint records it, so a run from it keeps it.
 
 The trajectory's scale is the model's own unless --camera-height METRES gives the camera's height
 above the road (KITTI: 1.65): the road plane in the model's depth then scales trajectory and depth
@@ -173,12 +173,15 @@ def main(argv: list[str] | None = None) -> None:
         model, config = load_model(checkpoint)
     except CheckpointError as error:
         usage_error(f"--checkpoint: {error}")
-    data, auto_stride = working_data(args, config.data), _chooses_stride(args, config, ns.adapt)
+    data, auto_stride = working_data(args, config.data), _chooses_stride(args, config)
     sources = predict_sources(args, replace(data, stride=1) if auto_stride else data, intrinsics, gt)
+    strides = None  # each source's where the input chooses it: --adapt trains at it, its checkpoint records it
     if auto_stride:
+        from envs.sources import Strided
         from recipes.experiment.image_motion import training_motion
 
         sources = _strided_to_fit(sources, training_motion(config.data), args.quiet)
+        strides = [source.stride if isinstance(source, Strided) else 1 for source in sources]
     if args.data != "synthetic":
         from recipes.experiment.field_of_view import field_of_view_warning
 
@@ -191,7 +194,7 @@ def main(argv: list[str] | None = None) -> None:
     recording = None if rerun_file is None else RerunRecording(rerun_file)
     try:
         metrics, table, notes, adapted, predictions, run, stage = _predict(
-            args, ns, config, checkpoint, model, sources, data, budget, depth_size, recording
+            args, ns, config, checkpoint, model, sources, data, strides, budget, depth_size, recording
         )
     except BaseException:
         if recording is not None:
@@ -209,9 +212,10 @@ def main(argv: list[str] | None = None) -> None:
     print(_summary(run.path, written))
 
 
-def _predict(args, ns, config, checkpoint, model, sources, data, budget, depth_size, recording):
+def _predict(args, ns, config, checkpoint, model, sources, data, strides, budget, depth_size, recording):
     """Adapt (``--adapt``), scale (``--camera-height``) and stream every source into a staging folder
-    that replaces ``--out``'s prediction once all of it is written."""
+    that replaces ``--out``'s prediction once all of it is written; ``strides``: each source's, where
+    the input chose them (else ``data.stride`` for all)."""
     from ltmvo.agent import StreamingVO
     from ltmvo.checkpoints import load_model
     from ltmvo.hybrid_pose import HybridVO
@@ -227,15 +231,16 @@ def _predict(args, ns, config, checkpoint, model, sources, data, budget, depth_s
         depth = {"save_depth": ns.save_depth, "depth_size": depth_size, "depth_range": depth_range}
         predictions, adapted, notes = [], [], []
         method = config.name if ns.pose == "learned" else f"{config.name}-hybrid"
-        for source in sources:
+        for index, source in enumerate(sources):
             streamed = model
             if budget is not None:
+                stride = data.stride if strides is None else strides[index]
                 streamed = load_model(checkpoint)[0] if len(sources) > 1 else model
                 adapted.append(
                     # trained on the input from now on: its config names it, so a later run keeps its stride
                     adapt_to_source(
                         streamed,
-                        replace(config, data=data),
+                        replace(config, data=replace(data, stride=stride)),
                         source,
                         stage,
                         budget,
@@ -311,16 +316,11 @@ def _hybrid_summary(name: str, statuses: list[str]) -> str:
     return f"{name}: --pose hybrid: the geometry gave {statuses.count('ok')} of {len(statuses)} poses{learned}"
 
 
-def _chooses_stride(args, config, adapt: bool) -> bool:
-    """Whether the stride follows the input: no ``--stride``, no ``--adapt`` (an adapted model has
-    learnt the input at the training stride), real frames (not the synthetic scenes) and a model
-    trained on the synthetic scenes (whose image motion is the reference)."""
-    return (
-        "stride" not in args.overrides["data"]
-        and not adapt
-        and args.data != "synthetic"
-        and config.data.source == "synthetic"
-    )
+def _chooses_stride(args, config) -> bool:
+    """Whether the stride follows the input: no ``--stride``, real frames (not the synthetic scenes)
+    and a model trained on the synthetic scenes (whose image motion is the reference). ``--adapt``
+    then trains on the input at that stride; a model adapted before keeps the stride it learnt."""
+    return "stride" not in args.overrides["data"] and args.data != "synthetic" and config.data.source == "synthetic"
 
 
 def _strided_to_fit(sources, reference_px: float, quiet: bool):

@@ -387,8 +387,25 @@ def test_adapt_trains_on_the_input_and_writes_a_checkpoint_a_second_run_starts_f
     original = load_model(inputs["checkpoint"])[0].state_dict()
     assert any(not torch.equal(loaded[key], original[key]) for key in original)  # the weights moved
     assert "adapted/" + adapted.name in capsys.readouterr().out
+    # trained at the stride the input chose, which the checkpoint records and a second run keeps
+    (first,) = [p.name for p in (tmp_path / "first" / "trajectories").glob("video-clip*.txt") if "_" not in p.name]
+    stride = load_model(adapted)[1].data.stride
+    assert first == ("video-clip.txt" if stride == 1 else f"video-clip-every{stride}.txt")
     predict("--checkpoint", adapted, *argv[2:], "--out", tmp_path / "second")
-    assert (tmp_path / "second" / "trajectories" / "video-clip.txt").is_file()
+    assert (tmp_path / "second" / "trajectories" / first).is_file()
+
+
+def test_adapt_trains_at_the_stride_the_input_chose(inputs, tmp_path, monkeypatch):
+    from recipes.experiment import image_motion
+
+    monkeypatch.setattr(
+        image_motion, "choose_stride", lambda source, reference: image_motion.StrideChoice(2, reference, {})
+    )
+    argv = ["--checkpoint", inputs["checkpoint"], "--data", "video", "--root", inputs["video"], "--K", K_TEXT]
+    predict(*argv, "--out", tmp_path / "run", "--adapt", "--adapt-steps", "2")
+    (adapted,) = (tmp_path / "run" / "adapted").glob("*.pt")
+    assert load_model(adapted)[1].data.stride == 2
+    assert (tmp_path / "run" / "trajectories" / "video-clip-every2.txt").is_file()
 
 
 def test_pose_hybrid_streams_with_a_given_flow_net_and_says_where_the_geometry_served(inputs, tmp_path, capsys):
