@@ -175,7 +175,8 @@ def main(argv: list[str] | None = None) -> None:
         usage_error(f"--checkpoint: {error}")
     data, auto_stride = working_data(args, config.data), _chooses_stride(args, config)
     sources = predict_sources(args, replace(data, stride=1) if auto_stride else data, intrinsics, gt)
-    strides = None  # each source's where the input chooses it: --adapt trains at it, its checkpoint records it
+    # each source's stride: --adapt trains at it, and the adapted checkpoint records it
+    strides = [data.stride] * len(sources)
     if auto_stride:
         from envs.sources import Strided
         from recipes.experiment.image_motion import training_motion
@@ -214,8 +215,7 @@ def main(argv: list[str] | None = None) -> None:
 
 def _predict(args, ns, config, checkpoint, model, sources, data, strides, budget, depth_size, recording):
     """Adapt (``--adapt``), scale (``--camera-height``) and stream every source into a staging folder
-    that replaces ``--out``'s prediction once all of it is written; ``strides``: each source's, where
-    the input chose them (else ``data.stride`` for all)."""
+    that replaces ``--out``'s prediction once all of it is written; ``strides``: each source's."""
     from ltmvo.agent import StreamingVO
     from ltmvo.checkpoints import load_model
     from ltmvo.hybrid_pose import HybridVO
@@ -231,10 +231,9 @@ def _predict(args, ns, config, checkpoint, model, sources, data, strides, budget
         depth = {"save_depth": ns.save_depth, "depth_size": depth_size, "depth_range": depth_range}
         predictions, adapted, notes = [], [], []
         method = config.name if ns.pose == "learned" else f"{config.name}-hybrid"
-        for index, source in enumerate(sources):
+        for source, stride in zip(sources, strides, strict=True):
             streamed = model
             if budget is not None:
-                stride = data.stride if strides is None else strides[index]
                 streamed = load_model(checkpoint)[0] if len(sources) > 1 else model
                 adapted.append(
                     # trained on the input from now on: its config names it, so a later run keeps its stride

@@ -14,7 +14,7 @@ import pytest
 import torch
 from hypothesis import HealthCheck, settings
 
-from tests.helpers import ROOT
+from tests.helpers import ROOT, ran, run_recipe
 
 # CI is a 2-core machine: no per-example deadline (torch's first calls are slow), and a bounded
 # number of examples so the whole suite stays well under its time budget.
@@ -53,10 +53,8 @@ class SmokeRun:
     proc: subprocess.CompletedProcess
 
 
-def _smoke_run(out: Path, recipe: str, *flags: str, env: dict[str, str]) -> SmokeRun:
-    command = [sys.executable, str(ROOT / "recipes" / f"{recipe}.py"), "--preset", "smoke", "--out", str(out), *flags]
-    proc = subprocess.run(command, cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
-    assert proc.returncode == 0, f"{recipe} failed:\n{proc.stdout[-3000:]}\n{proc.stderr[-5000:]}"
+def _smoke_run(out: Path, recipe: str, *flags: str, **options: object) -> SmokeRun:
+    proc = ran(run_recipe(recipe, "--preset", "smoke", "--out", str(out), *flags, timeout=600, **options))
     return SmokeRun(out, proc)
 
 
@@ -64,17 +62,15 @@ def _smoke_run(out: Path, recipe: str, *flags: str, env: dict[str, str]) -> Smok
 def smoke_two_stage(tmp_path_factory) -> SmokeRun:
     """``recipes/two_stage.py --preset smoke`` with TensorBoard logging images every 2 steps, quiet:
     the outputs' tests, the evaluation's and the image log's read it."""
-    env = {**os.environ, "OMP_NUM_THREADS": "2", "PYTHONWARNINGS": "ignore"}
     flags = ("--logger", "tensorboard", "--log-images-every", "2", "--quiet")
-    return _smoke_run(tmp_path_factory.mktemp("two_stage") / "run", "two_stage", *flags, env=env)
+    return _smoke_run(tmp_path_factory.mktemp("two_stage") / "run", "two_stage", *flags, threads=2)
 
 
 @pytest.fixture(scope="session")
 def smoke_baseline(tmp_path_factory) -> SmokeRun:
     """``recipes/baseline.py --preset smoke`` as a user runs it (progress bars, Python's default
     warning filters): the outputs' tests, the console's and the warnings' read it."""
-    env = {k: v for k, v in os.environ.items() if k != "PYTHONWARNINGS"}
-    return _smoke_run(tmp_path_factory.mktemp("baseline") / "run", "baseline", env={**env, "OMP_NUM_THREADS": "1"})
+    return _smoke_run(tmp_path_factory.mktemp("baseline") / "run", "baseline", python_warnings=None)
 
 
 @pytest.fixture

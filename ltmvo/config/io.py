@@ -115,6 +115,14 @@ def _pop(data: dict[str, Any], dotted: str) -> tuple[bool, Any]:
     return True, part.pop(name)
 
 
+def _switched_off(data: dict[str, Any], dotted: str | None) -> bool:
+    """Whether the boolean field ``section.name`` of ``data`` is False (never for None)."""
+    if dotted is None:
+        return False
+    section, name = dotted.split(".")
+    return isinstance(data.get(section), dict) and data[section].get(name) is False
+
+
 def _moved_keys(data: dict[str, Any]) -> dict[str, Any]:
     """``data`` with the keys of earlier config files at their current place (see ``_MOVED``) and
     without their retired fields (``_RETIRED``); one :class:`ConfigWarning` names every such key."""
@@ -136,9 +144,7 @@ def _moved_keys(data: dict[str, Any]) -> dict[str, Any]:
         found, value = _pop(data, key)
         if not found:
             continue
-        section, name = (inert_unless or ".").split(".")
-        inert = inert_unless is not None and isinstance(data.get(section), dict) and data[section].get(name) is False
-        if not inert and _coerce(key, type(only), value) != only:
+        if not _switched_off(data, inert_unless) and _coerce(key, type(only), value) != only:
             raise ConfigError(
                 f"{key}: retired; the code computes only {key.split('.')[1]} = {only!r}, not {value!r} "
                 "(RESULTS.md keeps the measurement of the other values)"
@@ -179,16 +185,16 @@ def merge_config_dicts(base: dict[str, Any], override: dict[str, Any]) -> dict[s
             merged[key].update(value)
         else:
             merged[key] = value
-    length = (override.get("data") or {}).get("snippet_length") if isinstance(override.get("data"), dict) else None
-    model = merged.get("model")
-    named = isinstance(override.get("model"), dict) and "memory_capacity" in override["model"]
-    if length is not None and isinstance(model, dict):
-        if named and override["model"]["memory_capacity"] != length:
+    data, model = override.get("data"), override.get("model")
+    length = data.get("snippet_length") if isinstance(data, dict) else None
+    if length is not None and isinstance(merged.get("model"), dict):
+        named = model.get("memory_capacity", length) if isinstance(model, dict) else length
+        if named != length:
             raise ConfigError(
                 f"model.memory_capacity: the memory holds one snippet's frames, data.snippet_length = {length}, "
-                f"got {override['model']['memory_capacity']}"
+                f"got {named}"
             )
-        model["memory_capacity"] = length
+        merged["model"]["memory_capacity"] = length
     return merged
 
 

@@ -17,18 +17,7 @@ import yaml
 from ltmvo.config import experiment_preset, save_config
 from ltmvo.nn.resnet import ResNetEncoder
 from recipes.experiment.pipeline import starting_model
-from tests.helpers import ROOT
-
-
-def run_recipe(name: str, *args: str, timeout: float = 300) -> subprocess.CompletedProcess:
-    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONWARNINGS": "ignore"}
-    command = [sys.executable, str(ROOT / "recipes" / f"{name}.py"), *args]
-    return subprocess.run(command, cwd=ROOT, env=env, capture_output=True, text=True, timeout=timeout)
-
-
-def ran(proc: subprocess.CompletedProcess) -> subprocess.CompletedProcess:
-    assert proc.returncode == 0, f"recipe failed:\n{proc.stdout[-3000:]}\n{proc.stderr[-5000:]}"
-    return proc
+from tests.helpers import ROOT, ran, run_recipe
 
 
 def one_line_error(proc: subprocess.CompletedProcess) -> str:

@@ -8,9 +8,7 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import subprocess
-import sys
 from pathlib import Path
 
 import cv2
@@ -24,23 +22,12 @@ from ltmvo.config import experiment_preset
 from ltmvo.evaluation.trajectory import read_trajectory
 from ltmvo.nn.vo_model import VOModel
 from recipes.experiment.pipeline import initial_model
-from tests.helpers import ROOT
+from tests import helpers
+from tests.helpers import ran
 
 
 def run_recipe(name: str, *args: str, timeout: float = 300) -> subprocess.CompletedProcess:
-    env = {**os.environ, "OMP_NUM_THREADS": "2", "PYTHONWARNINGS": "ignore"}
-    return subprocess.run(
-        [sys.executable, str(ROOT / "recipes" / f"{name}.py"), *args],
-        cwd=ROOT,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-    )
-
-
-def assert_ran(proc: subprocess.CompletedProcess) -> None:
-    assert proc.returncode == 0, f"recipe failed:\n{proc.stdout[-3000:]}\n{proc.stderr[-5000:]}"
+    return helpers.run_recipe(name, *args, threads=2, timeout=timeout)
 
 
 def assert_run_folder(out: Path, method: str, sequences: list[str], *, stages: tuple[str, ...]) -> dict:
@@ -95,7 +82,7 @@ def test_the_baseline_recipe_writes_every_output(smoke_baseline):
 @pytest.mark.slow
 @pytest.mark.parametrize("recipe", ["one_layer", "two_layer"])
 def test_stage1_recipes_write_every_output(recipe, tmp_path):
-    assert_ran(run_recipe(recipe, "--preset", "smoke", "--quiet", "--out", str(tmp_path)))
+    ran(run_recipe(recipe, "--preset", "smoke", "--quiet", "--out", str(tmp_path)))
     assert_run_folder(tmp_path, recipe, ["synthetic-009"], stages=("stage1",))
     assert not (tmp_path / "stage2").exists()
 
@@ -112,7 +99,7 @@ def test_evaluate_reproduces_the_recipe_metrics(two_stage_run, tmp_path):
         str(tmp_path),
         "--depth",
     )
-    assert_ran(proc)
+    ran(proc)
     assert "| Method |" in proc.stdout
     ours = json.loads((tmp_path / "metrics.json").read_text())["synthetic-009"]
     recipe = json.loads((two_stage_run / "metrics.json").read_text())["synthetic-009"]
@@ -147,7 +134,7 @@ def test_a_kitti_layout_folder_runs(shared_data, tmp_path):
         "--init",
         str(tmp_path / "earlier.pt"),
     )
-    assert_ran(proc)
+    ran(proc)
     stage1 = load_checkpoint(out / "stage1.pt")
     assert stage1.extra["initialised_from"] == str(tmp_path / "earlier.pt")
     # trained from the earlier weights: close to them, not to a fresh initialisation
@@ -217,7 +204,7 @@ def test_ablations_of_two_variants_share_stage_1_and_write_their_rows(tmp_path):
         "ablations", "--preset", "smoke", "--quiet", "--out", str(tmp_path), "--variants", "two_layer", "two_stage",
         timeout=900,
     )  # fmt: skip
-    assert_ran(proc)
+    ran(proc)
     table1 = (tmp_path / "table1.md").read_text()
     assert "| 2-layer ConvLSTM |" in table1 and "| 2-layer + two-stage |" in table1 and "| Baseline |" not in table1
     assert (tmp_path / "two_layer" / "stage1.pt").is_file() and not (tmp_path / "two_stage" / "stage1.pt").exists()
@@ -229,7 +216,7 @@ def test_ablations_write_the_papers_tables(tmp_path):
     proc = run_recipe(
         "ablations", "--preset", "smoke", "--quiet", "--out", str(tmp_path), "--seed", "3", "--seeds", "3", timeout=900
     )
-    assert_ran(proc)
+    ran(proc)
     tables = {
         "table1.md": ["Baseline", "1-layer ConvLSTM", "2-layer ConvLSTM", "2-layer + two-stage"],
         "table7.md": ["Full", "w/o cycle consistency", "w/o pose features", "w/o depth features", "w/o memory buffer"],
@@ -257,7 +244,7 @@ def test_ablations_write_the_papers_tables(tmp_path):
         "ablations", "--preset", "smoke", "--quiet", "--out", str(tmp_path), "--seed", "3", "--seeds", "3", "4",
         "--variants", "baseline", "two_stage", "stage2_49", "--resume", timeout=900,
     )  # fmt: skip
-    assert_ran(proc)
+    ran(proc)
     assert (stage1.read_bytes(), stage2.read_bytes()) == trained
     table8 = (tmp_path / "table8.md").read_text()
     assert "| 49 frames |" in table8 and "| 97 frames |" in table8 and "| 73 frames |" not in table8
