@@ -45,6 +45,7 @@ from typing import Literal, NamedTuple
 import numpy as np
 import torch
 
+from ltmvo.pretraining.arguments import check_index, check_integers, check_split, is_integer
 from ltmvo.pretraining.layers import draw_frame, flow_and_validity
 from ltmvo.pretraining.photometric import Photometric
 from ltmvo.pretraining.scene import sample_scene
@@ -112,21 +113,13 @@ class FlyingShapes:
         textures: int = 32,
         length: int = 1_000_000,
     ) -> None:
-        for name, value, least in (
-            ("height", height, 4),
-            ("width", width, 4),
-            ("textures", textures, 1),
-            ("length", length, 1),
-            ("seed", seed, 0),
-        ):
-            if not _is_integer(value) or value < least:
-                raise ValueError(f"{name}: expected an integer >= {least}, got {value!r}")
-        if split not in _SPLITS:
-            raise ValueError(f"split: expected one of {list(_SPLITS)}, got {split!r}")
+        sizes = (("height", height, 4), ("width", width, 4), ("textures", textures, 1), ("length", length, 1))
+        check_integers((*sizes, ("seed", seed, 0)))
+        check_split(split, _SPLITS)
         if (
             not isinstance(shapes, Sequence)
             or len(shapes) != 2
-            or not all(_is_integer(n) for n in shapes)
+            or not all(is_integer(n) for n in shapes)
             or not 0 <= shapes[0] <= shapes[1] <= _MAX_SHAPES
         ):
             raise ValueError(f"shapes: expected (min, max) with 0 <= min <= max <= {_MAX_SHAPES}, got {shapes!r}")
@@ -159,7 +152,7 @@ class FlyingShapes:
         flows = np.empty((len(indices), h, w, 2), np.float32)
         valid = np.empty((len(indices), h, w), bool)
         for k, index in enumerate(indices):
-            valid[k] = self._render(self._check_index(index), frames[k], flows[k])
+            valid[k] = self._render(check_index(index, self.length), frames[k], flows[k])
         images = torch.from_numpy(frames).permute(1, 0, 4, 2, 3)
         return FlowPair(
             images[0].contiguous(),
@@ -167,13 +160,6 @@ class FlyingShapes:
             torch.from_numpy(flows).permute(0, 3, 1, 2).contiguous(),
             torch.from_numpy(valid)[:, None],
         )
-
-    def _check_index(self, index: int) -> int:
-        if not _is_integer(index):
-            raise TypeError(f"index: expected an integer, got {type(index).__name__}")
-        if not 0 <= index < self.length:
-            raise IndexError(f"index: expected 0 <= index < {self.length}, got {index}")
-        return int(index)
 
     def _render(self, index: int, frames: np.ndarray, flow: np.ndarray) -> np.ndarray:
         """Draw pair ``index`` into ``frames`` ``[2, H, W, 3]`` and ``flow`` ``[H, W, 2]``; returns validity."""
@@ -193,7 +179,3 @@ class FlyingShapes:
         else:
             np.clip(frames, 0.0, 1.0, out=frames)
         return valid
-
-
-def _is_integer(value: object) -> bool:
-    return isinstance(value, (int, np.integer)) and not isinstance(value, bool)
