@@ -18,15 +18,7 @@ augmentation.
 
 from __future__ import annotations
 
-import contextlib
-import fcntl
-import hashlib
-import json
-import os
-import sys
 import time
-import warnings
-from collections.abc import Iterator
 from dataclasses import dataclass
 from os import PathLike
 from pathlib import Path
@@ -36,10 +28,9 @@ import torch
 from tqdm.auto import tqdm
 
 from ltmvo.config import PROCEDURAL_POSE_INIT, SIZE_PRESETS, ConfigError, ModelConfig, size_preset
-from ltmvo.errors import LtmvoError
 from ltmvo.losses.flow import end_point_error, multiscale_epe
 from ltmvo.nn.flownet_decoder import FlowNetS, upsample_flow
-from ltmvo.nn.weights import read_weights
+from ltmvo.pretraining.cache import cache_digest, cache_folder, cached
 from ltmvo.pretraining.checkpoint import FORMAT, save_pretrained
 from ltmvo.pretraining.flying_shapes import GENERATOR_VERSION, FlowPair, FlyingShapes
 
@@ -235,51 +226,15 @@ def cached_pretrained_encoder(
     """
     size = size_preset(preset)
     key = {**_setting(preset, steps=steps, seed=seed, lr=lr, batch=batch), "held_out": HELD_OUT_PAIRS}
-    digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:12]
-    folder = Path(cache_dir) if cache_dir is not None else Path.home() / ".cache" / "ltmvo" / "pretraining"
-    path = folder / f"flownets-{preset}-{steps}steps-seed{seed}-{digest}.pt"
-    if _usable(path):
-        return path
-    folder.mkdir(parents=True, exist_ok=True)
-    with _filling(path):  # another process filling the same entry: wait for it, then reuse its file
-        if _usable(path):
-            return path
-        if path.exists():
-            aside = path.with_name(f"{path.name}.broken-{time.strftime('%Y%m%d-%H%M%S')}")
-            os.replace(path, aside)
-            warnings.warn(
-                f"{path}: the cached pretraining checkpoint cannot be read (truncated or damaged); moved to "
-                f"{aside.name} and trained again",
-                stacklevel=2,
-            )
+    path = cache_folder(cache_dir) / f"flownets-{preset}-{steps}steps-seed{seed}-{cache_digest(key)}.pt"
+
+    def fill(path: Path) -> Path:
         options = {"steps": steps, "seed": seed, "lr": lr, "batch": batch}
         result = pretrain_flownet(size.channel_scale, size.height, size.width, **options, progress=progress)
         metadata = pretrained_metadata(preset, result, steps=steps, seed=seed, lr=lr, batch=batch)
         return save_pretrained(path, result.model, metadata)
 
-
-def _usable(path: Path) -> bool:
-    """Whether ``path`` is a whole pretraining checkpoint (read without unpickling code)."""
-    if not path.is_file():
-        return False
-    try:
-        data = read_weights(path)
-    except LtmvoError:
-        return False
-    return isinstance(data, dict) and data.get("format") == FORMAT and isinstance(data.get("state_dict"), dict)
-
-
-@contextlib.contextmanager
-def _filling(path: Path) -> Iterator[None]:
-    """Hold the lock of the cache entry ``path`` (``fcntl.flock`` on ``<path>.lock``), saying so on
-    stderr while another process holds it."""
-    with open(path.with_name(f"{path.name}.lock"), "a+b") as handle:
-        try:
-            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            print(f"waiting for another process that pretrains {path.name} ...", file=sys.stderr, flush=True)
-            fcntl.flock(handle, fcntl.LOCK_EX)
-        yield
+    return cached(path, FORMAT, fill)
 
 
 #: The value of :attr:`ltmvo.config.ModelConfig.pose_init` that names this module's pretraining.
