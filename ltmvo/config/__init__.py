@@ -26,7 +26,7 @@ from ltmvo.config.presets import (
 )
 from ltmvo.config.schema import (
     DATA_SOURCES,
-    PROCEDURAL_POSE_INIT,
+    PROCEDURAL_INIT,
     ConfigError,
     ConfigWarning,
     DataConfig,
@@ -43,7 +43,7 @@ __all__ = [
     "ConfigError",
     "ConfigWarning",
     "DATA_SOURCES",
-    "PROCEDURAL_POSE_INIT",
+    "PROCEDURAL_INIT",
     "ModelConfig",
     "SizePreset",
     "SIZE_PRESETS",

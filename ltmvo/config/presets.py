@@ -8,7 +8,7 @@ from dataclasses import dataclass, replace
 from typing import Literal
 
 from ltmvo.config.schema import (
-    PROCEDURAL_POSE_INIT,
+    PROCEDURAL_INIT,
     ConfigError,
     DataConfig,
     ExperimentConfig,
@@ -239,7 +239,7 @@ def experiment_preset(variant: str, size: str = "tiny") -> ExperimentConfig:
     if size == "tiny" and variant not in ("baseline", "one_layer"):  # a second layer
         model = replace(model, second_layer_residual=True)  # see ModelConfig.second_layer_residual
     if size == "tiny":  # every variant alike, as the paper starts every PEnc from FlowNet-S weights
-        model = replace(model, pose_init=PROCEDURAL_POSE_INIT)  # see ModelConfig.pose_init
+        model = replace(model, pose_init=PROCEDURAL_INIT)  # see ModelConfig.pose_init
         model = replace(model, depth_channel_scale=_TINY_DEPTH_WIDTH)  # see ModelConfig.depth_channel_scale
     loss = LossConfig(automask=size != "tiny")  # LossConfig.automask
     if size == "tiny" and variant not in ("baseline", "one_layer"):

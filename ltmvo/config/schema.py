@@ -22,7 +22,7 @@ __all__ = [
     "ConfigError",
     "ConfigWarning",
     "DATA_SOURCES",
-    "PROCEDURAL_POSE_INIT",
+    "PROCEDURAL_INIT",
     "ModelConfig",
     "SizePreset",
     "DataConfig",
@@ -39,7 +39,7 @@ DataSource = Literal["synthetic", "kitti_odometry", "kitti_raw", "tum", "video"]
 # The frame sources ``envs`` provides, by the name a config records (ltmvo itself never reads frames).
 DATA_SOURCES: tuple[str, ...] = typing.get_args(DataSource)
 #: :attr:`ModelConfig.pose_init` naming the built-in procedural pretraining (:mod:`ltmvo.pretraining`).
-PROCEDURAL_POSE_INIT = "procedural"
+PROCEDURAL_INIT = "procedural"
 
 
 class ConfigError(LtmvoError, ValueError):

@@ -27,7 +27,7 @@ from typing import Any
 import torch
 from tqdm.auto import tqdm
 
-from ltmvo.config import PROCEDURAL_POSE_INIT, SIZE_PRESETS, ConfigError, ModelConfig, size_preset
+from ltmvo.config import PROCEDURAL_INIT, SIZE_PRESETS, ConfigError, ModelConfig, size_preset
 from ltmvo.losses.flow import end_point_error, multiscale_epe
 from ltmvo.nn.flownet_decoder import FlowNetS, upsample_flow
 from ltmvo.pretraining.cache import cache_digest, cache_folder, cached
@@ -238,7 +238,7 @@ def cached_pretrained_encoder(
 
 
 #: The value of :attr:`ltmvo.config.ModelConfig.pose_init` that names this module's pretraining.
-PROCEDURAL = PROCEDURAL_POSE_INIT
+PROCEDURAL = PROCEDURAL_INIT
 
 
 def resolve_pose_init(

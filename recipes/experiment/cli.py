@@ -30,7 +30,7 @@ from typing import TYPE_CHECKING, Any, Literal, NoReturn
 
 from ltmvo.config import (
     DATA_SOURCES,
-    PROCEDURAL_POSE_INIT,
+    PROCEDURAL_INIT,
     VARIANTS,
     ConfigError,
     ExperimentConfig,
@@ -151,7 +151,7 @@ def open_experiment(parser: RecipeParser, recipe: str, argv: Sequence[str] | Non
 
 def _weights_file(pose_init: str | None) -> Path | None:
     """The file ``model.pose_init`` names (None for none and for the built-in pretraining)."""
-    return None if pose_init in (None, PROCEDURAL_POSE_INIT) else Path(pose_init)
+    return None if pose_init in (None, PROCEDURAL_INIT) else Path(pose_init)
 
 
 # --- the parser ----------------------------------------------------------------------------------
@@ -402,7 +402,7 @@ def _check_accelerator(accelerator: str) -> None:
 
 
 def _pose_init(value: str) -> str | None:
-    if value == PROCEDURAL_POSE_INIT:
+    if value == PROCEDURAL_INIT:
         return value
     if value.lower() == "none":
         return None

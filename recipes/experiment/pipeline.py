@@ -30,7 +30,7 @@ from envs.evaluate import frame_bar
 from envs.sources.base import Source
 from envs.validation import StreamingValidation
 from ltmvo.checkpoints import CheckpointError, load_checkpoint, load_model, state_dict_hash
-from ltmvo.config import PROCEDURAL_POSE_INIT, ExperimentConfig
+from ltmvo.config import PROCEDURAL_INIT, ExperimentConfig
 from ltmvo.errors import LtmvoError
 from ltmvo.nn.resnet import load_torchvision_weights
 from ltmvo.nn.vo_model import VOModel
@@ -157,7 +157,7 @@ def check_starting_weights(config: ExperimentConfig, *, init: Path | None, depth
     if init is not None:
         _named("--init", initial_model, init, config)
         return
-    pose_init = None if config.model.pose_init == PROCEDURAL_POSE_INIT else config.model.pose_init
+    pose_init = None if config.model.pose_init == PROCEDURAL_INIT else config.model.pose_init
     if pose_init is not None or depth_init is not None:
         _load_starting_weights(VOModel.from_config(config.model), pose_init, depth_init)
 
