@@ -22,7 +22,15 @@ from recipes.experiment.cli import run_main, usage_error
 __all__ = ["TRAIN_RECIPES", "predict", "train"]
 
 #: the recipes ``ltmvo-train`` runs (``recipes/<name>.py``)
-TRAIN_RECIPES = ("baseline", "one_layer", "two_layer", "two_stage", "ablations", "pretrain_pose_encoder")
+TRAIN_RECIPES = (
+    "baseline",
+    "one_layer",
+    "two_layer",
+    "two_stage",
+    "ablations",
+    "pretrain_pose_encoder",
+    "pretrain_depth_net",
+)
 
 
 def train() -> None:

@@ -1,5 +1,5 @@
 """What several test modules share: the repository's root, where the recipes and the README are,
-and running a recipe as a user does."""
+and running a recipe as a user does, and a stand-in for stage 1's trainer."""
 
 from __future__ import annotations
 
@@ -29,3 +29,18 @@ def ran(proc: subprocess.CompletedProcess) -> subprocess.CompletedProcess:
     """``proc``, which must have succeeded (else its output's tails name why)."""
     assert proc.returncode == 0, f"recipe failed:\n{proc.stdout[-3000:]}\n{proc.stderr[-5000:]}"
     return proc
+
+
+def models_stage1_trains(monkeypatch) -> list:
+    """Stand in for Lightning in stage 1 (``ltmvo.training.stage1.build_trainer``): the list that
+    receives the model of every stage 1 run after this, which then trains nothing."""
+    trained: list = []
+
+    class Trainer:
+        is_global_zero = False
+
+        def fit(self, system, **kwargs):
+            trained.append(system.model)
+
+    monkeypatch.setattr("ltmvo.training.stage1.build_trainer", lambda *a, **k: Trainer())
+    return trained

@@ -9,7 +9,7 @@ metrics on the recipes' test frames (every 10th frame of test sequences 09 and 1
 the exact depth, as ``recipes.experiment.report``), beside one constant depth per image.
 
     PYTHONPATH=. python tools/depth_with_true_poses.py [--trans-scale 0.05] [--learn-scale] \
-        [--width W] [--lr LR]
+        [--width W] [--lr LR] [--depth-init FILE|procedural]
 """
 
 import argparse
@@ -28,6 +28,7 @@ from ltmvo.evaluation.depth import evaluate_depth, resize_depth
 from ltmvo.losses.objectives import full_objective
 from ltmvo.nn.depth_net import disp_to_depth
 from ltmvo.nn.vo_model import VOModel
+from ltmvo.pretraining import load_depth_init, resolve_depth_init
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument("--steps", type=int, default=1500)
@@ -44,6 +45,8 @@ parser.add_argument("--learn-scale", action="store_true")
 parser.add_argument("--width", type=float, default=None)
 # the depth net's learning rate (the tiny preset's stage-1 rate when absent)
 parser.add_argument("--lr", type=float, default=None)
+# where the depth net starts (ModelConfig.depth_init: a file, or "procedural"); its scores at step 0 are printed
+parser.add_argument("--depth-init", default=None)
 args = parser.parse_args()
 torch.set_num_threads(args.threads)
 torch.manual_seed(args.seed)
@@ -55,6 +58,9 @@ train = [Strided(s.source(data.height, data.width), data.stride) for s in split.
 dataset = SnippetDataset(train, data.snippet_length, height=data.height, width=data.width, augment=True)
 tests = [s.source(data.height, data.width) for s in split.test]
 model = VOModel.from_config(replace(config.model, channel_scale=args.width or config.model.channel_scale))
+if args.depth_init is not None:
+    start_file = resolve_depth_init(replace(config.model, depth_init=args.depth_init), data.height, data.width)
+    load_depth_init(model, start_file)
 log_scale = torch.tensor(float(np.log(args.trans_scale)), requires_grad=args.learn_scale)
 params = [*model.depth_net.parameters(), *([log_scale] if args.learn_scale else [])]
 optimizer = torch.optim.Adam(params, args.lr or config.optim.lr)
@@ -87,6 +93,8 @@ def depth_metrics() -> dict[str, dict[str, float]]:
 
 
 rng = np.random.default_rng(args.seed)
+if args.depth_init is not None:
+    print(json.dumps({"step": 0, **depth_metrics()}), flush=True)
 start = time.time()
 for step in range(1, args.steps + 1):
     items = [dataset[int(i)] for i in rng.integers(0, len(dataset), data.batch_size)]

@@ -38,7 +38,8 @@ MemoryQuery = Literal["prev_second_layer", "current_first_layer"]
 DataSource = Literal["synthetic", "kitti_odometry", "kitti_raw", "tum", "video"]
 # The frame sources ``envs`` provides, by the name a config records (ltmvo itself never reads frames).
 DATA_SOURCES: tuple[str, ...] = typing.get_args(DataSource)
-#: :attr:`ModelConfig.pose_init` naming the built-in procedural pretraining (:mod:`ltmvo.pretraining`).
+#: :attr:`ModelConfig.pose_init` and :attr:`ModelConfig.depth_init` naming the built-in procedural
+#: pretrainings (:mod:`ltmvo.pretraining`).
 PROCEDURAL_INIT = "procedural"
 
 
@@ -112,6 +113,13 @@ class ModelConfig:
             checkpoint (FlowNetPytorch's FlyingChairs weights, the paper's initialisation, which
             cannot be downloaded here, or a pretraining checkpoint). ``None``: FlowNet's random
             initialisation. Building the networks never reads it; the recipes' stage 1 does.
+        depth_init: where the depth net's weights start. ``"procedural"``: DEnc and its decoder
+            pretrained on the exact depth of generated primitive scenes
+            (:mod:`ltmvo.pretraining.depth_train`, trained on first use and cached;
+            :func:`ltmvo.pretraining.resolve_depth_init`). A file path: such a checkpoint, or
+            torchvision ResNet weights for DEnc alone (the paper's ImageNet start, which cannot be
+            downloaded here). ``None``: random initialisation. Read by the recipes' stage 1, as
+            ``pose_init`` is.
     """
 
     pose_net: PoseNetKind = "two_layer"
@@ -133,6 +141,7 @@ class ModelConfig:
     depth_layers: int = 18
     depth_channel_scale: float | None = None
     pose_init: str | None = None
+    depth_init: str | None = None
 
     @property
     def depth_net_channel_scale(self) -> float:
@@ -143,8 +152,10 @@ class ModelConfig:
         _choice("pose_net", self.pose_net, ("baseline", "one_layer", "two_layer"))
         _choice("memory_query", self.memory_query, ("prev_second_layer", "current_first_layer"))
         _choice("depth_layers", self.depth_layers, (18, 34))
-        if self.pose_init is not None and (not isinstance(self.pose_init, str) or not self.pose_init):
-            raise ConfigError(f"pose_init: expected a file path (str) or None, got {self.pose_init!r}")
+        for name in ("pose_init", "depth_init"):
+            value = getattr(self, name)
+            if value is not None and (not isinstance(value, str) or not value):
+                raise ConfigError(f"{name}: expected a file path (str), {PROCEDURAL_INIT!r} or None, got {value!r}")
         for name in (
             "use_memory",
             "use_pose_features",

@@ -73,7 +73,6 @@ class RecipeArgs:
     depth: bool = False
     checkpoint: Path | None = None
     init: Path | None = None
-    depth_init: Path | None = None
 
     @property
     def data(self) -> str:
@@ -87,8 +86,8 @@ class RecipeArgs:
 
     @property
     def stage1_options(self) -> dict[str, Any]:
-        """How stage 1 starts: ``resume``, ``init``, ``depth_init`` (keywords of ``run_stage1``)."""
-        return {"resume": self.resume, "init": self.init, "depth_init": self.depth_init}
+        """How stage 1 starts: ``resume``, ``init`` (keywords of ``run_stage1``)."""
+        return {"resume": self.resume, "init": self.init}
 
     @property
     def quiet(self) -> bool:

@@ -64,7 +64,8 @@ SECTIONS = ("model", "data", "loss", "optim", "stage2")
 # Options that spell a dotted config option.
 ALIASES = {"--data": "--data.source", "--root": "--data.root"}
 #: The flags ``--print-config`` writes in its ``run:`` section (namespace names), besides the
-#: recipe's own; the others are in the configuration (``--seed``, ``--stride``, ``--pose-init``)
+#: recipe's own; the others are in the configuration (``--seed``, ``--stride``, ``--pose-init``,
+#: ``--depth-init``)
 #: or say what to do with an existing run folder (``--resume``, ``--overwrite``).
 RUN_FLAGS = (
     "preset",
@@ -86,7 +87,6 @@ RUN_FLAGS = (
     "logger",
     "log_images_every",
     "init",
-    "depth_init",
 )
 
 
@@ -127,7 +127,7 @@ def open_experiment(parser: RecipeParser, recipe: str, argv: Sequence[str] | Non
     data = build_data(args, args.config.data)
     from recipes.experiment.pipeline import check_starting_weights
 
-    check_starting_weights(args.config, init=args.init, depth_init=args.depth_init)
+    check_starting_weights(args.config, init=args.init)
     selection = {
         "train": [source.name for source in data.train],
         "test": [source.name for source in data.test],
@@ -139,7 +139,7 @@ def open_experiment(parser: RecipeParser, recipe: str, argv: Sequence[str] | Non
     # the files the run reads once it has started (the --config file has been read already)
     inputs = {
         "--init": args.init,
-        "--depth-init": args.depth_init,
+        "--depth-init": _weights_file(args.config.model.depth_init),
         "--pose-init": _weights_file(args.config.model.pose_init),
         "--root": args.root,
     }
@@ -149,9 +149,10 @@ def open_experiment(parser: RecipeParser, recipe: str, argv: Sequence[str] | Non
     return args, ns, data, run
 
 
-def _weights_file(pose_init: str | None) -> Path | None:
-    """The file ``model.pose_init`` names (None for none and for the built-in pretraining)."""
-    return None if pose_init in (None, PROCEDURAL_INIT) else Path(pose_init)
+def _weights_file(start: str | None) -> Path | None:
+    """The file ``model.pose_init`` or ``model.depth_init`` names (None for none and for the built-in
+    pretrainings)."""
+    return None if start in (None, PROCEDURAL_INIT) else Path(start)
 
 
 # --- the parser ----------------------------------------------------------------------------------
@@ -283,7 +284,12 @@ class RecipeParser:
                 "cached after its first run) or 'none' (FlowNet's random initialisation)",
             )
             run.add_argument(
-                "--depth-init", type=str | None, default=None, help="torchvision ResNet weights for the depth encoder"
+                "--depth-init",
+                type=str | None,
+                default=None,
+                help="model.depth_init: a depth pretraining checkpoint, or torchvision ResNet weights for DEnc, "
+                "'procedural' (the built-in pretraining, cached after its first run) or 'none' (random "
+                "initialisation)",
             )
             _config_options(parser, base)
         for names, kwargs in self.extra:
@@ -401,12 +407,13 @@ def _check_accelerator(accelerator: str) -> None:
             usage_error(f"--accelerator {accelerator}: CUDA is not available on this machine (use cpu or auto)")
 
 
-def _pose_init(value: str) -> str | None:
+def _starting_weights(option: str, value: str) -> str | None:
+    """The config value of ``--pose-init`` or ``--depth-init``: 'procedural', None for 'none', or a file."""
     if value == PROCEDURAL_INIT:
         return value
     if value.lower() == "none":
         return None
-    return str(_existing_file("--pose-init", value).resolve())
+    return str(_existing_file(option, value).resolve())
 
 
 def _existing_file(option: str, value: str | None) -> Path | None:
@@ -505,7 +512,9 @@ def _layered_config(variant: str, preset: str, config_file: str | None, ns: Any,
     if ns.seed is not None:
         overrides["optim.seed"] = ns.seed
     if ns.pose_init is not None:
-        overrides["model.pose_init"] = _pose_init(ns.pose_init)
+        overrides["model.pose_init"] = _starting_weights("--pose-init", ns.pose_init)
+    if ns.depth_init is not None:
+        overrides["model.depth_init"] = _starting_weights("--depth-init", ns.depth_init)
     root = overrides.get("data.root")
     if root is not None:
         if not Path(root).exists():
@@ -580,9 +589,8 @@ def parse_recipe_args(parser: RecipeParser, recipe: str, argv: Sequence[str] | N
     if resume and ns.overwrite:
         usage_error("--resume and --overwrite exclude each other (continue the run, or replace it)")
     init = _existing_file("--init", getattr(ns, "init", None))
-    depth_init = _existing_file("--depth-init", getattr(ns, "depth_init", None))
-    if init is not None and depth_init is not None:
-        usage_error("--depth-init: --init already gives every weight, the depth encoder's included")
+    if init is not None and getattr(ns, "depth_init", None) is not None:
+        usage_error("--depth-init: --init already gives every weight, the depth net's included")
     _check_accelerator(ns.accelerator)
     devices = _devices(ns.devices, ns.accelerator)
     if ns.num_nodes < 1:
@@ -618,6 +626,5 @@ def parse_recipe_args(parser: RecipeParser, recipe: str, argv: Sequence[str] | N
         depth=ns.depth,
         checkpoint=None if checkpoint is None else Path(checkpoint),
         init=init,
-        depth_init=depth_init,
     )
     return args, ns

@@ -32,9 +32,10 @@ from envs.validation import StreamingValidation
 from ltmvo.checkpoints import CheckpointError, load_checkpoint, load_model, state_dict_hash
 from ltmvo.config import PROCEDURAL_INIT, ExperimentConfig
 from ltmvo.errors import LtmvoError
-from ltmvo.nn.resnet import load_torchvision_weights
 from ltmvo.nn.vo_model import VOModel
 from ltmvo.pretraining.checkpoint import load_pose_init
+from ltmvo.pretraining.depth_checkpoint import load_depth_init
+from ltmvo.pretraining.depth_train import resolve_depth_init
 from ltmvo.pretraining.train import resolve_pose_init
 from ltmvo.training.feature_cache import CacheSequence, extract
 from ltmvo.training.stage1 import train_stage1
@@ -94,12 +95,12 @@ def initial_model(path: Path, config: ExperimentConfig) -> VOModel:
 
     Raises:
         CheckpointError: the file is not an ltmvo checkpoint, or its networks are not ``config.model``
-            (``pose_init``, where each started, does not count).
+            (``pose_init`` and ``depth_init``, where each started, do not count).
     """
     model, saved = load_model(path)
-    if replace(saved.model, pose_init=None) != replace(config.model, pose_init=None):
+    if replace(saved.model, pose_init=None, depth_init=None) != replace(config.model, pose_init=None, depth_init=None):
         theirs, ours = asdict(saved.model), asdict(config.model)
-        differ = sorted(k for k in ours if theirs.get(k) != ours[k] and k != "pose_init")
+        differ = sorted(k for k in ours if theirs.get(k) != ours[k] and k not in ("pose_init", "depth_init"))
         raise CheckpointError(
             f"{path}: --init needs the same networks as this run; these model settings differ: "
             + ", ".join(f"{k} ({theirs.get(k)!r} there, {ours[k]!r} here)" for k in differ)
@@ -119,35 +120,36 @@ def _named(flag: str, load: Callable[..., T], *args: Any) -> T:
         raise StartingWeightsError(f"{flag}: {error}") from None
 
 
-def _load_starting_weights(model: VOModel, pose_init: str | None, depth_init: Path | None) -> None:
-    """PEnc from the FlowNet-S file ``pose_init``, DEnc from the torchvision file ``depth_init``, each where given."""
+def _load_starting_weights(model: VOModel, pose_init: str | None, depth_init: str | None) -> None:
+    """PEnc from the FlowNet-S file ``pose_init``, the depth net from the file ``depth_init``, each where given."""
     if pose_init is not None:
         _named("--pose-init (model.pose_init)", load_pose_init, model, pose_init)
     if depth_init is not None:
-        _named("--depth-init", load_torchvision_weights, model.depth_net.encoder, depth_init)
+        _named("--depth-init (model.depth_init)", load_depth_init, model, depth_init)
 
 
-def starting_model(
-    config: ExperimentConfig, *, init: Path | None = None, depth_init: Path | None = None, quiet: bool = False
-) -> VOModel:
+def starting_model(config: ExperimentConfig, *, init: Path | None = None, quiet: bool = False) -> VOModel:
     """The model stage 1 starts from, seeded by ``config.optim.seed``.
 
     ``init`` (an ltmvo checkpoint) gives every weight; otherwise the networks start fresh, with PEnc
-    from ``config.model.pose_init`` (``"procedural"``: the built-in pretraining, trained on first use
-    and cached, :func:`ltmvo.pretraining.resolve_pose_init`) and the depth encoder DEnc from the
-    torchvision ResNet weights ``depth_init`` where given (a width-1.0 encoder of the file's depth).
-    ``quiet``: no progress bar for a pretraining that runs.
+    from ``config.model.pose_init`` and the depth net from ``config.model.depth_init``
+    (``"procedural"``: the built-in pretrainings, trained on first use and cached,
+    :func:`ltmvo.pretraining.resolve_pose_init` and :func:`ltmvo.pretraining.resolve_depth_init`;
+    a torchvision ResNet file starts DEnc alone). ``quiet``: no progress bar for a pretraining that
+    runs.
     """
     torch.manual_seed(config.optim.seed)
     if init is not None:
         return _named("--init", initial_model, init, config)
     model = VOModel.from_config(config.model)
-    pose_init = resolve_pose_init(config.model, config.data.height, config.data.width, progress=not quiet)
+    height, width = config.data.height, config.data.width
+    pose_init = resolve_pose_init(config.model, height, width, progress=not quiet)
+    depth_init = resolve_depth_init(config.model, height, width, progress=not quiet)
     _load_starting_weights(model, pose_init, depth_init)
     return model
 
 
-def check_starting_weights(config: ExperimentConfig, *, init: Path | None, depth_init: Path | None) -> None:
+def check_starting_weights(config: ExperimentConfig, *, init: Path | None) -> None:
     """Load every weight file the run starts from into a model that is then dropped, so that a bad
     one (a crafted pickle, another width) is refused before the run folder is made.
 
@@ -157,9 +159,9 @@ def check_starting_weights(config: ExperimentConfig, *, init: Path | None, depth
     if init is not None:
         _named("--init", initial_model, init, config)
         return
-    pose_init = None if config.model.pose_init == PROCEDURAL_INIT else config.model.pose_init
-    if pose_init is not None or depth_init is not None:
-        _load_starting_weights(VOModel.from_config(config.model), pose_init, depth_init)
+    files = [None if value == PROCEDURAL_INIT else value for value in (config.model.pose_init, config.model.depth_init)]
+    if any(file is not None for file in files):
+        _load_starting_weights(VOModel.from_config(config.model), *files)
 
 
 def validation_sources(validation: Sequence[Source]) -> list[Source]:
@@ -185,12 +187,11 @@ def run_stage1(
     *,
     resume: bool = False,
     init: Path | None = None,
-    depth_init: Path | None = None,
 ) -> Path:
     """Stage 1: depth and pose nets trained jointly with L_full on N-frame snippets.
 
     The model starts from :func:`starting_model` (``init``, ``config.model.pose_init``,
-    ``depth_init``). Validation runs the model as a streaming agent through ``VOSequenceEnv`` on
+    ``config.model.depth_init``). Validation runs the model as a streaming agent through ``VOSequenceEnv`` on
     ``validation`` after every epoch. With ``resume`` a finished stage is kept and an interrupted
     one continues from its newest checkpoint. Returns the path of ``DIR/stage1.pt``.
     """
@@ -209,15 +210,13 @@ def run_stage1(
         num_workers=config.data.num_workers,
         augment=config.data.augment,
     )
-    model = starting_model(config, init=init, depth_init=depth_init, quiet=trainer.quiet)
+    model = starting_model(config, init=init, quiet=trainer.quiet)
     heads = validation_sources(validation)
     callbacks = [StreamingValidation(heads, on="train", prefix="val", lengths=VALIDATION_LENGTHS)] if heads else []
     resume_from = last_checkpoint(out / "stage1") if resume else None
     if resume_from is not None:
         say(f"stage 1: resuming from {resume_from}")
     extra = {} if init is None else {"initialised_from": str(init)}
-    if depth_init is not None:
-        extra["depth_initialised_from"] = str(depth_init)
     train_stage1(
         model,
         config,
@@ -351,7 +350,6 @@ def run_method(
     *,
     resume: bool = False,
     init: Path | None = None,
-    depth_init: Path | None = None,
     stage1_dir: Path | None = None,
 ) -> Path:
     """Train one variant (stage 1, and the cache and stage 2 when it has them) into ``out``.
@@ -369,9 +367,7 @@ def run_method(
     if key1 not in runs:
         home = out if stage1_dir is None else stage1_dir
         home.mkdir(parents=True, exist_ok=True)
-        runs[key1] = run_stage1(
-            config, data.train, data.test, home, trainer, resume=resume, init=init, depth_init=depth_init
-        )
+        runs[key1] = run_stage1(config, data.train, data.test, home, trainer, resume=resume, init=init)
     stage1 = runs[key1]
     if not config.stage2.enabled:
         return stage1

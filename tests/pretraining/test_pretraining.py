@@ -26,7 +26,7 @@ from ltmvo.pretraining.checkpoint import checkpoint_metadata, save_pretrained
 from recipes.experiment import pipeline
 from recipes.experiment.cli import parse_recipe_args, recipe_parser
 from recipes.experiment.run_folder import open_run
-from tests.helpers import ROOT
+from tests.helpers import ROOT, models_stage1_trains
 
 SMOKE = experiment_preset("baseline", "smoke")  # 64 x 64, width 0.0625
 
@@ -179,15 +179,7 @@ def test_pose_init_option_is_recorded_and_loaded_by_stage1(tmp_path, monkeypatch
     assert yaml.safe_load((run.path / "config.yaml").read_text())["model"]["pose_init"] == config.model.pose_init
     assert VOModel.from_config(config.model)  # building the networks reads no file
 
-    trained = []
-
-    class Trainer:  # stands in for Lightning: records the model stage 1 would train
-        is_global_zero = False
-
-        def fit(self, system, **kwargs):
-            trained.append(system.model)
-
-    monkeypatch.setattr("ltmvo.training.stage1.build_trainer", lambda *a, **k: Trainer())
+    trained = models_stage1_trains(monkeypatch)
     pipeline.run_stage1(config, [], [], run.path, args.trainer)
     encoder = trained[0].pose_net.encoder
     assert all(torch.equal(v, source.encoder.state_dict()[k]) for k, v in encoder.state_dict().items())

@@ -54,7 +54,7 @@ def test_ltmvo_train_names_an_unknown_recipe_in_one_line():
     assert done.returncode == 2
     assert done.stderr.strip().splitlines() == [
         "ltmvo-train: error: RECIPE: expected one of baseline, one_layer, two_layer, two_stage, ablations, "
-        "pretrain_pose_encoder; got 'two_stages'"
+        "pretrain_pose_encoder, pretrain_depth_net; got 'two_stages'"
     ]
 
 

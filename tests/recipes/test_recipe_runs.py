@@ -6,6 +6,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -117,7 +118,7 @@ def test_depth_init_loads_torchvision_weights_into_the_depth_encoder(tmp_path):
     state = {**donor.state_dict(), "fc.weight": torch.zeros(1000, 512), "fc.bias": torch.zeros(1000)}
     torch.save(state, tmp_path / "resnet18.pth")
     config = experiment_preset("baseline", "paper")  # width 1.0, the torchvision encoder's
-    model = starting_model(config, depth_init=tmp_path / "resnet18.pth")
+    model = starting_model(replace(config, model=replace(config.model, depth_init=str(tmp_path / "resnet18.pth"))))
     loaded = model.depth_net.encoder.state_dict()
     assert all(torch.equal(loaded[k], v) for k, v in donor.state_dict().items())
     fresh = starting_model(config)  # the same seed without the file: other encoder weights
