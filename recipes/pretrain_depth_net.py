@@ -23,6 +23,7 @@ from ltmvo.pretraining.depth_train import (
     DEPTH_BATCH,
     DEPTH_LR,
     DEPTH_STEPS,
+    TARGET_MEDIAN_DEPTH,
     depth_pretraining_metadata,
     pretrain_depth_net,
 )
@@ -40,6 +41,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--bank", type=int, default=DEPTH_BANK, help="rendered scenes the steps draw from")
     parser.add_argument("--lr", type=float, default=DEPTH_LR, help="Adam's initial learning rate")
     parser.add_argument("--seed", type=int, default=0, help="seeds the initialisation and the scenes")
+    parser.add_argument(
+        "--target-median-depth", type=float, default=TARGET_MEDIAN_DEPTH, help="each image's depth target's median"
+    )
     parser.add_argument("--out", type=Path, help="checkpoint to write (default: runs/depth_net-<preset>.pt)")
     parser.add_argument("--threads", type=int, default=2, help="CPU threads of torch and OpenCV")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -57,8 +61,10 @@ def main(argv: list[str] | None = None) -> None:
     scale = args.channel_scale or experiment_preset("two_stage", args.preset).model.depth_net_channel_scale
     options = {"steps": args.steps, "seed": args.seed, "lr": args.lr, "batch": args.batch, "bank": args.bank}
     print(f"depth net of channel scale {scale:g} on {size.height}x{size.width} primitive scenes, {args.steps} steps")
-    result = pretrain_depth_net(scale, size.height, size.width, **options, progress=not args.quiet)
-    save_pretrained_depth(out, result.model, depth_pretraining_metadata(args.preset, scale, result, **options))
+    median = {"target_median_depth": args.target_median_depth}
+    result = pretrain_depth_net(scale, size.height, size.width, **options, **median, progress=not args.quiet)
+    metadata = {**depth_pretraining_metadata(args.preset, scale, result, **options), **median}
+    save_pretrained_depth(out, result.model, metadata)
     print(
         f"held-out Abs Rel {result.held_out_abs_rel:.3f} vs a constant depth {result.constant_abs_rel:.3f} "
         f"(median scaling); rendering and training took {result.seconds:.0f} s"

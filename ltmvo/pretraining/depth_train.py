@@ -9,11 +9,11 @@ disparities for the photometric loss. Each image's target is its exact depth sca
 its output range (:func:`~ltmvo.nn.depth_net.disp_to_depth`: 0.1 to 100) from which the
 self-supervised training that follows can move either way.
 
-For a budget of minutes: a bank of ``bank`` rendered scenes (rendering costs about six times a
-training step), each drawn again through a new camera response every time it is used
-(:func:`~ltmvo.pretraining.primitive_scenes.camera_response`); Adam at ``lr``, halved at 3/4 of the
-steps. The held-out score is Abs Rel after median scaling on the generator's ``held_out`` stream
-(its own texture bank), beside one constant depth per image.
+For a budget of minutes: a bank of ``bank`` rendered scenes (at 64x128 an image takes about 45 ms
+to render, and a step of 16 about 80 ms on two threads), each drawn again through a new camera
+response every time it is used (:func:`~ltmvo.pretraining.primitive_scenes.camera_response`); Adam
+at ``lr``, halved at 3/4 of the steps. The held-out score is Abs Rel after median scaling on the
+generator's ``held_out`` stream (its own texture bank), beside one constant depth per image.
 """
 
 from __future__ import annotations
@@ -80,10 +80,10 @@ class DepthPretrainResult:
     seconds: float
 
 
-def normalised_target(depth: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
-    """``depth`` ``[B, 1, H, W]`` scaled per image to a median of :data:`TARGET_MEDIAN_DEPTH` over ``valid``."""
+def normalised_target(depth: torch.Tensor, valid: torch.Tensor, median: float = TARGET_MEDIAN_DEPTH) -> torch.Tensor:
+    """``depth`` ``[B, 1, H, W]`` scaled per image to ``median`` over ``valid``."""
     medians = torch.stack([d[v].median() for d, v in zip(depth, valid, strict=True)])
-    return depth * (TARGET_MEDIAN_DEPTH / medians).view(-1, 1, 1, 1)
+    return depth * (median / medians).view(-1, 1, 1, 1)
 
 
 def depth_loss(model: DepthNet, image: torch.Tensor, target: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
@@ -126,6 +126,7 @@ def pretrain_depth_net(
     batch: int = DEPTH_BATCH,
     bank: int = DEPTH_BANK,
     depth_layers: int = 18,
+    target_median_depth: float = TARGET_MEDIAN_DEPTH,
     progress: bool = True,
 ) -> DepthPretrainResult:
     """Train a depth net of ``channel_scale`` on primitive scenes of ``height`` x ``width``.
@@ -140,6 +141,7 @@ def pretrain_depth_net(
         batch: images per step.
         bank: rendered scenes drawn from.
         depth_layers: ResNet depth of the encoder (18 or 34).
+        target_median_depth: each image's depth target is scaled to this median.
         progress: show a tqdm bar with the running loss.
 
     Returns:
@@ -148,8 +150,9 @@ def pretrain_depth_net(
     for name, value in (("steps", steps), ("batch", batch), ("bank", bank)):
         if isinstance(value, bool) or not isinstance(value, int) or value < 1:
             raise ValueError(f"{name}: expected a positive integer, got {value!r}")
-    if not lr > 0:
-        raise ValueError(f"lr: expected > 0, got {lr!r}")
+    for name, value in (("lr", lr), ("target_median_depth", target_median_depth)):
+        if not value > 0:
+            raise ValueError(f"{name}: expected > 0, got {value!r}")
     start = time.perf_counter()
     torch.manual_seed(seed)
     model = DepthNet(depth_layers, channel_scale).train()
@@ -169,7 +172,7 @@ def pretrain_depth_net(
             image = torch.from_numpy(np.stack([d[0] for d in drawn])).permute(0, 3, 1, 2)
             depth = torch.from_numpy(np.stack([d[1] for d in drawn]))[:, None]
             valid = depth > 0
-            loss = depth_loss(model, image, normalised_target(depth, valid), valid)
+            loss = depth_loss(model, image, normalised_target(depth, valid, target_median_depth), valid)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             optimizer.step()
