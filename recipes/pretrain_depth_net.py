@@ -60,11 +60,10 @@ def main(argv: list[str] | None = None) -> None:
     size = size_preset(args.preset)
     scale = args.channel_scale or experiment_preset("two_stage", args.preset).model.depth_net_channel_scale
     options = {"steps": args.steps, "seed": args.seed, "lr": args.lr, "batch": args.batch, "bank": args.bank}
+    options["target_median_depth"] = args.target_median_depth
     print(f"depth net of channel scale {scale:g} on {size.height}x{size.width} primitive scenes, {args.steps} steps")
-    median = {"target_median_depth": args.target_median_depth}
-    result = pretrain_depth_net(scale, size.height, size.width, **options, **median, progress=not args.quiet)
-    metadata = {**depth_pretraining_metadata(args.preset, scale, result, **options), **median}
-    save_pretrained_depth(out, result.model, metadata)
+    result = pretrain_depth_net(scale, size.height, size.width, **options, progress=not args.quiet)
+    save_pretrained_depth(out, result.model, depth_pretraining_metadata(args.preset, scale, result, **options))
     print(
         f"held-out Abs Rel {result.held_out_abs_rel:.3f} vs a constant depth {result.constant_abs_rel:.3f} "
         f"(median scaling); rendering and training took {result.seconds:.0f} s"

@@ -30,11 +30,13 @@ import torch.nn.functional as F
 from tqdm.auto import tqdm
 
 from ltmvo.config import PROCEDURAL_INIT, SIZE_PRESETS, ConfigError, ModelConfig, size_preset
+from ltmvo.evaluation.depth import evaluate_depth
 from ltmvo.losses.scale_invariant import scale_invariant_log_loss
 from ltmvo.nn.depth_net import DepthNet, disp_to_depth
+from ltmvo.pretraining.arguments import check_integers
 from ltmvo.pretraining.cache import cache_digest, cache_folder, cached
 from ltmvo.pretraining.depth_checkpoint import DEPTH_FORMAT, save_pretrained_depth
-from ltmvo.pretraining.primitive_scenes import GENERATOR_VERSION, PrimitiveScenes, camera_response
+from ltmvo.pretraining.primitive_scenes import GENERATOR_VERSION, MAX_DEPTH, PrimitiveScenes, camera_response
 
 __all__ = [
     "DEPTH_STEPS",
@@ -98,21 +100,21 @@ def depth_loss(model: DepthNet, image: torch.Tensor, target: torch.Tensor, valid
 
 @torch.no_grad()
 def held_out_abs_rel(model: DepthNet, data: PrimitiveScenes, count: int = HELD_OUT_IMAGES) -> tuple[float, float]:
-    """Mean Abs Rel after median scaling of ``model`` and of one constant depth per image, images
-    ``0 .. count - 1`` of ``data``."""
+    """Mean Abs Rel after median scaling (:func:`~ltmvo.evaluation.depth.evaluate_depth`) of
+    ``model`` and of one constant depth per image, images ``0 .. count - 1`` of ``data``."""
     was_training = model.training
     model.eval()
-    ours = constant = 0.0
+    gts, preds = [], []
     for start in range(0, count, DEPTH_BATCH):
         sample = data.batch(range(start, min(start + DEPTH_BATCH, count)))
-        depth = disp_to_depth(model(sample.image)[0][0])[1]
-        for pred, gt, valid in zip(depth, sample.depth, sample.valid, strict=True):
-            p, g = pred[valid], gt[valid]
-            p = p * (g.median() / p.median())
-            ours += float(((p - g).abs() / g).mean())
-            constant += float(((g.median() - g).abs() / g).mean())
+        gts += list(sample.depth[:, 0].numpy())
+        preds += list(disp_to_depth(model(sample.image)[0][0])[1][:, 0].numpy())
     model.train(was_training)
-    return ours / count, constant / count
+    # every hit lies within MAX_DEPTH; the sky's 0 marks pixels without depth
+    options = {"max_depth": 2 * MAX_DEPTH}
+    ours = evaluate_depth(gts, preds, **options).mean.abs_rel
+    constant = evaluate_depth(gts, [np.ones_like(gt) for gt in gts], **options).mean.abs_rel
+    return ours, constant
 
 
 def pretrain_depth_net(
@@ -147,9 +149,7 @@ def pretrain_depth_net(
     Returns:
         the trained net and its held-out Abs Rel beside the constant depth's.
     """
-    for name, value in (("steps", steps), ("batch", batch), ("bank", bank)):
-        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-            raise ValueError(f"{name}: expected a positive integer, got {value!r}")
+    check_integers((("steps", steps, 1), ("batch", batch, 1), ("bank", bank, 1)))
     for name, value in (("lr", lr), ("target_median_depth", target_median_depth)):
         if not value > 0:
             raise ValueError(f"{name}: expected > 0, got {value!r}")
@@ -188,21 +188,30 @@ def pretrain_depth_net(
 
 
 def _setting(
-    preset: str, channel_scale: float, *, steps: int, seed: int, lr: float, batch: int, bank: int
+    preset: str,
+    channel_scale: float,
+    *,
+    steps: int,
+    seed: int,
+    lr: float,
+    batch: int,
+    bank: int,
+    depth_layers: int = 18,
+    target_median_depth: float = TARGET_MEDIAN_DEPTH,
 ) -> dict[str, Any]:
     """Everything that determines a depth pretraining's weights, as plain values."""
     size = size_preset(preset)
     return {
         "preset": preset,
         "channel_scale": channel_scale,
-        "depth_layers": 18,
+        "depth_layers": depth_layers,
         "image_size": [size.height, size.width],
         "steps": steps,
         "seed": seed,
         "lr": lr,
         "batch": batch,
         "bank": bank,
-        "target_median_depth": TARGET_MEDIAN_DEPTH,
+        "target_median_depth": target_median_depth,
         "variance_focus": VARIANCE_FOCUS,
         "generator_version": GENERATOR_VERSION,
     }
@@ -212,7 +221,8 @@ def depth_pretraining_metadata(
     preset: str, channel_scale: float, result: DepthPretrainResult, **options: Any
 ) -> dict[str, Any]:
     """The plain entries a depth pretraining checkpoint records beside its weights (``options``: the
-    keywords of :func:`pretrain_depth_net` it ran with: steps, seed, lr, batch, bank)."""
+    keywords of :func:`pretrain_depth_net` it ran with: steps, seed, lr, batch, bank and, where not
+    their defaults, depth_layers and target_median_depth)."""
     return {
         **_setting(preset, channel_scale, **options),
         "held_out_abs_rel": result.held_out_abs_rel,
@@ -231,6 +241,7 @@ def cached_pretrained_depth(
     lr: float = DEPTH_LR,
     batch: int = DEPTH_BATCH,
     bank: int = DEPTH_BANK,
+    depth_layers: int = 18,
     progress: bool = True,
 ) -> Path:
     """The depth pretraining checkpoint for a preset's image size and a depth net of
@@ -242,7 +253,7 @@ def cached_pretrained_depth(
         or set it as ``ModelConfig.depth_init``).
     """
     size = size_preset(preset)
-    options = {"steps": steps, "seed": seed, "lr": lr, "batch": batch, "bank": bank}
+    options = {"steps": steps, "seed": seed, "lr": lr, "batch": batch, "bank": bank, "depth_layers": depth_layers}
     setting = _setting(preset, channel_scale, **options)
     digest = cache_digest({**setting, "held_out": HELD_OUT_IMAGES})
     path = cache_folder(cache_dir) / f"depthnet-{preset}-{channel_scale:g}-{steps}steps-seed{seed}-{digest}.pt"
@@ -261,8 +272,8 @@ def resolve_depth_init(
 ) -> str | None:
     """The checkpoint file that :attr:`ModelConfig.depth_init` names, pretraining it if need be.
 
-    ``"procedural"`` is this module's pretraining at the size preset of ``height`` x ``width`` and
-    the depth net's channel scale (``model.depth_net_channel_scale``), trained once by
+    ``"procedural"`` is this module's pretraining at the size preset of ``height`` x ``width``, the
+    depth net's channel scale (``model.depth_net_channel_scale``) and ResNet depth, trained once by
     :func:`cached_pretrained_depth` and reused after; any other value is a file path, returned as
     is; None stays None.
 
@@ -273,8 +284,10 @@ def resolve_depth_init(
         return model.depth_init
     for name, size in SIZE_PRESETS.items():
         if (size.height, size.width) == (height, width):
-            scale = model.depth_net_channel_scale
-            return str(cached_pretrained_depth(name, scale, cache_dir=cache_dir, progress=progress))
+            scale, layers = model.depth_net_channel_scale, model.depth_layers
+            return str(
+                cached_pretrained_depth(name, scale, depth_layers=layers, cache_dir=cache_dir, progress=progress)
+            )
     raise ConfigError(
         f"model.depth_init: {PROCEDURAL_INIT!r} pretrains at a size preset's image size "
         f"({', '.join(f'{n}: {s.height}x{s.width}' for n, s in SIZE_PRESETS.items())}), got {height}x{width}"

@@ -272,7 +272,8 @@ def render_scene(
     sun = np.array([np.cos(elevation) * np.sin(azimuth), -np.sin(elevation), np.cos(elevation) * np.cos(azimuth)])
     ambient = rng.uniform(0.3, 0.7)
     colours = np.empty((len(d), 3))
-    unit = d / np.linalg.norm(d, axis=1, keepdims=True)
+    length = np.linalg.norm(d, axis=1)
+    unit = d / length[:, None]
     sky_top, sky_horizon = rng.uniform(0.6, 1.0, 3), rng.uniform(0.7, 1.0, 3)
     up = np.clip(-unit[:, 1], 0.0, 1.0)[:, None] ** 0.5
     colours[:] = sky_top * up + sky_horizon * (1 - up)
@@ -286,7 +287,7 @@ def render_scene(
         turn = np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]])
         uv = density * coordinates @ turn.T + rng.uniform(0, pyramid[0].shape[0], 2)
         cosine = np.abs(np.einsum("ij,ij->i", normal, unit[rows]))
-        distance = t[rows] * np.linalg.norm(d[rows], axis=1)
+        distance = t[rows] * length[rows]
         footprint = density * distance * pixel_angle / np.sqrt(np.maximum(cosine, 0.05))
         noise = _textured(pyramid, uv, footprint)
         amplitude = float(_log_uniform(rng, 0.05, 0.35))

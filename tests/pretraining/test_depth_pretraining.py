@@ -101,7 +101,9 @@ def test_procedural_resolves_to_the_cache_at_the_preset_size_and_the_depth_nets_
     monkeypatch.setattr(
         depth_module,
         "cached_pretrained_depth",
-        lambda preset, scale, *, cache_dir=None, progress=True: asked.append((preset, scale)) or tmp_path / "d.pt",
+        lambda preset, scale, *, depth_layers=18, cache_dir=None, progress=True: (
+            asked.append((preset, scale)) or tmp_path / "d.pt"
+        ),
     )
     config = experiment_preset("two_stage", "tiny")
     model = replace(config.model, depth_init=PROCEDURAL)
