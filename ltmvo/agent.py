@@ -32,7 +32,7 @@ from ltmvo.nn.vo_model import VOModel
 if TYPE_CHECKING:
     from ltmvo.config import ExperimentConfig
 
-__all__ = ["StreamingVO"]
+__all__ = ["OnLearnedPose", "StreamingVO"]
 
 Observation = Any  # a dict with "image" [H, W, 3] uint8, an [H, W, 3] uint8 array, a [3, H, W] tensor
 
@@ -278,3 +278,37 @@ class StreamingVO:
         """``[H, W, 3]`` (uint8 or float32) -> ``[h, w, 3]`` at ``image_size``, area-averaged."""
         height, width = self.image_size  # type: ignore[misc]
         return cv2.resize(image, (width, height), interpolation=cv2.INTER_AREA)
+
+
+class OnLearnedPose:
+    """The base of agents that stream a :class:`StreamingVO` alongside and build on its pose.
+
+    It gives them the streaming model (``model``, ``device``) and the observation's intrinsics;
+    each subclass answers ``reset`` and ``act`` itself.
+
+    Args:
+        learned: the trained model as a streaming agent (it streams every frame, so its recurrent
+            state is always current).
+    """
+
+    #: What needs the intrinsics, for the error an observation without them gets.
+    needs_intrinsics = "this agent"
+
+    def __init__(self, learned: StreamingVO) -> None:
+        self.learned = learned
+
+    @property
+    def model(self) -> torch.nn.Module:
+        """The trained model (its depth net gives the disparities)."""
+        return self.learned.model
+
+    @property
+    def device(self) -> torch.device:
+        return self.learned.device
+
+    def _intrinsics(self, observation: Observation) -> np.ndarray:
+        """``[3, 3]`` float64 K of the observed image (an env observation's ``"intrinsics"``)."""
+        if not isinstance(observation, Mapping) or "intrinsics" not in observation:
+            needs = self.needs_intrinsics
+            raise ValueError(f"observation: {needs} needs the frame's 'intrinsics' (an env observation)")
+        return np.asarray(observation["intrinsics"], dtype=np.float64)

@@ -22,14 +22,13 @@ Convention: T_{t-1->t} maps points of camera t-1 to camera t (X_t = R X_{t-1} + 
 
 from __future__ import annotations
 
-from collections.abc import Mapping
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 import torch
 
-from ltmvo.agent import Observation, StreamingVO
+from ltmvo.agent import Observation, OnLearnedPose, StreamingVO
 from ltmvo.errors import ShapeError
 from ltmvo.evaluation.geometric_baseline import GeometricVOConfig, _normalise, pose_from_correspondences
 from ltmvo.geometry import se3_numpy
@@ -127,7 +126,7 @@ def pose_from_flow(
     return "ok", pose
 
 
-class HybridVO:
+class HybridVO(OnLearnedPose):
     """Streaming VO with the hybrid pose, in :class:`~ltmvo.agent.StreamingVO`'s interface.
 
     Args:
@@ -143,6 +142,8 @@ class HybridVO:
             the hybrid pose was used, else why the learned one was).
     """
 
+    needs_intrinsics = "the hybrid pose"
+
     def __init__(
         self,
         learned: StreamingVO,
@@ -150,21 +151,12 @@ class HybridVO:
         depth_range: tuple[float, float],
         config: FlowPoseConfig = FlowPoseConfig(),
     ) -> None:
-        self.learned = learned
+        super().__init__(learned)
         self.flownet = flownet.to(learned.device).eval()
         self.depth_range = depth_range
         self.config = config
         self.statuses: list[str] = []
         self._previous: tuple[torch.Tensor, np.ndarray] | None = None
-
-    @property
-    def model(self) -> torch.nn.Module:
-        """The trained model (its depth net gives the disparities)."""
-        return self.learned.model
-
-    @property
-    def device(self) -> torch.device:
-        return self.learned.device
 
     def reset(self, observation: Observation) -> None:
         """Start a new stream at ``observation`` (a dict with ``"image"`` and ``"intrinsics"``)."""
@@ -192,9 +184,3 @@ class HybridVO:
             disps, _ = self.model.depth(frame[None])
             _, depth = disp_to_depth(disps[0][0, 0, 0].float(), *self.depth_range)
         return frame, depth.cpu().numpy()
-
-    @staticmethod
-    def _intrinsics(observation: Observation) -> np.ndarray:
-        if not isinstance(observation, Mapping) or "intrinsics" not in observation:
-            raise ValueError("observation: the hybrid pose needs the frame's 'intrinsics' (an env observation)")
-        return np.asarray(observation["intrinsics"], dtype=np.float64)
