@@ -27,6 +27,13 @@ warped through the given K (ltmvo.training.adaptation): --adapt-steps (default 6
 the given weights as they are unless asked to train them. On the 2-core CPU 600 steps take about
 4 minutes at 64x128 (README, "Real video").
 
+The pose: --pose refined (the default on real frames) takes the pose net's answer for each frame
+and refines it by photometric alignment of the previous frame to the new one through the model's
+depth and the given K (ltmvo.pose_refinement): on real frames, which the shipped model never saw,
+its translations follow the geometry rather than the image motion. On the synthetic scenes the
+default is --pose learned, the pose net's own answer, as every evaluation of the recipes scores it.
+--pose hybrid takes the motion from the essential matrix of learned flow (ltmvo.hybrid_pose).
+
 Without --stride, real frames (not the synthetic scenes) are streamed at the stride their image
 motion fits (recipes.experiment.image_motion, said on stderr), and --adapt trains on them at that
 stride; the adapted checkpoint records it, so a run from it keeps it.
@@ -53,6 +60,7 @@ KITTI, TUM and the synthetic scenes bring their own calibration and ground truth
 """
 
 import math
+import statistics
 from dataclasses import replace
 from pathlib import Path
 
@@ -116,9 +124,11 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument(
         "--pose",
         type=str,
-        default="learned",
-        choices=("learned", "hybrid"),
-        help="learned: the pose net's; hybrid: the essential matrix of learned flow, scaled by the learned depth",
+        default=None,
+        choices=("learned", "refined", "hybrid"),
+        help="learned: the pose net's; refined (the default but on the synthetic scenes): the learned pose refined "
+        "per frame by photometric alignment through the learned depth and K; hybrid: the essential matrix of "
+        "learned flow, scaled by the learned depth",
     )
     parser.add_argument(
         "--flow-checkpoint",
@@ -151,6 +161,8 @@ def main(argv: list[str] | None = None) -> None:
     budget = _adaptation_budget(ns) if ns.adapt else None
     if not ns.adapt and (ns.adapt_steps is not None or ns.adapt_minutes is not None or ns.adapt_lr != ADAPT_LR):
         usage_error("--adapt-steps, --adapt-minutes and --adapt-lr set --adapt's budget: pass --adapt too")
+    if ns.pose is None:
+        ns.pose = "learned" if args.data == "synthetic" else "refined"
     if ns.flow_checkpoint is not None and ns.pose != "hybrid":
         usage_error("--flow-checkpoint: the flow net is --pose hybrid's; pass --pose hybrid too")
     if ns.flow_checkpoint is not None and not Path(ns.flow_checkpoint).is_file():
@@ -219,6 +231,7 @@ def _predict(args, ns, config, checkpoint, model, sources, data, strides, budget
     from ltmvo.agent import StreamingVO
     from ltmvo.checkpoints import load_model
     from ltmvo.hybrid_pose import HybridVO
+    from ltmvo.pose_refinement import RefinedVO, RefinementConfig
     from recipes.experiment.adapt import adapt_to_source
     from recipes.experiment.metric_scale import ground_scale
     from recipes.experiment.predict import PREDICT_OUTPUTS, predict_sequence, write_metrics
@@ -230,7 +243,8 @@ def _predict(args, ns, config, checkpoint, model, sources, data, strides, budget
         depth_range = (config.loss.min_depth, config.loss.max_depth)
         depth = {"save_depth": ns.save_depth, "depth_size": depth_size, "depth_range": depth_range}
         predictions, adapted, notes = [], [], []
-        method = config.name if ns.pose == "learned" else f"{config.name}-hybrid"
+        method = config.name if ns.pose == "learned" else f"{config.name}-{ns.pose}"
+        refinement = RefinementConfig(alpha=config.loss.alpha, norm=config.loss.norm)
         for source, stride in zip(sources, strides, strict=True):
             streamed = model
             if budget is not None:
@@ -261,10 +275,14 @@ def _predict(args, ns, config, checkpoint, model, sources, data, strides, budget
             agent = StreamingVO.from_model_and_config(streamed, config, device=args.device)
             if flownet is not None:
                 agent = HybridVO(agent, flownet, depth_range)
+            elif ns.pose == "refined":
+                agent = RefinedVO(agent, depth_range, refinement)
             outputs = {"video": ns.video, "quiet": args.quiet, "recording": recording, "scale": scale}
             predictions.append(predict_sequence(agent, source, stage, method=method, **depth, **outputs))
             if flownet is not None:
                 notes.append(_hybrid_summary(source.name, agent.statuses))
+            elif ns.pose == "refined":
+                notes.append(_refined_summary(source.name, agent.errors))
         metrics, table = write_metrics(stage, predictions, method)
     return metrics, table, notes, adapted, predictions, run, stage
 
@@ -303,6 +321,17 @@ def _flownet(config, path: str | None, quiet: bool):
     except (WeightsError, FileNotFoundError) as error:
         usage_error(f"--flow-checkpoint: {error}")
     return flownet
+
+
+def _refined_summary(name: str, errors: list[tuple[float, float]]) -> str:
+    """The photometric error of the learned and the refined poses, medians over the frames."""
+    if not errors:
+        return f"{name}: --pose refined: no frame pair"
+    initial, final = (statistics.median(column) for column in zip(*errors))
+    return (
+        f"{name}: --pose refined: the alignment error per frame pair {initial:.4f} with the learned pose, "
+        f"{final:.4f} refined (medians of {len(errors)})"
+    )
 
 
 def _hybrid_summary(name: str, statuses: list[str]) -> str:

@@ -55,6 +55,13 @@ def inputs(tmp_path_factory) -> dict[str, Path]:
 
 
 def predict(*argv: str) -> None:
+    """predict.py quietly, with the learned pose unless ``argv`` names one: the refined pose, the
+    default on real frames, costs a few optimiser steps a frame, and its own tests run it."""
+    argv = [*map(str, argv)] if "--pose" in map(str, argv) else [*map(str, argv), "--pose", "learned"]
+    run_main(lambda: main(["--quiet", *argv]))
+
+
+def predict_at_defaults(*argv: str) -> None:
     run_main(lambda: main(["--quiet", *map(str, argv)]))
 
 
@@ -64,7 +71,7 @@ def video_run(inputs, tmp_path_factory):
     out = tmp_path_factory.mktemp("video_run") / "pred"
     stdout = io.StringIO()
     with contextlib.redirect_stdout(stdout):
-        predict(
+        predict_at_defaults(
             "--checkpoint", inputs["checkpoint"], "--data", "video", "--root", inputs["video"],
             "--K", K_TEXT, "--out", out, "--save-depth", "--video",
         )  # fmt: skip
@@ -85,6 +92,30 @@ def test_one_pose_per_frame_and_both_plots(video_run):
     assert not (out / "trajectories" / "video-clip_gt.txt").exists() and not (out / "metrics.json").exists()
     for name in ("video-clip_topdown.png", "video-clip_3d.png"):
         png_is_a_picture(out / "plots" / name)
+
+
+def test_on_real_frames_the_default_pose_is_refined_through_K(video_run, inputs, tmp_path):
+    """The refinement warps through K: another principal point gives another trajectory, which the
+    learned pose alone (reading only images) would not."""
+    out, stdout = video_run
+    assert "video-clip: --pose refined: the alignment error per frame pair" in stdout
+    assert f"refined (medians of {N - 1})" in stdout
+    refined, _ = read_trajectory(out / "trajectories" / "video-clip.txt", fmt="kitti")
+    other_K = "100,90,40,31.5"
+    argv = ["--checkpoint", inputs["checkpoint"], "--data", "video", "--root", inputs["video"]]
+    predict_at_defaults(*argv, "--K", other_K, "--out", tmp_path / "other", "--stride", 3)
+    predict_at_defaults(*argv, "--K", K_TEXT, "--out", tmp_path / "same", "--stride", 3)
+    same, _ = read_trajectory(tmp_path / "same" / "trajectories" / "video-clip-every3.txt", fmt="kitti")
+    other, _ = read_trajectory(tmp_path / "other" / "trajectories" / "video-clip-every3.txt", fmt="kitti")
+    assert np.abs(same - other).max() > 1e-3
+    for K in (K_TEXT, other_K):
+        predict(*argv, "--K", K, "--out", tmp_path / f"learned{K}", "--stride", 3, "--pose", "learned")
+    learned = [
+        read_trajectory(tmp_path / f"learned{K}" / "trajectories" / "video-clip-every3.txt", fmt="kitti")[0]
+        for K in (K_TEXT, other_K)
+    ]
+    np.testing.assert_array_equal(learned[0], learned[1])
+    assert not np.allclose(learned[0], same, atol=1e-4) and refined.shape == (N, 4, 4)
 
 
 def test_save_depth_writes_the_models_disparity_per_frame(video_run, inputs):
@@ -237,9 +268,11 @@ def test_gt_in_tum_format_is_matched_by_timestamp_and_depth_size_sets_the_maps(i
 
 
 def test_synthetic_with_ground_truth_writes_the_evaluations_metrics(inputs, tmp_path, capsys):
+    """On the synthetic scenes the default pose is the learned one, as the recipes evaluate it."""
     out = tmp_path / "pred"
-    predict("--checkpoint", inputs["checkpoint"], "--data", "synthetic", "--preset", "smoke", "--out", out)
+    predict_at_defaults("--checkpoint", inputs["checkpoint"], "--data", "synthetic", "--preset", "smoke", "--out", out)
     stdout = capsys.readouterr().out
+    assert "--pose refined" not in stdout and "two_stage-smoke |" in stdout
     metrics = json.loads((out / "metrics.json").read_text())
     (name,) = metrics
     est, _ = read_trajectory(out / "trajectories" / f"{name}.txt", fmt="kitti")
