@@ -400,6 +400,7 @@ def test_camera_height_scales_the_trajectory_to_metres(inputs, tmp_path, capsys)
 
 def test_without_stride_the_input_chooses_it_and_says_so(inputs, tmp_path, capsys):
     argv = ["--checkpoint", inputs["checkpoint"], "--data", "video", "--root", inputs["video"], "--K", K_TEXT]
+    argv += ["--pose", "learned"]
     run_main(lambda: main([*map(str, argv), "--out", str(tmp_path / "auto")]))
     err = capsys.readouterr().err
     line = next(line for line in err.splitlines() if "--stride not given" in line)
@@ -472,6 +473,8 @@ def test_a_field_of_view_unlike_the_training_cameras_is_warned_about(inputs, tmp
         str(inputs["video"]),
         "--stride",
         "3",
+        "--pose",
+        "learned",
     ]
     run_main(lambda: main([*argv, "--fov-deg", "30", "--out", str(tmp_path / "narrow")]))
     assert "differs from the training camera's" in capsys.readouterr().err
