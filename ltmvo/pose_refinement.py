@@ -272,7 +272,8 @@ class RefinedVO(OnLearnedPose):
     def _working_intrinsics(self, observation: Observation, size: torch.Size) -> torch.Tensor:
         """The observation's K, in pixels of the model's working size ``size`` (``(H, W)``)."""
         K = torch.as_tensor(self._intrinsics(observation), device=self.device)
-        height, width = np.asarray(observation["image"]).shape[:2]
+        image = observation["image"]
+        height, width = image.shape[-2:] if isinstance(image, torch.Tensor) else np.asarray(image).shape[:2]
         if (height, width) != tuple(size):
             K = scale_intrinsics(K, size[1] / width, size[0] / height, align_corners=False)
         return K.float()

@@ -163,3 +163,27 @@ def test_the_refined_agent_streams_lower_errors_than_the_learned_pose(drive):
     assert len(refined.errors) == 4 and all(final < initial for initial, final in refined.errors)
     with pytest.raises(ValueError, match="intrinsics"):
         refined.act(obs["image"])
+
+
+def test_observations_at_another_size_are_refined_at_the_working_size_with_K_scaled(drive):
+    """Frames given at twice the size (each pixel doubled, so that the area resize gives them back
+    exactly) with K of that size: the same poses as at the working size."""
+    from ltmvo.geometry.camera import scale_intrinsics
+
+    torch.manual_seed(0)
+    config = experiment_preset("two_stage", "smoke")
+    model = VOModel.from_config(config.model).eval()
+    K_large = scale_intrinsics(torch.from_numpy(drive.K), 2.0, 2.0).numpy()
+    poses = {}
+    for size in ("working", "large"):
+        agent = RefinedVO(StreamingVO.from_model_and_config(model, config, device="cpu"), (0.1, 100.0))
+        for t in range(4):
+            image, K = drive.image(t), drive.K
+            if size == "large":
+                image, K = image.repeat(2, axis=0).repeat(2, axis=1), K_large
+            observation = {"image": image, "intrinsics": K}
+            if t == 0:
+                agent.reset(observation)
+            else:
+                poses.setdefault(size, []).append(agent.act(observation))
+    np.testing.assert_allclose(poses["large"], poses["working"], atol=1e-5)
