@@ -29,6 +29,7 @@ optimisation runs on its inverse T_{t->t-1}, which the inverse warp of view t ta
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
 
@@ -154,11 +155,12 @@ def refine_pose(
         )
     dtype = current.dtype
     pyramid = _pyramid(current[None], previous[None].to(dtype), depth.to(dtype), K.to(dtype)[None], config)
+    errors_of = [_error_function(level, config) for level in pyramid]
     start = se3.log(se3.inverse(T_init.to(dtype)[None]))[0]
     xi = start.clone()
-    for level in pyramid:
-        xi = _minimise(xi, level, config)
-    error_of = _error_function(pyramid[-1], config)
+    for error_of in errors_of:
+        xi = _minimise(xi, error_of, config.iterations)
+    error_of = errors_of[-1]  # the given size's
     with torch.no_grad():
         initial, final = float(error_of(start)), float(error_of(xi))
     if not final <= initial:  # a NaN or a worse end: keep the learned pose
@@ -191,7 +193,7 @@ def _halved(x: torch.Tensor) -> torch.Tensor:
     return F.avg_pool2d(x[..., : height - height % 2, : width - width % 2], 2)
 
 
-def _error_function(level: _Level, config: RefinementConfig):
+def _error_function(level: _Level, config: RefinementConfig) -> Callable[[torch.Tensor], torch.Tensor]:
     """xi ``[6]`` (se(3) of T_{t->t-1}) -> :func:`alignment_error` at ``level``."""
     target, source, depth, K = level
     with torch.no_grad():
@@ -199,11 +201,10 @@ def _error_function(level: _Level, config: RefinementConfig):
     return lambda xi: alignment_error(se3.exp(xi[None]), target, source, depth, K, identity, config)
 
 
-def _minimise(start: torch.Tensor, level: _Level, config: RefinementConfig) -> torch.Tensor:
-    """L-BFGS with a strong-Wolfe line search on one level, from ``start``."""
-    error_of = _error_function(level, config)
+def _minimise(start: torch.Tensor, error_of: Callable[[torch.Tensor], torch.Tensor], iterations: int) -> torch.Tensor:
+    """L-BFGS with a strong-Wolfe line search on one level's error function, from ``start``."""
     xi = start.clone().requires_grad_(True)
-    optimiser = torch.optim.LBFGS([xi], lr=1.0, max_iter=config.iterations, line_search_fn="strong_wolfe")
+    optimiser = torch.optim.LBFGS([xi], lr=1.0, max_iter=iterations, line_search_fn="strong_wolfe")
 
     def closure() -> torch.Tensor:
         optimiser.zero_grad()

@@ -57,8 +57,8 @@ def inputs(tmp_path_factory) -> dict[str, Path]:
 def predict(*argv: str) -> None:
     """predict.py quietly, with the learned pose unless ``argv`` names one: the refined pose, the
     default on real frames, costs a few optimiser steps a frame, and its own tests run it."""
-    argv = [*map(str, argv)] if "--pose" in map(str, argv) else [*map(str, argv), "--pose", "learned"]
-    run_main(lambda: main(["--quiet", *argv]))
+    argv = [*map(str, argv)]
+    predict_at_defaults(*argv, *([] if "--pose" in argv else ["--pose", "learned"]))
 
 
 def predict_at_defaults(*argv: str) -> None:
