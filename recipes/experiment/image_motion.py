@@ -54,7 +54,7 @@ class StrideChoice:
         """One line for stderr: the stride and why."""
         tried = ", ".join(f"{s}: {px:.1f}" for s, px in self.input_px.items())
         return (
-            f"--stride not given: every {self.stride}. frame (image motion at the model's working size, px: "
+            f"--stride not given: stride {self.stride} (image motion at the model's working size, px: "
             f"the input's 90th percentile per stride {tried}; the training frames' 10th percentile "
             f"{self.reference_px:.1f})"
         )

@@ -38,7 +38,7 @@ def test_a_fast_input_gets_every_frame_and_the_measurements_say_why(drive):
     choice = choose_stride(fast, reference_px=float(np.percentile(image_motion(drive, 1), 10)))
     assert choice.stride == 1
     assert list(choice.input_px) == [1] and choice.input_px[1] > choice.reference_px
-    assert "every 1. frame" in choice.describe()
+    assert "stride 1 (" in choice.describe()
 
 
 def test_the_stride_stops_where_the_motion_exceeds_the_reference(drive):
