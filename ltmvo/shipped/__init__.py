@@ -9,15 +9,22 @@ a provenance file records where they come from::
      "source_sha256": the trained checkpoint's state-dict hash, "sha256": the shipped one's,
      "settings_sha256": the hash of the shipped file's stored configuration and stage,
      "metrics": {sequence: scores of the shipped weights}, "blind": {sequence: blind estimates'},
+     "evaluated_with": the commands that scored them,
      "wall_time_s": the training's wall time, "machine": where it ran}
+
+The sequences are the synthetic test sequences (``recipes/evaluate.py``) and the real KITTI clips
+at predict's defaults (``recipes/predict.py``, the refined pose, with ``--camera-height``, so
+that their scores include the metric path length and per-frame scale error).
 
 :func:`shipped_checkpoint` returns the file (its weights and its settings checked against the
 provenance's hashes: a changed ``second_layer_residual`` or ``stride`` is refused as a changed weight), and
-:func:`provenance` the record. ``python -m ltmvo.shipped RUN_DIR ...`` writes both from a finished
-run folder (:mod:`ltmvo.shipped.build`).
+:func:`provenance` the record. ``python -m ltmvo.shipped CHECKPOINT ...`` writes both from a trained
+checkpoint, and ``python -m ltmvo.shipped --rescore ...`` the record's scores alone
+(:mod:`ltmvo.shipped.build`).
 
-The model is a CPU-size model (64 x 128, the ``tiny`` preset) trained on rendered scenes: on real
-video it gives a trajectory to look at, not a measurement (README, "Real frames").
+The model is a CPU-size model (64 x 128, the ``tiny`` preset) trained on rendered scenes alone; on
+real video predict refines its poses through its depth and the input's K (README, "Predicting on
+your own video", for what to expect).
 """
 
 from __future__ import annotations

@@ -27,6 +27,7 @@ from ltmvo.agent import StreamingVO
 from ltmvo.config import DataConfig
 from ltmvo.errors import DataError
 from ltmvo.evaluation import score_trajectory
+from ltmvo.evaluation.blind import STRAIGHT_LINE, straight_line
 from ltmvo.evaluation.results import ResultRow, results_markdown
 from ltmvo.evaluation.scale import scale_errors
 from ltmvo.evaluation.scoring import scores_to_json
@@ -262,13 +263,22 @@ def predict_sequence(
 
 def write_metrics(out: Path, predictions: Sequence[Prediction], method: str) -> tuple[Path | None, str]:
     """``out/metrics.json`` (sequence -> scores, NaN as null) of the predictions with ground truth,
-    and their results table; ``(None, "")`` when none has ground truth."""
+    and their results table; ``(None, "")`` when none has ground truth.
+
+    Beside each sequence's scores, under ``"straight_line"``, and as a row of the table: the blind
+    straight line (:func:`~ltmvo.evaluation.blind.straight_line`, the true mean speed, no image),
+    scored on the same poses.
+    """
     scored = [p for p in predictions if p.gt is not None]
     if not scored:
         return None, ""
-    metrics = scores_to_json({p.name: p.metrics for p in scored})
+    lines = {p.name: score_trajectory(p.gt, straight_line(p.gt)) for p in scored}
+    metrics = scores_to_json({p.name: {**p.metrics, STRAIGHT_LINE: lines[p.name]} for p in scored})
     path = atomic_write(out / "metrics.json", json.dumps(metrics, indent=2, sort_keys=True) + "\n")
     rows = [ResultRow.from_scores(method, p.name, p.metrics) for p in scored if math.isfinite(p.metrics["ate_m"])]
+    rows += [
+        ResultRow.from_scores(STRAIGHT_LINE, name, line) for name, line in lines.items() if math.isfinite(line["ate_m"])
+    ]
     return path, results_markdown(rows) if rows else ""
 
 

@@ -17,6 +17,7 @@ from envs.sources import ImageFolder, Resized, SyntheticSource, VideoFile
 from ltmvo.checkpoints import load_model, save_checkpoint
 from ltmvo.config import experiment_preset
 from ltmvo.evaluation import score_trajectory
+from ltmvo.evaluation.blind import STRAIGHT_LINE, straight_line
 from ltmvo.evaluation.trajectory import read_trajectory, write_trajectory
 from ltmvo.nn.depth_net import disp_to_depth
 from ltmvo.nn.vo_model import VOModel
@@ -282,6 +283,10 @@ def test_synthetic_with_ground_truth_writes_the_evaluations_metrics(inputs, tmp_
     assert metrics[name]["ate_m"] == pytest.approx(expected["ate_m"], rel=1e-9)
     assert metrics[name]["t_rel_percent"] == pytest.approx(expected["t_rel_percent"], rel=1e-9)
     assert "RMSE" in stdout and name in stdout and "metrics.json" in stdout
+    # the blind straight line beside it, on the same poses, in metrics.json and the table
+    line = score_trajectory(gt, straight_line(gt))
+    assert metrics[name][STRAIGHT_LINE]["ate_m"] == pytest.approx(line["ate_m"], rel=1e-9) != expected["ate_m"]
+    assert f"| {STRAIGHT_LINE} | {line['ate_m']:.3f} |" in stdout
     for plot in ("topdown", "3d"):
         png_is_a_picture(out / "plots" / f"{name}_{plot}.png")
 
@@ -404,7 +409,7 @@ def test_without_stride_the_input_chooses_it_and_says_so(inputs, tmp_path, capsy
     run_main(lambda: main([*map(str, argv), "--out", str(tmp_path / "auto")]))
     err = capsys.readouterr().err
     line = next(line for line in err.splitlines() if "--stride not given" in line)
-    stride = int(line.split("every ")[1].split(".")[0])
+    stride = int(line.split("--stride not given: stride ")[1].split(" (")[0])
     poses, _ = read_trajectory(tmp_path / "auto" / "trajectories" / next(
         p.name for p in (tmp_path / "auto" / "trajectories").glob("*.txt") if not p.name.endswith("_frames.txt")
     ), fmt="kitti")  # fmt: skip

@@ -149,7 +149,54 @@ def test_predict_runs_the_shipped_model_when_no_checkpoint_is_given(inputs, tmp_
     err = capsys.readouterr().err
     assert "the shipped model" in err
     # real frames without --stride: the stride their image motion fits, said on stderr
-    stride = int(err.split("--stride not given: every ")[1].split(".")[0])
+    stride = int(err.split("--stride not given: stride ")[1].split(" (")[0])
     name = f"video-{inputs['video'].stem}" + ("" if stride == 1 else f"-every{stride}")
     poses, _ = read_trajectory(out / "trajectories" / f"{name}.txt")
     assert poses.shape == (len(range(0, N, stride)), 4, 4) and np.isfinite(poses).all()
+
+
+def _scores(ate: float, **extra) -> dict:
+    return {"ate_m": ate, "t_rel_percent": 5.0, "straight_line": {"ate_m": 3 * ate}, **extra}
+
+
+def test_rescoring_replaces_the_scores_with_several_files_and_keeps_the_provenance(trained, tmp_path, capsys):
+    out = tmp_path / "ship"
+    synthetic = tmp_path / "synthetic.json"
+    synthetic.write_text(json.dumps({"seq": _scores(2.0)}))
+    build_main([str(trained), "--out-dir", str(out), "--metrics", str(synthetic), *_flags(HOW)])
+    before = json.loads((out / "tiny_two_stage.json").read_text())
+    real = tmp_path / "real.json"
+    metric = {"path_length_ratio": 0.9, "per_frame_scale_error": 0.14, "scale": 46.0}
+    real.write_text(json.dumps({"kitti-00": _scores(2.5, metric_scale=metric)}))
+    build_main(["--rescore", "--out-dir", str(out), "--metrics", str(synthetic), "--evaluated-with", "evaluate",
+                "--metrics", str(real), "--evaluated-with", "predict --test 00"])  # fmt: skip
+    after = json.loads((out / "tiny_two_stage.json").read_text())
+    assert {k: v for k, v in after.items() if k not in ("metrics", "blind", "evaluated_with")} == {
+        k: v for k, v in before.items() if k not in ("metrics", "blind")
+    }
+    assert after["metrics"]["seq"] == before["metrics"]["seq"] == {"ate_m": 2.0, "t_rel_percent": 5.0}
+    assert after["metrics"]["kitti-00"]["metric_scale"] == {"path_length_ratio": 0.9, "per_frame_scale_error": 0.14}
+    assert after["blind"]["kitti-00"]["straight_line"] == {"ate_m": 7.5}
+    assert after["evaluated_with"] == ["evaluate", "predict --test 00"]
+    assert str(out / "tiny_two_stage.json") in capsys.readouterr().out
+
+
+def test_rescoring_refuses_a_record_of_other_weights_and_a_sequence_given_twice(trained, tmp_path, capsys):
+    out = tmp_path / "ship"
+    checkpoint, record_path = build_shipped(trained, out, **HOW)
+    metrics = tmp_path / "m.json"
+    metrics.write_text(json.dumps({"seq": _scores(1.0)}))
+    record_path.write_text(json.dumps({**json.loads(record_path.read_text()), "sha256": "0" * 64}))
+    text = record_path.read_text()
+    with pytest.raises(SystemExit) as caught:
+        build_main(["--rescore", "--out-dir", str(out), "--metrics", str(metrics)])
+    assert caught.value.code == 2 and "does not describe the weights" in capsys.readouterr().err
+    assert record_path.read_text() == text  # nothing lost
+    for argv, message in (
+        (["--metrics", str(metrics), "--metrics", str(metrics)], "'seq' is in an earlier file too"),
+        (["--metrics", str(metrics), "--evaluated-with", "a", "--evaluated-with", "b"], "one per --metrics (1), got 2"),
+        ([], "takes --metrics"),
+    ):
+        with pytest.raises(SystemExit) as caught:
+            build_main(["--rescore", "--out-dir", str(out), *argv])
+        assert caught.value.code == 2 and message in capsys.readouterr().err
