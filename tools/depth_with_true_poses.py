@@ -5,11 +5,13 @@ frame, 7 frames, batch 2, augmentation), its loss settings (L_A with auto-maskin
 L_S) and its stage-1 learning rate, for the stage-1 budget of steps; the poses of the warps are
 the ground truth's (their translations scaled by ``--trans-scale``, a global scale that median
 scaling removes), so only the depth can be wrong. Every ``--eval-every`` steps it prints the depth
-metrics on the recipes' test frames (every 10th frame of test sequences 09 and 10, median scaling,
-the exact depth, as ``recipes.experiment.report``), beside one constant depth per image.
+metrics on the test sequences' frames (every 10th frame of test sequences 09 and 10, median
+scaling, the exact depth), beside one constant depth per image: rendered at the working size, or
+with ``--recipe-frames`` as the recipes score them (``recipes.experiment.report``: rendered at
+192 x 640 and resized to the working size, against the exact depth at 192 x 640).
 
     PYTHONPATH=. python tools/depth_with_true_poses.py [--trans-scale 0.05] [--learn-scale] \
-        [--width W] [--lr LR] [--depth-init FILE|procedural]
+        [--width W] [--lr LR] [--depth-init FILE|procedural] [--recipe-frames] [--train-native]
 """
 
 import argparse
@@ -22,13 +24,15 @@ import torch
 
 from envs.snippets import SnippetDataset
 from envs.sources import synthetic_split
-from envs.sources.base import Strided
+from envs.sources.base import Resized, Strided
+from envs.sources.cached import FrameCache
 from ltmvo.config import experiment_preset
 from ltmvo.evaluation.depth import evaluate_depth, resize_depth
 from ltmvo.losses.objectives import full_objective
 from ltmvo.nn.depth_net import disp_to_depth
 from ltmvo.nn.vo_model import VOModel
 from ltmvo.pretraining import load_depth_init, resolve_depth_init
+from recipes.experiment.data import SYNTHETIC_NATIVE
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument("--steps", type=int, default=1500)
@@ -47,6 +51,10 @@ parser.add_argument("--width", type=float, default=None)
 parser.add_argument("--lr", type=float, default=None)
 # where the depth net starts (ModelConfig.depth_init: a file, or "procedural"); its scores at step 0 are printed
 parser.add_argument("--depth-init", default=None)
+# score the test frames as the recipes do (rendered at the native size, resized), not as rendered at the working size
+parser.add_argument("--recipe-frames", action="store_true")
+# train on frames rendered at the native size and resized to the working size, as the test frames are
+parser.add_argument("--train-native", action="store_true")
 args = parser.parse_args()
 torch.set_num_threads(args.threads)
 torch.manual_seed(args.seed)
@@ -54,9 +62,22 @@ torch.manual_seed(args.seed)
 config = experiment_preset("baseline", "tiny")
 data, loss = config.data, replace(config.loss, use_abs_appearance=False, use_cycle=False)
 split = synthetic_split()
-train = [Strided(s.source(data.height, data.width), data.stride) for s in split.train]
+if args.train_native:
+    # kept once resized (FrameCache), as the recipes keep their training frames: a native render is slow
+    train = [
+        FrameCache(Resized(Strided(s.source(*SYNTHETIC_NATIVE), data.stride), data.height, data.width))
+        for s in split.train
+    ]
+else:
+    train = [Strided(s.source(data.height, data.width), data.stride) for s in split.train]
 dataset = SnippetDataset(train, data.snippet_length, height=data.height, width=data.width, augment=True)
-tests = [s.source(data.height, data.width) for s in split.test]
+if args.recipe_frames:  # the images resized from the native renders, the depth the native one
+    tests = [
+        (Resized(native, data.height, data.width), native)
+        for native in (s.source(*SYNTHETIC_NATIVE) for s in split.test)
+    ]
+else:
+    tests = [(source, source) for source in (s.source(data.height, data.width) for s in split.test)]
 model = VOModel.from_config(replace(config.model, channel_scale=args.width or config.model.channel_scale))
 if args.depth_init is not None:
     start_file = resolve_depth_init(replace(config.model, depth_init=args.depth_init), data.height, data.width)
@@ -70,19 +91,19 @@ def depth_metrics() -> dict[str, dict[str, float]]:
     model.eval()
     out = {}
     with torch.inference_mode():
-        for source in tests:
+        for source, exact in tests:
             gts, preds, blind = [], [], []
             for index in range(0, len(source) // data.stride, 10):
                 frame = index * data.stride
                 image = torch.from_numpy(source.image(frame)).permute(2, 0, 1).float().div(255.0)[None, None]
                 disps, _ = model.depth(image)
                 _, depth = disp_to_depth(disps[0][0, 0, 0], loss.min_depth, loss.max_depth)
-                gt = source.depth(frame)
+                gt = exact.depth(frame)
                 gts.append(gt)
                 preds.append(resize_depth(depth.numpy(), gt.shape))
                 blind.append(np.ones_like(gt))
             learned, constant = evaluate_depth(gts, preds).mean, evaluate_depth(gts, blind).mean
-            out[source.name] = {
+            out[exact.name] = {
                 "abs_rel": round(learned.abs_rel, 3),
                 "a1": round(learned.a1, 3),
                 "blind_abs_rel": round(constant.abs_rel, 3),
