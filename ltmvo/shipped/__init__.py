@@ -35,7 +35,7 @@ from typing import Any
 
 from ltmvo.errors import CheckpointError
 
-__all__ = ["SHIPPED_CHECKPOINT", "SHIPPED_PROVENANCE", "provenance", "shipped_checkpoint"]
+__all__ = ["SHIPPED_CHECKPOINT", "SHIPPED_PROVENANCE", "provenance", "read_provenance", "shipped_checkpoint"]
 
 #: the shipped weights (an ltmvo checkpoint, float16 state dict)
 SHIPPED_CHECKPOINT = Path(__file__).with_name("tiny_two_stage.pt")
@@ -49,14 +49,25 @@ def provenance() -> dict[str, Any]:
     Raises:
         CheckpointError: the record is missing or not a JSON object.
     """
+    return read_provenance(SHIPPED_PROVENANCE)
+
+
+def read_provenance(path: Path) -> dict[str, Any]:
+    """A provenance record (the JSON object beside a shipped checkpoint) at ``path``.
+
+    Raises:
+        CheckpointError: the file is missing or unreadable, or not a JSON object.
+    """
     try:
-        data = json.loads(SHIPPED_PROVENANCE.read_text())
+        data = json.loads(path.read_text())
     except FileNotFoundError:
-        raise CheckpointError(f"{SHIPPED_PROVENANCE}: the shipped checkpoint's provenance is missing") from None
+        raise CheckpointError(f"{path}: the shipped checkpoint's provenance is missing") from None
+    except OSError as error:
+        raise CheckpointError(f"{path}: {error.strerror or error}") from None
     except json.JSONDecodeError as error:
-        raise CheckpointError(f"{SHIPPED_PROVENANCE}: line {error.lineno}: not valid JSON ({error.msg})") from None
+        raise CheckpointError(f"{path}: line {error.lineno}: not valid JSON ({error.msg})") from None
     if not isinstance(data, dict):
-        raise CheckpointError(f"{SHIPPED_PROVENANCE}: expected a JSON object, got {type(data).__name__}")
+        raise CheckpointError(f"{path}: expected a JSON object, got {type(data).__name__}")
     return data
 
 

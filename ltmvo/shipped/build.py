@@ -138,17 +138,13 @@ def rescore_shipped(
             the ones it describes.
     """
     from ltmvo.checkpoints import load_checkpoint, state_dict_hash
+    from ltmvo.shipped import read_provenance
 
     out_dir = Path(out_dir)
     path = out_dir / f"{name}.json"
-    try:
-        record = json.loads(path.read_text())
-    except OSError as error:
-        raise CheckpointError(f"{path}: {error.strerror or error}") from None
-    except json.JSONDecodeError as error:
-        raise CheckpointError(f"{path}: line {error.lineno}: not valid JSON ({error.msg})") from None
+    record = read_provenance(path)
     digest = state_dict_hash(load_checkpoint(out_dir / f"{name}.pt").state_dict)
-    if not isinstance(record, dict) or record.get("sha256") != digest:
+    if record.get("sha256") != digest:
         raise CheckpointError(
             f"{path}: it does not describe the weights of {name}.pt (sha256 {digest[:12]}); build them again"
         )
