@@ -37,7 +37,13 @@ def run_tool(monkeypatch, capsys):
 
 
 def test_every_tool_is_smoke_tested_here():
-    tested = {"rotation_bias.py", "depth_saturation.py", "depth_with_true_poses.py", "flow_on_synthetic_streets.py"}
+    tested = {
+        "rotation_bias.py",
+        "depth_saturation.py",
+        "depth_with_true_poses.py",
+        "flow_on_synthetic_streets.py",
+        "step_scale.py",
+    }
     assert {path.name for path in TOOLS.glob("*.py")} == tested
 
 
@@ -103,3 +109,15 @@ def test_flow_on_synthetic_streets_scores_a_pretraining_checkpoint(run_tool, tmp
     result = json.loads(out)
     assert result["pairs"] == 2 and result["size"] == [64, 128] and 0 < result["valid_fraction"] <= 1
     assert all(np.isfinite(result[name]) for name in ("pretrained", "untrained", "zero flow"))
+
+
+def test_step_scale_scores_each_correction_of_both_poses_on_a_real_clip(run_tool, shared_data):
+    root = str(shared_data / "kitti_odometry")
+    out = run_tool("step_scale.py", "--root", root, "--sequence", "06", "--frames", "8", "--threads", "1")
+    rows = [line.split("|")[1:-1] for line in out.splitlines() if line.startswith(("| learned", "| refined"))]
+    assert len(rows) == 14, out
+    table = {(pose.strip(), name.strip()): [cell.strip() for cell in cells] for pose, name, *cells in rows}
+    for pose in ("learned", "refined"):
+        assert float(table[pose, "true step lengths (reads the truth)"][-1]) == 0.0
+        assert float(table[pose, "as estimated"][-1]) > 0.0
+        assert all(np.isfinite(float(cells[0])) for (p, _), cells in table.items() if p == pose)
