@@ -249,6 +249,11 @@ class DataConfig:
             paper's 640 x 192.
         batch_size: snippets per batch (the paper: 2).
         num_workers: DataLoader worker processes.
+        native_train_renders: the synthetic training sequences are rendered at the test sequences'
+            native 192 x 640 and resized to the working size, as the test sequences and real frames
+            (the paper's KITTI frames, resized to 640 x 192) are; False renders them at the working
+            size directly, which point-samples the scene. No effect where the working size is the
+            native one, nor on real sources, whose frames are always resized.
     """
 
     source: DataSource = "synthetic"
@@ -260,6 +265,7 @@ class DataConfig:
     stride: int = 1
     batch_size: int = 2
     num_workers: int = 0
+    native_train_renders: bool = False
 
     def __post_init__(self) -> None:
         _choice("source", self.source, DATA_SOURCES)
@@ -277,6 +283,7 @@ class DataConfig:
                 raise ConfigError(f"{name}: expected a positive multiple of 32, got {value!r}")
         _non_negative_int("num_workers", self.num_workers)
         _choice("augment", self.augment, (True, False))
+        _choice("native_train_renders", self.native_train_renders, (True, False))
 
 
 @dataclass(frozen=True)

@@ -36,7 +36,7 @@ __all__ = ["ExperimentData", "WithGroundTruth", "build_data", "SMOKE_SYNTHETIC"]
 # Test sequences of the synthetic benchmark are rendered at KITTI's working resolution and resized,
 # as real frames are: the learned methods see the working size, the geometric baseline the native
 # frames (feature matching fails on 64-pixel-high images). Training sequences are rendered at the
-# working size, where the tiny depth net learned the better depth (RESULTS.md, "Depth").
+# working size, or as the test sequences are with DataConfig.native_train_renders.
 SYNTHETIC_NATIVE = (192, 640)
 # Tiny synthetic sequences for --preset smoke: recipes run end to end in seconds.
 SMOKE_SYNTHETIC = {"train": ((0, 100), (1, 100)), "test": ((9, 60),)}  # 100: the 97-frame stage-2 windows
@@ -76,9 +76,10 @@ class WithGroundTruth(Source):
         return self.source.image(index)
 
 
-def _synthetic(args: RecipeArgs, height: int, width: int) -> tuple[list[Source], list[Source]]:
+def _synthetic(args: RecipeArgs, train_size: tuple[int, int]) -> tuple[list[Source], list[Source]]:
+    """Training sequences rendered at ``train_size``, test sequences at :data:`SYNTHETIC_NATIVE`."""
     if args.preset == "smoke" and not (args.train or args.test):
-        train = [SyntheticSource(seed, n, height, width) for seed, n in SMOKE_SYNTHETIC["train"]]
+        train = [SyntheticSource(seed, n, *train_size) for seed, n in SMOKE_SYNTHETIC["train"]]
         test = [SyntheticSource(seed, n, *SYNTHETIC_NATIVE) for seed, n in SMOKE_SYNTHETIC["test"]]
         return train, test
     split = synthetic_split()
@@ -89,7 +90,7 @@ def _synthetic(args: RecipeArgs, height: int, width: int) -> tuple[list[Source],
             return [s.source(*size) for s in default]
         return [SyntheticSource(int(n), lengths.get(int(n), 1000), *size) for n in names]
 
-    return pick(args.train, split.train, (height, width)), pick(args.test, split.test, SYNTHETIC_NATIVE)
+    return pick(args.train, split.train, train_size), pick(args.test, split.test, SYNTHETIC_NATIVE)
 
 
 def _kitti_raw(root: Path, name: str, camera: int) -> Source:
@@ -157,7 +158,7 @@ def _build_data(args: RecipeArgs, data: DataConfig) -> ExperimentData:
     root = None if data.root is None else Path(data.root)
     skipped: tuple[str, ...] = ()
     if data.source == "synthetic":
-        train, test = _synthetic(args, height, width)
+        train, test = _synthetic(args, SYNTHETIC_NATIVE if data.native_train_renders else (height, width))
     elif data.source == "video":
         if root is None or not root.is_file():
             raise LtmvoError(f"--root: expected a video file for --data video, got {root}")

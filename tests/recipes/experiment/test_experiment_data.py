@@ -31,6 +31,24 @@ def test_stride_takes_every_nth_frame_of_train_and_test(tmp_path):
     assert isinstance(test, Resized) and isinstance(test.source, Strided) and len(test.source) == len(test)
 
 
+def test_native_train_renders_resize_the_training_frames_as_the_test_frames(tmp_path):
+    args, _ = parse_recipe_args(recipe_parser("t"), "two_stage", ["--preset", "smoke", "--out", str(tmp_path)])
+    data = experiment_preset("two_stage", "smoke").data
+    point_sampled = build_data(args, data).train
+    resized = build_data(args, replace(data, native_train_renders=True)).train
+    for cached in (*point_sampled, *resized):
+        assert isinstance(cached, FrameCache) and cached.image_size == (data.height, data.width)
+    # rendered at the working size, no resize; rendered as the test sequences are, then resized
+    assert not any(isinstance(cached.source, Resized) for cached in point_sampled)
+    assert all(isinstance(cached.source, Resized) for cached in resized)
+    assert {cached.source.source.image_size for cached in resized} == {(192, 640)}
+    assert resized[0].name == point_sampled[0].name
+    np.testing.assert_array_equal(resized[0].poses, point_sampled[0].poses)
+    # the same view, averaged down rather than point-sampled: close, not equal
+    first, other = resized[0].image(0).astype(float), point_sampled[0].image(0).astype(float)
+    assert np.corrcoef(first.ravel(), other.ravel())[0, 1] > 0.8 and not np.array_equal(first, other)
+
+
 def test_the_stride_option_overrides_the_preset_and_is_recorded(tmp_path):
     args, _ = parse_recipe_args(recipe_parser("t"), "two_stage", ["--stride", "2", "--out", str(tmp_path / "a")])
     assert args.config.data.stride == 2
