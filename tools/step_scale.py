@@ -39,12 +39,13 @@ from envs.sources.base import Resized
 from ltmvo.agent import StreamingVO
 from ltmvo.checkpoints import load_model
 from ltmvo.evaluation import score_trajectory
-from ltmvo.evaluation.trajectory import chain
+from ltmvo.evaluation.trajectory import chain, relative_poses
 from ltmvo.geometry.camera import backproject, project, sample
 from ltmvo.geometry.ground_plane import camera_height
 from ltmvo.nn.depth_net import disp_to_depth
 from ltmvo.pose_refinement import refine_pose
 from ltmvo.shipped import shipped_checkpoint
+from recipes.experiment.predict import frame_disparity
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument("--checkpoint", default=None, help="ltmvo .pt or Lightning .ckpt (the shipped model when absent)")
@@ -61,34 +62,39 @@ source = Resized(KittiOdometry(args.root, args.sequence, camera=args.camera), co
 count = len(source) if args.frames is None else min(args.frames, len(source))
 K = torch.as_tensor(source.K, dtype=torch.float32)
 gt = source.poses[:count]
-images = [torch.from_numpy(source.image(i)).permute(2, 0, 1).float() / 255.0 for i in range(count)]
-
-
-def depth_of(image: torch.Tensor) -> torch.Tensor:
-    """D_t ``[H, W]`` of one ``[3, H, W]`` frame, as ``RefinedVO`` takes it."""
-    with torch.inference_mode():
-        disps, _ = model.depth(image[None, None])
-    return disp_to_depth(disps[0][0, 0, 0].float(), config.loss.min_depth, config.loss.max_depth)[1].clone()
-
-
+frames = [source.image(i) for i in range(count)]
+images = [torch.from_numpy(frame).permute(2, 0, 1).float() / 255.0 for frame in frames]
 learned = StreamingVO.from_model_and_config(model, config).run(images)
-depths = [depth_of(image) for image in images]
+# D_t [H, W] of each frame, as RefinedVO takes it
+depth_range = (config.loss.min_depth, config.loss.max_depth)
+depths = [disp_to_depth(frame_disparity(model, frame, torch.device("cpu")), *depth_range)[1][0, 0] for frame in frames]
 refined = np.stack(
     [
         refine_pose(torch.from_numpy(learned[t - 1]).float(), images[t - 1], images[t], depths[t], K)[0].double()
         for t in range(1, count)
     ]
 )
-true_steps = np.linalg.inv(gt[1:]) @ gt[:-1]  # T_{t-1->t} = P_t^-1 P_{t-1}
-true_lengths = np.linalg.norm(true_steps[:, :3, 3], axis=1)
+true_lengths = np.linalg.norm(relative_poses(gt)[:, :3, 3], axis=1)
 window = min(9, 2 * ((count - 1) // 2) - 1)
+# keyframe depth consistency: a new keyframe every KEYFRAME_EVERY frames, each step's log factor
+# searched within SEARCH of its keyframe's
+KEYFRAME_EVERY, SEARCH = 10, 0.4
+
+
+def step_lengths(steps: np.ndarray) -> np.ndarray:
+    return np.linalg.norm(steps[..., :3, 3], axis=-1)
+
+
+def scaled(steps: np.ndarray, factors: np.ndarray | float) -> np.ndarray:
+    """``steps`` ``[..., 4, 4]`` with each translation multiplied by its factor."""
+    out = steps.copy()
+    out[..., :3, 3] *= np.asarray(factors)[..., None]
+    return out
 
 
 def with_lengths(steps: np.ndarray, lengths: np.ndarray) -> np.ndarray:
     """``steps`` ``[N-1, 4, 4]`` with each translation rescaled to ``lengths`` ``[N-1]``."""
-    scaled = steps.copy()
-    scaled[:, :3, 3] *= (lengths / np.linalg.norm(steps[:, :3, 3], axis=1).clip(min=1e-12))[:, None]
-    return scaled
+    return scaled(steps, lengths / step_lengths(steps).clip(min=1e-12))
 
 
 def running_mean(lengths: np.ndarray, weight: float = 0.3) -> np.ndarray:
@@ -101,7 +107,7 @@ def running_mean(lengths: np.ndarray, weight: float = 0.3) -> np.ndarray:
 def ground_per_frame(steps: np.ndarray) -> np.ndarray:
     heights = np.array([camera_height(depths[t].double(), K.double()) for t in range(1, count)])
     heights = np.where(np.isfinite(heights), heights, np.nanmedian(heights))
-    return with_lengths(steps, np.linalg.norm(steps[:, :3, 3], axis=1) / median_filter(heights, window, mode="nearest"))
+    return scaled(steps, 1.0 / median_filter(heights, window, mode="nearest"))
 
 
 def log_depth_mismatch(key: int, key_scale: float, t: int, T_key_to_t: np.ndarray, scale: float) -> float:
@@ -118,48 +124,41 @@ def log_depth_mismatch(key: int, key_scale: float, t: int, T_key_to_t: np.ndarra
     return float(ratios.median()) if ratios.numel() else 0.0
 
 
-keyframe_factors: list[float] = []  # the last run's c_t, printed below the table
-keyframe_bounded: list[int] = []  # its frames whose factor reached the search's bound
+def keyframe_of(t: int) -> int:
+    """The keyframe whose depth frame t's factor is matched to."""
+    return KEYFRAME_EVERY * ((t - 1) // KEYFRAME_EVERY)
 
 
-def keyframe_consistency(steps: np.ndarray, every: int = 10) -> np.ndarray:
-    scales, poses, key, out, bounded = [1.0], [np.eye(4)], 0, [], 0  # poses: T_{0->t}
+def keyframe_consistency(steps: np.ndarray) -> np.ndarray:
+    factors, poses = [1.0], [np.eye(4)]  # c_t; T_{0->t}
     for t in range(1, count):
+        key = keyframe_of(t)
         T_key_to_previous = poses[t - 1] @ np.linalg.inv(poses[key])
-        # the log of the step's factor, within 0.4 of the keyframe's; the mismatch grows with it
-        low, high = math.log(scales[key]) - 0.4, math.log(scales[key]) + 0.4
+        low, high = math.log(factors[key]) - SEARCH, math.log(factors[key]) + SEARCH  # the mismatch grows with it
         for _ in range(30):
             middle = 0.5 * (low + high)
-            step = with_lengths(steps[t - 1 : t], np.linalg.norm(steps[t - 1 : t, :3, 3], axis=1) * math.exp(middle))[0]
-            if log_depth_mismatch(key, scales[key], t, step @ T_key_to_previous, math.exp(middle)) > 0:
+            step = scaled(steps[t - 1], math.exp(middle))
+            if log_depth_mismatch(key, factors[key], t, step @ T_key_to_previous, math.exp(middle)) > 0:
                 high = middle
             else:
                 low = middle
-        factor = math.exp(0.5 * (low + high))
-        bounded += abs(math.log(factor / scales[key])) > 0.399
-        step = with_lengths(steps[t - 1 : t], np.linalg.norm(steps[t - 1 : t, :3, 3], axis=1) * factor)[0]
-        scales.append(factor)
-        poses.append(step @ poses[t - 1])
-        out.append(step)
-        if t - key >= every:
-            key = t
-    keyframe_factors[:] = scales
-    keyframe_bounded[:] = [bounded]
-    return np.stack(out)
+        factors.append(math.exp(0.5 * (low + high)))
+        poses.append(scaled(steps[t - 1], factors[t]) @ poses[t - 1])
+    return scaled(steps, np.array(factors[1:]))
 
 
 corrections = {
     "as estimated": lambda s: s,
     f"median of {window} step lengths": lambda s: with_lengths(
-        s, median_filter(np.linalg.norm(s[:, :3, 3], axis=1), window, mode="nearest")
+        s, median_filter(step_lengths(s), window, mode="nearest")
     ),
-    "running mean of step lengths": lambda s: with_lengths(s, running_mean(np.linalg.norm(s[:, :3, 3], axis=1))),
+    "running mean of step lengths": lambda s: with_lengths(s, running_mean(step_lengths(s))),
     "ground plane per frame": ground_per_frame,
     "keyframe depth consistency": keyframe_consistency,
     "true step lengths (reads the truth)": lambda s: with_lengths(s, true_lengths),
-    "constant step length": lambda s: with_lengths(s, np.full(len(s), np.median(np.linalg.norm(s[:, :3, 3], axis=1)))),
+    "constant step length": lambda s: with_lengths(s, np.full(len(s), np.median(step_lengths(s)))),
 }
-factors = {}
+keyframe_factors = {}
 size = f"{config.data.height}x{config.data.width}"
 print(f"KITTI {args.sequence}, camera {args.camera}, frames 0-{count - 1}, every frame, {size}")
 print("| pose | step scale | ATE (m) | Rel. trans. (%) | Rel. rot. (deg/m) | corr. rot / trans | step-length error |")
@@ -168,17 +167,20 @@ for pose, steps in (("learned", learned), ("refined", refined)):
     for name, correct in corrections.items():
         corrected = correct(steps)
         scores = score_trajectory(gt, chain(corrected))
-        ratio = np.linalg.norm(corrected[:, :3, 3], axis=1) / true_lengths
+        ratio = step_lengths(corrected) / true_lengths
         correlation = scores["motion_correlation"]
         print(
             f"| {pose} | {name} | {scores['ate_m']:.3f} | {scores['t_rel_percent']:.2f} "
             f"| {scores['r_rel_deg_per_m']:.3f} | {correlation['rotation']:.2f} / {correlation['translation']:.2f} "
             f"| {ratio.std() / ratio.mean():.3f} |"
         )
-    factors[pose] = list(keyframe_factors), keyframe_bounded[0]
-ratio = np.linalg.norm(refined[:, :3, 3], axis=1) / true_lengths
+        if correct is keyframe_consistency:  # c_t, derived from the corrected steps
+            keyframe_factors[pose] = np.concatenate([[1.0], step_lengths(corrected) / step_lengths(steps)])
+ratio = step_lengths(refined) / true_lengths
 print("refined step length over the true one, step by step, over its mean:", *np.round(ratio / ratio.mean(), 3))
-for pose, (scales, bounded) in factors.items():
+for pose, scales in keyframe_factors.items():
+    from_key = np.abs(np.log(scales[1:] / scales[[keyframe_of(t) for t in range(1, count)]]))
+    bounded = int((from_key > SEARCH - 1e-3).sum())
     quartiles = np.percentile(scales, [25, 50, 75])
     print(
         f"keyframe depth consistency, {pose} pose: the factor c_t at the last frame {scales[-1]:.3f} (the first: 1), "
