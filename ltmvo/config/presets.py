@@ -69,7 +69,8 @@ VARIANTS: tuple[str, ...] = (
 _SIZE_OPTIM: dict[str, tuple[OptimConfig, Stage2Config, int]] = {
     "paper": (OptimConfig(), Stage2Config(), 2),
     "tiny": (
-        OptimConfig(lr=5e-4, lr_drop_epoch=8, epochs=10, steps_per_epoch=150),
+        # 3600 stage-1 steps: the depth net needs about 2500 to pass Abs Rel 0.15 (RESULTS.md)
+        OptimConfig(lr=5e-4, lr_drop_epoch=20, epochs=24, steps_per_epoch=150),
         Stage2Config(lr=2e-4, lr_drop_epoch=8, epochs=10, steps_per_epoch=40),
         2,
     ),
@@ -129,6 +130,7 @@ class Deviation:
 
 _AGAIN = "Deviations measured again on the default recipe (2026-12-18)"
 _CANDIDATES = "The pose side's candidates, each alone and combined (2026-12-18)"
+_DEPTH_START = "The default recipe: the depth net pretrained, training frames resized, 3600 stage-1 steps (2026-12-25)"
 _SECOND_LAYER_ALONE = "The method learns: the second layer's losses train the second layer alone (2026-12-17)"
 
 #: Every deviation from the paper that a preset may set; the ``paper`` preset sets none.
@@ -153,6 +155,13 @@ DEVIATIONS: tuple[Deviation, ...] = (
         None,
         "PEnc starts from FlowNet-S pretrained on generated flow; FlyingChairs weights cannot be had here",
         _CANDIDATES,
+    ),
+    Deviation(
+        "model",
+        "depth_init",
+        None,
+        "the depth net starts from the exact depth of generated primitive scenes; ImageNet weights cannot be had here",
+        _DEPTH_START,
     ),
     Deviation(
         "model",
@@ -214,11 +223,13 @@ def experiment_preset(variant: str, size: str = "tiny") -> ExperimentConfig:
     snippets) and ``"l1"`` (rho with L1 instead of L2).
 
     Sizes: ``"paper"`` (640 x 192, full width, the paper's schedule), ``"tiny"`` and ``"smoke"``
-    (CPU sizes: fewer epochs, higher learning rates; ``"tiny"`` takes every third frame, see
+    (CPU sizes: fewer epochs, higher learning rates; ``"tiny"`` renders its synthetic training
+    sequences at 192 x 640 and resizes them, :attr:`DataConfig.native_train_renders`, takes every third frame, see
     :attr:`DataConfig.stride`, does not auto-mask, see :attr:`LossConfig.automask`,
     gives the recurrent nets' g1 the skip path of :attr:`ModelConfig.first_layer_skip` and g2 the residual of
     :attr:`ModelConfig.second_layer_residual`, starts PEnc from the procedural pretraining,
-    :attr:`ModelConfig.pose_init`, widens the depth net, :attr:`ModelConfig.depth_channel_scale`, and lets
+    :attr:`ModelConfig.pose_init`, and the depth net from the primitive-scene pretraining,
+    :attr:`ModelConfig.depth_init`, widens the depth net, :attr:`ModelConfig.depth_channel_scale`, and lets
     the second layer's losses train the second layer alone,
     :attr:`ModelConfig.second_layer_input_gradient`;
     ``"smoke"`` also uses batch 1 and M = 2 snippets unless the variant fixes M).
@@ -232,7 +243,15 @@ def experiment_preset(variant: str, size: str = "tiny") -> ExperimentConfig:
         raise ConfigError(f"variant: expected one of {list(VARIANTS)}, got {variant!r}")
     sizes = size_preset(size)
     optim, stage2, batch = _SIZE_OPTIM[size]
-    data = DataConfig(height=sizes.height, width=sizes.width, batch_size=batch, stride=_STRIDE[size])
+    # CPU sizes render the synthetic training sequences at 192 x 640 and resize them, as the test
+    # sequences and real frames are (DataConfig.native_train_renders)
+    data = DataConfig(
+        height=sizes.height,
+        width=sizes.width,
+        batch_size=batch,
+        stride=_STRIDE[size],
+        native_train_renders=size == "tiny",
+    )
     model = ModelConfig(pose_net="two_layer", channel_scale=sizes.channel_scale, memory_capacity=data.snippet_length)
     if size == "tiny" and variant != "baseline":  # the pair net has no first layer
         model = replace(model, first_layer_skip=True)  # see ModelConfig.first_layer_skip
@@ -240,6 +259,7 @@ def experiment_preset(variant: str, size: str = "tiny") -> ExperimentConfig:
         model = replace(model, second_layer_residual=True)  # see ModelConfig.second_layer_residual
     if size == "tiny":  # every variant alike, as the paper starts every PEnc from FlowNet-S weights
         model = replace(model, pose_init=PROCEDURAL_INIT)  # see ModelConfig.pose_init
+        model = replace(model, depth_init=PROCEDURAL_INIT)  # see ModelConfig.depth_init
         model = replace(model, depth_channel_scale=_TINY_DEPTH_WIDTH)  # see ModelConfig.depth_channel_scale
     loss = LossConfig(automask=size != "tiny")  # LossConfig.automask
     if size == "tiny" and variant not in ("baseline", "one_layer"):

@@ -116,7 +116,8 @@ class ModelConfig:
         depth_init: where the depth net's weights start. ``"procedural"``: DEnc and its decoder
             pretrained on the exact depth of generated primitive scenes
             (:mod:`ltmvo.pretraining.depth_train`, trained on first use and cached;
-            :func:`ltmvo.pretraining.resolve_depth_init`). A file path: such a checkpoint, or
+            :func:`ltmvo.pretraining.resolve_depth_init`), a deviation
+            (:data:`~ltmvo.config.DEVIATIONS`). A file path: such a checkpoint, or
             torchvision ResNet weights for DEnc alone (the paper's ImageNet start, which cannot be
             downloaded here). ``None``: random initialisation. Read by the recipes' stage 1, as
             ``pose_init`` is.

@@ -86,6 +86,8 @@ def test_sizes_set_image_and_width_from_the_size_preset(size):
             sizes.channel_scale,
         )
         assert cfg.name == f"{variant}-{size}"
+        # the tiny size renders its training sequences as the test sequences are, then resizes them
+        assert cfg.data.native_train_renders == (size == "tiny")
 
 
 @pytest.mark.parametrize("variant", ["baseline", "one_layer"])
@@ -132,9 +134,12 @@ def test_stage2_sequence_lengths(variant, frames, size):
 
 def test_cpu_sizes_train_shorter_with_a_higher_rate():
     paper = experiment_preset("two_stage", "paper").optim
+    assert paper.steps_per_epoch is None  # the paper's epoch is the whole training split
     for size in ("tiny", "smoke"):
         opt = experiment_preset("two_stage", size).optim
-        assert opt.epochs < paper.epochs and opt.lr > paper.lr
+        # a few thousand steps in all, where one of the paper's epochs over KITTI is about 20000
+        assert opt.steps_per_epoch is not None and opt.epochs * opt.steps_per_epoch <= 3600
+        assert opt.lr > paper.lr
 
 
 def test_unknown_variant_and_size():

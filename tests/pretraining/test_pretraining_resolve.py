@@ -37,14 +37,15 @@ def test_procedural_at_a_size_of_no_preset_names_the_sizes():
         resolve_pose_init(ModelConfig(channel_scale=0.125, pose_init=PROCEDURAL), 96, 160)
 
 
-def test_the_tiny_preset_starts_every_variant_from_the_procedural_pretraining():
+@pytest.mark.parametrize("field", ["pose_init", "depth_init"])
+def test_the_tiny_preset_starts_every_variant_from_the_procedural_pretraining(field):
     from ltmvo.config import VARIANTS, without_deviations
 
     for variant in VARIANTS:
-        assert experiment_preset(variant, "tiny").model.pose_init == PROCEDURAL
-        assert experiment_preset(variant, "paper").model.pose_init is None
-        assert experiment_preset(variant, "smoke").model.pose_init is None
-    assert without_deviations(experiment_preset("two_stage", "tiny")).model.pose_init is None
+        assert getattr(experiment_preset(variant, "tiny").model, field) == PROCEDURAL
+        assert getattr(experiment_preset(variant, "paper").model, field) is None
+        assert getattr(experiment_preset(variant, "smoke").model, field) is None
+    assert getattr(without_deviations(experiment_preset("two_stage", "tiny")).model, field) is None
 
 
 @pytest.mark.parametrize(("value", "expected"), [("procedural", PROCEDURAL), ("none", None), ("None", None)])

@@ -76,7 +76,7 @@ def test_a_missing_sequence_is_an_exception_not_an_exit(shared_data, tmp_path):
     assert not any(tmp_path.iterdir())  # nothing written before the data is known
 
 
-def test_training_sources_keep_their_frames_and_test_frames_are_resized_from_the_native_size(tmp_path):
+def test_the_default_resizes_training_and_test_frames_from_the_native_size(tmp_path):
     from recipes.experiment.data import SYNTHETIC_NATIVE
 
     args, _ = parse_recipe_args(
@@ -86,6 +86,10 @@ def test_training_sources_keep_their_frames_and_test_frames_are_resized_from_the
     size = (args.config.data.height, args.config.data.width)
     (train,), (test,) = data.train, data.test
     assert isinstance(train, FrameCache)  # training reads its frames many times: each is rendered once
-    assert isinstance(train.source, Strided) and train.image_size == size
+    assert isinstance(train.source, Resized) and train.image_size == size
+    assert isinstance(train.source.source, Strided) and train.source.source.image_size == SYNTHETIC_NATIVE
     assert isinstance(test, Resized) and test.source.image_size == SYNTHETIC_NATIVE
     np.testing.assert_array_equal(train.image(0), train.source.image(0))
+    # rendered at the working size instead, the training frames are the renderer's own
+    point_sampled = build_data(args, replace(args.config.data, native_train_renders=False)).train[0]
+    assert isinstance(point_sampled.source, Strided) and point_sampled.source.image_size == size
