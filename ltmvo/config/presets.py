@@ -243,8 +243,8 @@ def experiment_preset(variant: str, size: str = "tiny") -> ExperimentConfig:
         raise ConfigError(f"variant: expected one of {list(VARIANTS)}, got {variant!r}")
     sizes = size_preset(size)
     optim, stage2, batch = _SIZE_OPTIM[size]
-    # CPU sizes render the synthetic training sequences at 192 x 640 and resize them, as the test
-    # sequences and real frames are (DataConfig.native_train_renders)
+    # the tiny size renders the synthetic training sequences at 192 x 640 and resizes them, as the
+    # test sequences and real frames are (DataConfig.native_train_renders); smoke keeps its speed
     data = DataConfig(
         height=sizes.height,
         width=sizes.width,
