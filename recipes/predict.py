@@ -39,9 +39,11 @@ motion fits (recipes.experiment.image_motion, said on stderr), and --adapt train
 stride; the adapted checkpoint records it, so a run from it keeps it.
 
 The trajectory's scale is the model's own unless --camera-height METRES gives the camera's height
-above the road (KITTI: 1.65): the road plane in the model's depth then scales trajectory and depth
-to metres (recipes.experiment.metric_scale), and with ground truth metrics.json scores that scale
-("metric_scale": path length ratio, per-frame scale error, ATE after SE(3)).
+above the road (KITTI: 1.65): each step is then measured in metres on the road, from the plane's
+homography between the two frames with the pose's rotation and direction (ltmvo.road_scale,
+recipes.experiment.metric_scale), and the depth is scaled by the median ratio of those steps to the
+model's. With ground truth metrics.json scores the metric trajectory ("metric_scale": path length
+ratio, per-frame scale error, ATE after SE(3)).
 
 --rerun FILE.rrd writes a Rerun recording (pip install 'ltmvo[viz]'): every frame, its depth,
 the camera poses as frustums, the path, and the ground truth's (recipes/experiment/rerun_log.py).
@@ -233,7 +235,7 @@ def _predict(args, ns, config, checkpoint, model, sources, data, strides, budget
     from ltmvo.hybrid_pose import HybridVO
     from ltmvo.pose_refinement import RefinedVO, RefinementConfig
     from recipes.experiment.adapt import adapt_to_source
-    from recipes.experiment.metric_scale import ground_scale
+    from recipes.experiment.metric_scale import RoadStream
     from recipes.experiment.predict import PREDICT_OUTPUTS, predict_sequence, write_metrics
     from recipes.experiment.run_folder import open_output
 
@@ -262,23 +264,21 @@ def _predict(args, ns, config, checkpoint, model, sources, data, strides, budget
                     )
                 )
                 streamed.eval()
-            scale = 1.0
-            if ns.camera_height is not None:
-                found = ground_scale(streamed, source, ns.camera_height, depth_range, args.device)
-                scale = found.scale if math.isfinite(found.scale) else 1.0
-                notes.append(found.describe(source.name))
-            else:
-                notes.append(
-                    f"{source.name}: the trajectory's and the depth's scale is arbitrary (the model's unit); "
-                    "--camera-height METRES makes them metric"
-                )
+            road = RoadStream(source, ns.camera_height) if ns.camera_height is not None else None
             agent = StreamingVO.from_model_and_config(streamed, config, device=args.device)
             if flownet is not None:
                 agent = HybridVO(agent, flownet, depth_range)
             elif ns.pose == "refined":
                 agent = RefinedVO(agent, depth_range, refinement)
-            outputs = {"video": ns.video, "quiet": args.quiet, "recording": recording, "scale": scale}
+            outputs = {"video": ns.video, "quiet": args.quiet, "recording": recording, "road": road}
             predictions.append(predict_sequence(agent, source, stage, method=method, **depth, **outputs))
+            if road is not None:
+                notes.append(road.describe(source.name))
+            else:
+                notes.append(
+                    f"{source.name}: the trajectory's and the depth's scale is arbitrary (the model's unit); "
+                    "--camera-height METRES makes them metric"
+                )
             if flownet is not None:
                 notes.append(_hybrid_summary(source.name, agent.statuses))
             elif ns.pose == "refined":

@@ -43,6 +43,7 @@ def test_every_tool_is_smoke_tested_here():
         "depth_with_true_poses.py",
         "flow_on_synthetic_streets.py",
         "step_scale.py",
+        "road_steps.py",
     }
     assert {path.name for path in TOOLS.glob("*.py")} == tested
 
@@ -121,3 +122,12 @@ def test_step_scale_scores_each_correction_of_both_poses_on_a_real_clip(run_tool
         assert float(table[pose, "true step lengths (reads the truth)"][-1]) == 0.0
         assert float(table[pose, "as estimated"][-1]) > 0.0
         assert all(np.isfinite(float(cells[0])) for (p, _), cells in table.items() if p == pose)
+
+
+def test_road_steps_scores_the_level_road_with_the_true_motion_on_a_real_clip(run_tool, shared_data):
+    root = str(shared_data / "kitti_odometry")
+    out = run_tool("road_steps.py", "--root", root, "--sequence", "06", "--frames", "6", "--threads", "1")
+    assert "road frames 185x613" in out, out
+    median = float(re.search(r"median ([0-9.]+)", out).group(1))
+    assert 0.8 < median < 1.3, out  # a found step near the true one (the truth's motion, 1.65 m)
+    assert "no step found: 0 of 5 frame pairs" in out

@@ -1,86 +1,85 @@
-"""Metric scale for predict's ``--camera-height``: the ground plane in the model's own depth.
+"""Metric scale for predict's ``--camera-height``: every step measured on the road.
 
-The depth net and the pose net learn one scale together (the photometric warps tie them), so the
-camera's height above the road in the predicted depth is its height in the trajectory's unit too.
-For a camera mounted ``H`` metres above the road, ``H / h`` takes both to metres
-(:func:`ltmvo.geometry.ground_plane.metric_scale`, the median over evenly spaced frames).
+Each streamed pose is made metric as it comes (:class:`ltmvo.road_scale.RoadScale`): the road's
+homography between the two frames, with the pose's rotation and direction and the camera's known
+height, gives the step in metres. The search needs more pixels than the model's working size
+(at 64x128 a KITTI road is a few dozen rows), so it reads the source's own frames, halved until
+they are at most :data:`ROAD_MAX_HEIGHT` rows (KITTI's 376x1241: 188x620), K scaled to match.
+The depth maps are scaled by the median ratio of the road's steps to the model's over the
+sequence.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
-import torch
 
-from envs.sources import Source
-from ltmvo.geometry.ground_plane import camera_height, metric_scale
-from ltmvo.nn.depth_net import disp_to_depth
-from recipes.experiment.predict import frame_disparity
+from envs.sources import Resized, Source, origin_frames
+from ltmvo.geometry.road_plane import RoadSearch
+from ltmvo.road_scale import RoadScale
 
-__all__ = ["GROUND_FRAMES", "MetricScale", "ground_scale"]
+__all__ = ["MAX_STEP_PER_FRAME_M", "ROAD_MAX_HEIGHT", "RoadStream", "road_size"]
 
-#: Frames whose ground plane is fitted (evenly spaced over the source).
-GROUND_FRAMES = 64
+#: The road search's frames are the source's own, halved until they have at most this many rows.
+ROAD_MAX_HEIGHT = 256
+#: The longest step searched between consecutive frames of the source (KITTI's 10 Hz: 144 km/h);
+#: a stride of k frames searches k times as far.
+MAX_STEP_PER_FRAME_M = 4.0
 
 
-@dataclass(frozen=True)
-class MetricScale:
-    """Metres per unit of the model's trajectory and depth.
+def road_size(image_size: tuple[int, int]) -> tuple[int, int]:
+    """``(H, W)`` of the road search's frames for the source's own ``image_size``."""
+    height, width = image_size
+    while height > ROAD_MAX_HEIGHT:
+        height, width = height // 2, width // 2
+    return height, width
 
-    Attributes:
-        scale: the factor (NaN where no frame showed a ground plane).
-        camera_height_m: the given mounting height.
-        heights: the camera's height above the road per fitted frame, in the model's unit (NaN
-            where none was found).
+
+class RoadStream:
+    """:class:`~ltmvo.road_scale.RoadScale` over one source's frames, for predict's stream.
+
+    Args:
+        source: the streamed source (at the model's working size, strided); the road is searched
+            in the frames of the source under its adapters, at :func:`road_size`.
+        camera_height_m: the camera's height above the road, metres (KITTI: 1.65).
     """
 
-    scale: float
-    camera_height_m: float
-    heights: tuple[float, ...]
+    def __init__(self, source: Source, camera_height_m: float) -> None:
+        origin, self.frames = origin_frames(source)
+        size = road_size(origin.image_size)
+        self.source = origin if size == origin.image_size else Resized(origin, *size)
+        gap = int(np.diff(self.frames).max()) if len(self.frames) > 1 else 1
+        self.scale = RoadScale(camera_height_m, RoadSearch(max_step_m=MAX_STEP_PER_FRAME_M * gap))
 
     @property
-    def found(self) -> int:
-        """Frames in which a ground plane was found."""
-        return sum(1 for h in self.heights if math.isfinite(h))
+    def metres_per_unit(self) -> float:
+        """Metres per unit of the model's depth: the median ratio of the road's steps to the model's."""
+        return self.scale.metres_per_unit
+
+    def reset(self, index: int) -> None:
+        """Start at frame ``index`` of the streamed source."""
+        self.scale.reset(self._image(index))
+
+    def step(self, index: int, pose: np.ndarray) -> np.ndarray:
+        """The metric float32 ``[6]`` T_{t-1->t} for frame ``index``, from the model's ``pose``."""
+        return self.scale.step(self._image(index), self.source.K, pose)
 
     def describe(self, name: str) -> str:
         """One line of predict's summary."""
-        if not math.isfinite(self.scale):
-            return (
-                f"{name}: --camera-height: no ground plane in any of {len(self.heights)} frames; "
-                "the trajectory keeps the model's arbitrary scale"
-            )
+        pairs, kept = len(self.scale.ratios), self.scale.fallbacks
+        height, width = self.source.image_size
+        ratio = self.metres_per_unit
+        depth = (
+            f"depth x {ratio:.3f} (the median ratio of the road's steps to the model's)"
+            if math.isfinite(ratio)
+            else "no step found on the road: trajectory and depth keep the model's unit"
+        )
         return (
-            f"{name}: --camera-height {self.camera_height_m:g} m: the road {self.camera_height_m / self.scale:.3f} "
-            f"model units below the camera (median of {self.found} of {len(self.heights)} frames): "
-            f"trajectory and depth x {self.scale:.3f}"
+            f"{name}: --camera-height {self.scale.camera_height_m:g} m: each step measured on the road "
+            f"({height}x{width} frames; {pairs - kept} of {pairs} steps found, the others the model's times "
+            f"the running median ratio); {depth}"
         )
 
-
-def ground_scale(
-    model: torch.nn.Module,
-    source: Source,
-    camera_height_m: float,
-    depth_range: tuple[float, float],
-    device: torch.device,
-    frames: int = GROUND_FRAMES,
-) -> MetricScale:
-    """The metric scale of ``model``'s output on ``source`` from the camera's known height.
-
-    Args:
-        model: a :class:`~ltmvo.nn.vo_model.VOModel` (its ``depth`` net is used).
-        source: the frames at the model's working size, with their ``K`` (pixels of those frames).
-        camera_height_m: the camera's height above the road, metres (KITTI: 1.65).
-        depth_range: the ``(min_depth, max_depth)`` the model's disparities map to.
-        device: where the depth net runs.
-        frames: how many evenly spaced frames to fit.
-    """
-    K = torch.as_tensor(source.K, dtype=torch.float64)
-    indices = np.unique(np.linspace(0, len(source) - 1, min(frames, len(source))).round().astype(int))
-    heights = []
-    for index in indices:
-        _, depth = disp_to_depth(frame_disparity(model, source.image(int(index)), device), *depth_range)
-        heights.append(camera_height(depth.cpu(), K))
-    return MetricScale(metric_scale(heights, camera_height_m), camera_height_m, tuple(heights))
+    def _image(self, index: int) -> np.ndarray:
+        return self.source.image(int(self.frames[index]))

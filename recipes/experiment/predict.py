@@ -38,6 +38,7 @@ from recipes.experiment.adapt import ADAPTED
 from recipes.experiment.args import RecipeArgs
 from recipes.experiment.data import WithGroundTruth, build_data
 from recipes.experiment.intrinsics import Intrinsics
+from recipes.experiment.metric_scale import RoadStream
 from recipes.experiment.predict_outputs import SequenceWriter
 from recipes.experiment.rerun_log import RerunRecording
 
@@ -179,7 +180,7 @@ def predict_sequence(
     depth_range: tuple[float, float] = (0.1, 100.0),
     video: bool = False,
     quiet: bool = False,
-    scale: float = 1.0,
+    road: RoadStream | None = None,
     recording: RerunRecording | None = None,
 ) -> Prediction:
     """Stream ``source`` through the env with ``agent`` and write the sequence's files into ``out``.
@@ -198,10 +199,12 @@ def predict_sequence(
         depth_range: the ``(min_depth, max_depth)`` the model was trained with.
         video: write ``env.render()`` of every frame as ``videos/<seq>.mp4``.
         quiet: no progress bar.
-        scale: metres per model unit (:func:`recipes.experiment.metric_scale.ground_scale`): the
-            trajectory's translations and the saved depths are multiplied by it (1: the model's
-            own, arbitrary, unit). With ground truth the scores then include
-            :func:`ltmvo.evaluation.scale.scale_errors` under ``"metric_scale"``.
+        road: makes each step metric as it is streamed (``--camera-height``,
+            :class:`recipes.experiment.metric_scale.RoadStream`); the depths are then written after
+            the stream, times its median ratio of metres to model units. With ground truth the
+            scores then include :func:`ltmvo.evaluation.scale.scale_errors` under
+            ``"metric_scale"``. Without it, trajectory and depths keep the model's own, arbitrary,
+            unit.
         recording: a Rerun recording that gets every frame, its depth and pose, and the paths.
     """
     writer = SequenceWriter(out, source.name)
@@ -210,21 +213,30 @@ def predict_sequence(
     names = frame_names(source)
     size = depth_size or origin_frames(source)[0].image_size
 
+    deferred: list[tuple[int, np.ndarray, torch.Tensor]] = []  # with road: written once its ratio is known
+
     def seen(observation: dict[str, np.ndarray], index: int) -> None:
         if save_depth or recording is not None:
             disparity = frame_disparity(agent.model, observation["image"], agent.device)
+            if road is not None:
+                deferred.append((index, observation["image"], disparity))
+            else:
+                write_depth(index, observation["image"], disparity, 1.0)
+
+    def write_depth(index: int, image: np.ndarray, disparity: torch.Tensor, metres_per_unit: float) -> None:
         if save_depth:
             disparity_map, depth_map = _depth_maps(disparity, size, depth_range)
-            writer.disparity(names[index], disparity_map, depth_map * scale)
+            writer.disparity(names[index], disparity_map, depth_map * metres_per_unit)
         if recording is not None:
-            image = observation["image"]
             depth = _depth_maps(disparity, image.shape[:2], depth_range)[1]
-            recording.frame(source.name, index, image, depth * scale, source.K)
+            recording.frame(source.name, index, image, depth * metres_per_unit, source.K)
 
     bar = tqdm(total=len(source), desc=source.name, unit="frame", file=sys.stderr, disable=quiet, dynamic_ncols=True)
     try:
         obs, info = env.reset()
         agent.reset(obs)
+        if road is not None:
+            road.reset(info["index"])
         seen(obs, info["index"])
         bar.update(1)
         # each rendered view is written once the next one exists: the last frame's view is taken
@@ -235,6 +247,8 @@ def predict_sequence(
             obs, _, terminated, _, info = env.step(action)
             if not terminated:
                 action = np.asarray(agent.act(obs))
+                if road is not None:
+                    action = road.step(info["index"], action)
                 seen(obs, info["index"])
                 bar.update(1)
             if video:
@@ -248,16 +262,19 @@ def predict_sequence(
     finally:
         bar.close()
         env.close()
+    if road is not None:
+        ratio = road.metres_per_unit
+        for index, image, disparity in deferred:
+            write_depth(index, image, disparity, ratio if math.isfinite(ratio) else 1.0)
     trajectory, gt = info["trajectory"].copy(), info.get("gt_trajectory")
-    trajectory[:, :3, 3] *= scale
     writer.trajectories(trajectory, gt, source.timestamps if _is_tum(source) else None)
     writer.frames(names, source.timestamps)
     writer.plots(trajectory, gt, method)
     if recording is not None:
         recording.sequence(source.name, trajectory, gt)
     metrics = score_trajectory(gt, trajectory) if gt is not None else {}
-    if gt is not None and scale != 1.0:
-        metrics["metric_scale"] = {"scale": scale, **scale_errors(gt, trajectory)}
+    if gt is not None and road is not None:
+        metrics["metric_scale"] = {"depth_scale": road.metres_per_unit, **scale_errors(gt, trajectory)}
     return Prediction(source.name, trajectory, gt, writer.written, metrics)
 
 

@@ -18,7 +18,7 @@ from ltmvo.checkpoints import load_model, save_checkpoint
 from ltmvo.config import experiment_preset
 from ltmvo.evaluation import score_trajectory
 from ltmvo.evaluation.blind import STRAIGHT_LINE, straight_line
-from ltmvo.evaluation.trajectory import read_trajectory, write_trajectory
+from ltmvo.evaluation.trajectory import read_trajectory, relative_poses, write_trajectory
 from ltmvo.nn.depth_net import disp_to_depth
 from ltmvo.nn.vo_model import VOModel
 from recipes.experiment.cli import run_main
@@ -381,22 +381,26 @@ def test_a_tum_sequence_gives_a_tum_trajectory_with_its_timestamps(inputs, tmp_p
     assert json.loads((out / "metrics.json").read_text())[source.name]["num_poses"] == len(gt)
 
 
-def test_camera_height_scales_the_trajectory_to_metres(inputs, tmp_path, capsys):
-    """The same run with --camera-height: every translation times the scale the ground plane gave,
-    and metrics.json scores that scale against the ground truth."""
+def test_camera_height_measures_every_step_on_the_road(inputs, tmp_path, capsys):
+    """The same run with --camera-height: every step keeps its rotation and direction and gets its
+    length in metres from the road, and metrics.json scores the metric trajectory."""
     argv = ["--checkpoint", inputs["checkpoint"], "--data", "synthetic", "--preset", "smoke"]
     predict(*argv, "--out", tmp_path / "model-units")
     assert "scale is arbitrary (the model's unit)" in capsys.readouterr().out
     predict(*argv, "--out", tmp_path / "metres", "--camera-height", "1.65")
-    assert "--camera-height 1.65 m: the road" in capsys.readouterr().out
+    assert "--camera-height 1.65 m: each step measured on the road" in capsys.readouterr().out
     metrics = json.loads((tmp_path / "metres" / "metrics.json").read_text())
     (name,) = metrics
-    scale = metrics[name]["metric_scale"]["scale"]
-    assert math.isfinite(scale) and scale > 0 and scale != pytest.approx(1.0)
+    depth_scale = metrics[name]["metric_scale"]["depth_scale"]
+    assert math.isfinite(depth_scale) and depth_scale > 0
     units, _ = read_trajectory(tmp_path / "model-units" / "trajectories" / f"{name}.txt", fmt="kitti")
     metres, _ = read_trajectory(tmp_path / "metres" / "trajectories" / f"{name}.txt", fmt="kitti")
-    np.testing.assert_allclose(metres[:, :3, 3], units[:, :3, 3] * scale, rtol=1e-6, atol=1e-9)
-    np.testing.assert_allclose(metres[:, :3, :3], units[:, :3, :3], atol=1e-9)
+    steps_units, steps_metres = relative_poses(units), relative_poses(metres)
+    np.testing.assert_allclose(steps_metres[:, :3, :3], steps_units[:, :3, :3], atol=1e-6)
+    t_units, t_metres = steps_units[:, :3, 3], steps_metres[:, :3, 3]
+    factors = np.linalg.norm(t_metres, axis=1) / np.linalg.norm(t_units, axis=1)
+    np.testing.assert_allclose(t_metres, t_units * factors[:, None], rtol=1e-4, atol=1e-7)
+    assert (factors > 0).all() and np.ptp(factors) > 0  # per step, not one factor
     gt, _ = read_trajectory(tmp_path / "metres" / "trajectories" / f"{name}_gt.txt", fmt="kitti")
     ratio = metrics[name]["metric_scale"]["path_length_ratio"]
     lengths = [np.linalg.norm(np.diff(p[:, :3, 3], axis=0), axis=1).sum() for p in (metres, gt)]
