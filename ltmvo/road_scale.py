@@ -6,7 +6,9 @@ metres above a flat road measures each step in metres from the road's homography
 direction): :class:`RoadScale` replaces each estimated translation t by that step times t / |t|.
 The step is per frame, so a drifting scale is corrected as well as fixed to metres; the ratio of
 the road's step to the estimate's, over the frames so far (median), gives the metres per unit of
-the estimate's depth. Only frames t-1 and t are used, so the stream stays causal.
+the estimate's depth. Only frames t-1 and t are used, so the stream stays causal. The road's
+normal is the constructor's (default a level road, +y) or each step's: a camera mounted with a
+tilt, or a road that is not level under it, needs it (predict takes it from the model's depth).
 
 Where the road shows no step (no texture in the window, a car ahead filling it, a still camera),
 the frame keeps its own translation times that median ratio (1 before any frame found one), and
@@ -77,13 +79,15 @@ class RoadScale:
         self.steps, self.ratios, self.fallbacks = [], [], 0
         self._previous = grey(image)
 
-    def step(self, image: np.ndarray, K: np.ndarray, pose: np.ndarray) -> np.ndarray:
+    def step(self, image: np.ndarray, K: np.ndarray, pose: np.ndarray, normal: np.ndarray | None = None) -> np.ndarray:
         """The metric T_{t-1->t} for the next frame.
 
         Args:
             image: frame t, as the one given to :meth:`reset` (same size).
             K: ``[3, 3]`` intrinsics in pixels of ``image``.
             pose: ``[6]`` the estimate's T_{t-1->t}, (rx, ry, rz, tx, ty, tz).
+            normal: ``[3]`` the road's unit normal in camera t-1 for this step (from the depth of
+                the frames so far, say); default the constructor's.
 
         Returns:
             float32 ``[6]``: ``pose`` with its translation in metres.
@@ -103,7 +107,7 @@ class RoadScale:
             torch.as_tensor(T[:3, :3], dtype=torch.float32),
             torch.as_tensor(t, dtype=torch.float32),
             self.camera_height_m,
-            normal=self.normal,
+            normal=self.normal if normal is None else torch.as_tensor(normal, dtype=torch.float32),
             search=self.search,
         )
         self._previous = current

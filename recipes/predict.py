@@ -264,7 +264,9 @@ def _predict(args, ns, config, checkpoint, model, sources, data, strides, budget
                     )
                 )
                 streamed.eval()
-            road = RoadStream(source, ns.camera_height) if ns.camera_height is not None else None
+            road = None
+            if ns.camera_height is not None:
+                road = RoadStream(source, ns.camera_height, depth_range)
             agent = StreamingVO.from_model_and_config(streamed, config, device=args.device)
             if flownet is not None:
                 agent = HybridVO(agent, flownet, depth_range)

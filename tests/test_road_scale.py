@@ -27,6 +27,11 @@ def drive():
     return [source.image(i) for i in range(len(source))], source.K, relative_poses(source.poses)
 
 
+def _true_normals(source_poses: np.ndarray) -> list[np.ndarray]:
+    """The road's unit normal (world +y, the ground's down) in each camera's own frame."""
+    return [pose[:3, :3].T @ np.array([0.0, 1.0, 0.0]) for pose in source_poses]
+
+
 def _stream(scale: RoadScale, frames, K, poses) -> np.ndarray:
     scale.reset(frames[0])
     steps = [scale.step(frames[t], K, poses[t - 1]).astype(np.float64) for t in range(1, len(frames))]
@@ -49,6 +54,20 @@ def test_a_known_scale_is_recovered_on_synthetic_frames_within_5_percent(drive, 
     assert scale.metres_per_unit * unit == pytest.approx(1.0, abs=0.05)
     np.testing.assert_allclose(metric[:, :3, :3], steps[:, :3, :3], atol=1e-5)
     assert scale.fallbacks == 0
+
+
+def test_the_road_normal_of_each_step_removes_the_level_roads_error(drive):
+    """Given each step's true road normal (the camera's pitch and roll on the road), every step is
+    within 4 % of the truth (the level road's: 15 %); the rest is the camera's height changing by
+    a few centimetres."""
+    frames, K, steps = drive
+    poses = SyntheticSource(seed=3, length=20, height=96, width=320).poses
+    scale = RoadScale(CAMERA_HEIGHT)
+    scale.reset(frames[0])
+    normals = _true_normals(poses)
+    metric = [scale.step(frames[t], K, se3_numpy.to_vec(steps[t - 1]), normal=normals[t - 1]) for t in range(1, 20)]
+    ratios = np.linalg.norm(np.stack(metric)[:, 3:], axis=1) / np.linalg.norm(steps[:, :3, 3], axis=1)
+    assert np.all(np.abs(ratios - 1.0) < 0.04), ratios
 
 
 def test_a_frame_without_road_keeps_its_step_times_the_running_ratio(drive):

@@ -215,13 +215,19 @@ def predict_sequence(
 
     deferred: list[tuple[int, np.ndarray, torch.Tensor]] = []  # with road: written once its ratio is known
 
-    def seen(observation: dict[str, np.ndarray], index: int) -> None:
-        if save_depth or recording is not None:
+    def seen(observation: dict[str, np.ndarray], index: int, pose: np.ndarray | None = None) -> np.ndarray | None:
+        """Write the frame's depth (deferred with ``road``) and, with ``road``, make its pose metric."""
+        disparity = None
+        if save_depth or recording is not None or road is not None:
             disparity = frame_disparity(agent.model, observation["image"], agent.device)
+        if road is not None:
+            pose = road.reset(index, disparity) if pose is None else road.step(index, disparity, pose)
+        if save_depth or recording is not None:
             if road is not None:
                 deferred.append((index, observation["image"], disparity))
             else:
                 write_depth(index, observation["image"], disparity, 1.0)
+        return pose
 
     def write_depth(index: int, image: np.ndarray, disparity: torch.Tensor, metres_per_unit: float) -> None:
         if save_depth:
@@ -235,8 +241,6 @@ def predict_sequence(
     try:
         obs, info = env.reset()
         agent.reset(obs)
-        if road is not None:
-            road.reset(info["index"])
         seen(obs, info["index"])
         bar.update(1)
         # each rendered view is written once the next one exists: the last frame's view is taken
@@ -246,10 +250,7 @@ def predict_sequence(
         while not terminated:
             obs, _, terminated, _, info = env.step(action)
             if not terminated:
-                action = np.asarray(agent.act(obs))
-                if road is not None:
-                    action = road.step(info["index"], action)
-                seen(obs, info["index"])
+                action = seen(obs, info["index"], np.asarray(agent.act(obs)))
                 bar.update(1)
             if video:
                 view = env.render()
