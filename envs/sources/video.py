@@ -126,6 +126,9 @@ class VideoFile(Source):
             K = np.array([[f, 0.0, 0.5 * (width - 1)], [0.0, f, 0.5 * (height - 1)], [0.0, 0.0, 1.0]])
         self._cap: cv2.VideoCapture | None = None
         self._next = 0
+        # the last decoded frame: a frame read twice in a row (predict streams it at the working
+        # size, then searches the road in it at its own) is decoded once, not from the start again
+        self._last: tuple[int, np.ndarray] | None = None
         super().__init__(name=f"video-{self.path.stem}", K=K, timestamps=stamps, poses=None, image_size=(height, width))
         check_intrinsics(self.name, self.K, self.image_size)
 
@@ -156,6 +159,8 @@ class VideoFile(Source):
         return cap
 
     def _read_image(self, index: int) -> np.ndarray:
+        if self._last is not None and self._last[0] == index:
+            return self._last[1].copy()
         if self._cap is None or index < self._next:
             self.close()
             self._cap, self._next = self._open(), 0
@@ -173,7 +178,9 @@ class VideoFile(Source):
                 f"{self.path}: the frame size changes within the video: frame {index} is "
                 f"{frame.shape[1]}x{frame.shape[0]}, frame 0 {width}x{height}; cut the video where its size changes"
             )
-        return to_rgb(frame, f"{self.path} frame {index}")
+        image = to_rgb(frame, f"{self.path} frame {index}")
+        self._last = (index, image)
+        return image.copy()
 
     def _describe(self, index: int) -> str:
         return f"{self.path} frame {index}"
@@ -185,5 +192,6 @@ class VideoFile(Source):
 
     def __getstate__(self) -> dict[str, Any]:
         state = self.__dict__.copy()
-        state["_cap"], state["_next"] = None, 0  # an open capture cannot be pickled; it reopens lazily
+        # an open capture cannot be pickled; it reopens lazily (and the last frame is not carried)
+        state["_cap"], state["_next"], state["_last"] = None, 0, None
         return state

@@ -48,6 +48,21 @@ def test_frames_in_order_and_back_again(tmp_path: Path) -> None:
     assert abs(_bar_column(src.image(6)) - 30) <= 1.0
 
 
+def test_a_frame_read_twice_in_a_row_is_decoded_once(tmp_path: Path, monkeypatch) -> None:
+    """Predict reads each frame twice, streamed and then at its own size for the road: the second
+    read neither reopens the video nor decodes it from the start again."""
+    src = VideoFile(write_video(tmp_path / "clip.avi"), fov_deg=90.0)
+    opened = []
+    real_open = src._open
+    monkeypatch.setattr(src, "_open", lambda: opened.append(1) or real_open())
+    for i in range(N):
+        first, again = src.image(i), src.image(i)
+        np.testing.assert_array_equal(first, again)
+        first[:] = 0  # a new array each time: writing into one changes neither the other nor the memo
+        assert abs(_bar_column(src.image(i)) - 5 * i) <= 1.0
+    assert len(opened) == 1
+
+
 def test_intrinsics_from_fov_or_given(tmp_path: Path) -> None:
     path = write_video(tmp_path / "clip.avi")
     f = 0.5 * W / math.tan(math.radians(30.0))
