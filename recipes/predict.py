@@ -42,8 +42,8 @@ The trajectory's scale is the model's own unless --camera-height METRES gives th
 above the road (KITTI: 1.65): each step is then measured in metres on the road, from the plane's
 homography between the two frames with the pose's rotation and direction and the road's normal in
 the model's depth (ltmvo.road_scale, recipes.experiment.metric_scale), and the depth is scaled by
-the median ratio of those steps to the model's. With ground truth metrics.json scores the metric trajectory ("metric_scale": path length
-ratio, per-frame scale error, ATE after SE(3)).
+the median ratio of those steps to the model's. With ground truth metrics.json scores the metric
+trajectory ("metric_scale": path length ratio, per-frame scale error, ATE after SE(3)).
 
 --rerun FILE.rrd writes a Rerun recording (pip install 'ltmvo[viz]'): every frame, its depth,
 the camera poses as frustums, the path, and the ground truth's (recipes/experiment/rerun_log.py).
