@@ -16,6 +16,7 @@ are scaled by the median ratio of the road's steps to the model's over the seque
 
 from __future__ import annotations
 
+import bisect
 import math
 
 import numpy as np
@@ -68,6 +69,7 @@ class RoadStream:
         self.depth_range = depth_range
         self.working_K = torch.as_tensor(source.K, dtype=torch.float64)
         self.normals: list[np.ndarray] = []
+        self._components = _SortedComponents()
 
     @property
     def metres_per_unit(self) -> float:
@@ -77,17 +79,14 @@ class RoadStream:
     @property
     def road_normal(self) -> np.ndarray | None:
         """The median of the frames' road normals so far, normalised (None before any: a level road)."""
-        found = [n for n in self.normals if np.isfinite(n).all()]
-        if not found:
-            return None
-        median = np.median(np.stack(found), axis=0)
-        return median / np.linalg.norm(median)
+        median = self._components.median()
+        return None if median is None else median / np.linalg.norm(median)
 
     def reset(self, index: int, disparity: torch.Tensor) -> None:
         """Start at frame ``index`` of the streamed source, whose disparity is ``disparity``
         (``[1, 1, H, W]`` at the working size, the depth net's finest sigmoid output)."""
         self.scale.reset(self._image(index))
-        self.normals = []
+        self.normals, self._components = [], _SortedComponents()
         self.observe(disparity)
 
     def step(self, index: int, disparity: torch.Tensor, pose: np.ndarray) -> np.ndarray:
@@ -101,7 +100,10 @@ class RoadStream:
         """Add the road normal of a streamed frame's ``[1, 1, H, W]`` disparity to :attr:`normals`."""
         _, depth = disp_to_depth(disparity, *self.depth_range)
         fit = fit_ground_plane(depth[0, 0].cpu().double(), self.working_K)
-        self.normals.append(fit.normal.numpy() if math.isfinite(fit.height) else np.full(3, np.nan))
+        normal = fit.normal.numpy() if math.isfinite(fit.height) else np.full(3, np.nan)
+        self.normals.append(normal)
+        if np.isfinite(normal).all():
+            self._components.add(normal)
 
     def describe(self, name: str) -> str:
         """One line of predict's summary."""
@@ -128,3 +130,26 @@ class RoadStream:
 
     def _image(self, index: int) -> np.ndarray:
         return self.source.image(int(self.frames[index]))
+
+
+class _SortedComponents:
+    """Each component of the vectors added so far, kept sorted: the per-component median of a
+    stream at a cost of O(log n) to find and O(n) to shift per vector, where sorting them anew at
+    every frame costs O(n log n) (an hour of 10 Hz video is 36000 frames)."""
+
+    def __init__(self) -> None:
+        self.sorted: list[list[float]] = [[], [], []]
+
+    def add(self, vector: np.ndarray) -> None:
+        for values, value in zip(self.sorted, vector, strict=True):
+            bisect.insort(values, float(value))
+
+    def median(self) -> np.ndarray | None:
+        """``[3]`` the per-component median (numpy's, the mean of the middle two for an even count); None before any."""
+        count = len(self.sorted[0])
+        if count == 0:
+            return None
+        middle = count // 2
+        if count % 2:
+            return np.array([values[middle] for values in self.sorted])
+        return np.array([(values[middle - 1] + values[middle]) / 2 for values in self.sorted])
