@@ -13,8 +13,13 @@ pixels as a step does. Monocular VO has taken its scale from the road so since K
 ("Monocular Visual Odometry using a Planar Road Model to Solve Scale Ambiguity"); Song and
 Chandraker, CVPR 2014, combine such cues.
 
-The search runs coarse to fine: a grid over the steps and pitches on every second pixel of the
-window, then a finer grid around the best candidate, then a parabola through the three best steps.
+The estimate's heading is searched as well (its direction turned about the road's normal, the
+step's length kept as the answer): a direction a few degrees off moves road pixels sideways, which
+a shorter step explains best, so the length would follow the direction's error.
+
+The search runs coarse to fine: a grid over the headings and steps on every second pixel of the
+window, then one over the steps and pitches at the best heading, then a finer grid around the best
+candidate, then a parabola through the three best steps.
 The images are high-passed first (each less its box mean), so that exposure and vignetting do not
 enter the residuals, and the residuals are trimmed (the largest are kerbs, cars and shadows that
 move with the car).
@@ -78,6 +83,8 @@ class RoadSearch:
         step_spacing_m: the coarse grid's spacing of steps; the fine grid's is a fifth of it.
         max_pitch_rad: the largest correction of the estimate's pitch searched, radians, both ways
             (5 values on the coarse grid, 7 at a third of its spacing on the fine one).
+        max_heading_rad: the largest turn of the estimate's direction about the road's normal
+            searched, radians, both ways (9 values; 0 takes the direction as it is).
         region: the image window taken for the road.
         blur: side of the box filter whose output is subtracted from each image.
         trim: share of the window's smallest residuals averaged.
@@ -86,6 +93,7 @@ class RoadSearch:
     max_step_m: float = 4.0
     step_spacing_m: float = 0.1
     max_pitch_rad: float = 0.006
+    max_heading_rad: float = 0.07
     region: GroundRegion = GroundRegion(top=0.62, left=0.2, right=0.8)
     blur: int = 7
     trim: float = 0.7
@@ -97,6 +105,8 @@ class RoadSearch:
             raise ValueError(f"step_spacing_m: expected a spacing in (0, max_step_m / 4], got {self.step_spacing_m!r}")
         if not (math.isfinite(self.max_pitch_rad) and self.max_pitch_rad >= 0):
             raise ValueError(f"max_pitch_rad: expected a non-negative angle, got {self.max_pitch_rad!r}")
+        if not (math.isfinite(self.max_heading_rad) and 0 <= self.max_heading_rad < math.pi / 2):
+            raise ValueError(f"max_heading_rad: expected an angle in [0, pi / 2), got {self.max_heading_rad!r}")
         if isinstance(self.blur, bool) or not isinstance(self.blur, int) or self.blur < 3 or self.blur % 2 == 0:
             raise ValueError(f"blur: expected an odd box side >= 3, got {self.blur!r}")
         if not 0.0 < self.trim <= 1.0:
@@ -111,11 +121,13 @@ class RoadStep:
         step_m: |t| in metres; NaN where the search found no minimum inside its range.
         pitch_rad: the pitch correction at the minimum.
         cost: the trimmed mean residual there (of the high-passed images).
+        heading_rad: the turn of the estimate's direction about the road's normal there.
     """
 
     step_m: float
     pitch_rad: float
     cost: float
+    heading_rad: float = 0.0
 
 
 def road_step(
@@ -167,17 +179,38 @@ def road_step(
     window = _RoadWindow(image_a.float(), image_b.float(), K.float(), search)
     n = torch.tensor([0.0, 1.0, 0.0]) if normal is None else normal.float()
     d, R = d / d.norm(), R.float()
+    coarse_steps = torch.arange(0.0, search.max_step_m + 0.5 * search.step_spacing_m, search.step_spacing_m)
+    candidates = [(d, 0.0)]
+    if search.max_heading_rad > 0:
+        headings = torch.linspace(-search.max_heading_rad, search.max_heading_rad, 9)
+        turned = _turned(d, n, headings)  # [9, 3]
+        costs = torch.stack(
+            [window.costs(R[None], coarse_steps, direction, n, camera_height_m, subsample=2)[0] for direction in turned]
+        )
+        best = int(costs.min(dim=1).values.argmin())
+        if torch.isfinite(costs[best]).any() and float(headings[best]) != 0.0:
+            candidates.append((turned[best], float(headings[best])))
+    # the heading grid's coarse costs pick a turn at the window's resolution; the full search at it
+    # must also beat the estimate's own direction, whose heading is kept where the road cannot tell
+    found = [_step_at(window, R, direction, n, camera_height_m, search, heading) for direction, heading in candidates]
+    return min(found, key=lambda step: (math.isnan(step.step_m), step.cost))
+
+
+def _step_at(
+    window: _RoadWindow, R: torch.Tensor, d: torch.Tensor, n: torch.Tensor, h: float, search: RoadSearch, heading: float
+) -> RoadStep:
+    """The coarse grid over the steps and pitches, the fine one and the parabola, for one unit direction ``d``."""
     spacing, pitch_spacing = search.step_spacing_m, search.max_pitch_rad / 2
     coarse_steps = torch.arange(0.0, search.max_step_m + 0.5 * spacing, spacing)
     coarse_pitches = torch.linspace(-search.max_pitch_rad, search.max_pitch_rad, 5)
-    costs = window.costs(_rot_x(coarse_pitches) @ R, coarse_steps, d, n, camera_height_m, subsample=2)
+    costs = window.costs(_rot_x(coarse_pitches) @ R, coarse_steps, d, n, h, subsample=2)
     row, column = divmod(int(costs.argmin()), len(coarse_steps))
     if not 0 < column < len(coarse_steps) - 1 or not torch.isfinite(costs[row, column]):
-        return RoadStep(math.nan, float(coarse_pitches[row]), float(costs[row, column]))
+        return RoadStep(math.nan, float(coarse_pitches[row]), float(costs[row, column]), heading)
     fine_spacing = spacing / 5
     fine_steps = coarse_steps[column] + fine_spacing * torch.arange(-5, 6)
     fine_pitches = coarse_pitches[row] + pitch_spacing / 3 * torch.arange(-3, 4)
-    costs = window.costs(_rot_x(fine_pitches) @ R, fine_steps, d, n, camera_height_m, subsample=1)
+    costs = window.costs(_rot_x(fine_pitches) @ R, fine_steps, d, n, h, subsample=1)
     row, column = divmod(int(costs.argmin()), len(fine_steps))
     step, centre = float(fine_steps[column]), float(costs[row, column])
     if 0 < column < len(fine_steps) - 1:
@@ -185,7 +218,7 @@ def road_step(
         curvature = left - 2 * centre + right
         if curvature > 0:
             step += 0.5 * (left - right) / curvature * fine_spacing
-    return RoadStep(step, float(fine_pitches[row]), centre)
+    return RoadStep(step, float(fine_pitches[row]), centre, heading)
 
 
 class _RoadWindow:
@@ -220,6 +253,12 @@ class _RoadWindow:
         if kept < 1:
             return torch.full((P, S), torch.inf)
         return residuals.topk(kept, dim=1, largest=False, sorted=False).values.mean(dim=1).reshape(P, S)
+
+
+def _turned(d: torch.Tensor, n: torch.Tensor, angles: torch.Tensor) -> torch.Tensor:
+    """``[P, 3]``: the unit direction ``d`` turned about the unit axis ``n`` by each of ``angles`` ``[P]``."""
+    c, s = torch.cos(angles)[:, None], torch.sin(angles)[:, None]
+    return d * c + torch.linalg.cross(n, d) * s + n * torch.dot(n, d) * (1 - c)
 
 
 def _rot_x(angles: torch.Tensor) -> torch.Tensor:

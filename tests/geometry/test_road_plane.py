@@ -69,6 +69,31 @@ def test_the_true_step_is_found_with_the_true_road(drive):
         assert found.step_m == pytest.approx(float(np.linalg.norm(true)), rel=0.02), t
 
 
+def test_a_direction_turned_on_the_road_is_turned_back(drive):
+    """The true direction turned by 3 degrees about the road's normal: the heading search turns it
+    back (the grid's 1-degree spacing), and the step stays within 2 % of the truth."""
+    frames, steps, normals, heights, K_frames = drive
+    turn = math.radians(3.0)
+    headings = []
+    for t in range(1, len(frames)):
+        n = torch.as_tensor(normals[t - 1], dtype=torch.float32)
+        true = torch.as_tensor(steps[t - 1, :3, 3], dtype=torch.float32)
+        turned = (
+            true * math.cos(turn)
+            + torch.linalg.cross(n, true) * math.sin(turn)
+            + n * torch.dot(n, true) * (1 - math.cos(turn))
+        )
+        R = torch.as_tensor(steps[t - 1, :3, :3], dtype=torch.float32)
+        found = road_step(frames[t - 1], frames[t], K_frames, R, turned, float(heights[t - 1]), normal=n)
+        assert found.step_m == pytest.approx(float(true.norm()), rel=0.02), t
+        headings.append(math.degrees(found.heading_rad))
+    assert np.median(headings) == pytest.approx(-3.0, abs=0.6), headings
+    assert max(abs(h + 3.0) for h in headings) <= 1.05, headings
+    kept = road_step(frames[0], frames[1], K_frames, torch.eye(3), torch.tensor([0.0, 0, 1]), 1.65,
+                     search=RoadSearch(max_heading_rad=0.0))  # fmt: skip
+    assert kept.heading_rad == 0.0
+
+
 def test_the_step_does_not_depend_on_the_estimates_unit(drive):
     """Only the direction of the estimate's translation enters: any unit gives the same metres."""
     frames, steps, _, _, K_frames = drive
@@ -108,3 +133,5 @@ def test_bad_input_is_named():
         RoadSearch(max_step_m=1.0, step_spacing_m=0.5)
     with pytest.raises(ValueError, match="blur"):
         RoadSearch(blur=4)
+    with pytest.raises(ValueError, match="max_heading_rad"):
+        RoadSearch(max_heading_rad=-0.1)
