@@ -18,8 +18,9 @@ step's length kept as the answer): a direction a few degrees off moves road pixe
 a shorter step explains best, so the length would follow the direction's error.
 
 The search runs coarse to fine: a grid over the headings and steps on every second pixel of the
-window, then one over the steps and pitches at the best heading, then a finer grid around the best
-candidate, then a parabola through the three best steps.
+window; then, at the best heading and at the estimate's own, a grid over the steps and pitches, a
+finer grid around its best candidate and a parabola through the three best steps; the lower of
+the two costs gives the answer.
 The images are high-passed first (each less its box mean), so that exposure and vignetting do not
 enter the residuals, and the residuals are trimmed (the largest are kerbs, cars and shadows that
 move with the car).
