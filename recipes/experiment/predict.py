@@ -215,19 +215,18 @@ def predict_sequence(
 
     deferred: list[tuple[int, np.ndarray, torch.Tensor]] = []  # with road: written once its ratio is known
 
-    def seen(observation: dict[str, np.ndarray], index: int, pose: np.ndarray | None = None) -> np.ndarray | None:
-        """Write the frame's depth (deferred with ``road``) and, with ``road``, make its pose metric."""
-        disparity = None
-        if save_depth or recording is not None or road is not None:
-            disparity = frame_disparity(agent.model, observation["image"], agent.device)
-        if road is not None:
-            pose = road.reset(index, disparity) if pose is None else road.step(index, disparity, pose)
+    def disparity_of(observation: dict[str, np.ndarray], index: int) -> torch.Tensor | None:
+        """The frame's disparity where the depth is written or ``road`` needs it (None where neither
+        does); its depth is written now, or after the stream with ``road``."""
+        if not (save_depth or recording is not None or road is not None):
+            return None
+        disparity = frame_disparity(agent.model, observation["image"], agent.device)
         if save_depth or recording is not None:
             if road is not None:
                 deferred.append((index, observation["image"], disparity))
             else:
                 write_depth(index, observation["image"], disparity, 1.0)
-        return pose
+        return disparity
 
     def write_depth(index: int, image: np.ndarray, disparity: torch.Tensor, metres_per_unit: float) -> None:
         if save_depth:
@@ -241,7 +240,9 @@ def predict_sequence(
     try:
         obs, info = env.reset()
         agent.reset(obs)
-        seen(obs, info["index"])
+        disparity = disparity_of(obs, info["index"])
+        if road is not None:
+            road.reset(info["index"], disparity)
         bar.update(1)
         # each rendered view is written once the next one exists: the last frame's view is taken
         # after the final step, so that it shows the whole path
@@ -250,7 +251,10 @@ def predict_sequence(
         while not terminated:
             obs, _, terminated, _, info = env.step(action)
             if not terminated:
-                action = seen(obs, info["index"], np.asarray(agent.act(obs)))
+                action = np.asarray(agent.act(obs))
+                disparity = disparity_of(obs, info["index"])
+                if road is not None:
+                    action = road.step(info["index"], disparity, action)
                 bar.update(1)
             if video:
                 view = env.render()
