@@ -193,16 +193,25 @@ def road_step(
             candidates.append((turned[best], float(headings[best])))
     # the heading grid's coarse costs pick a turn at the window's resolution; the full search at it
     # must also beat the estimate's own direction, whose heading is kept where the road cannot tell
-    found = [_step_at(window, R, direction, n, camera_height_m, search, heading) for direction, heading in candidates]
+    found = [
+        _step_at(window, R, direction, n, camera_height_m, search, coarse_steps, heading)
+        for direction, heading in candidates
+    ]
     return min(found, key=lambda step: (math.isnan(step.step_m), step.cost))
 
 
 def _step_at(
-    window: _RoadWindow, R: torch.Tensor, d: torch.Tensor, n: torch.Tensor, h: float, search: RoadSearch, heading: float
+    window: _RoadWindow,
+    R: torch.Tensor,
+    d: torch.Tensor,
+    n: torch.Tensor,
+    h: float,
+    search: RoadSearch,
+    coarse_steps: torch.Tensor,
+    heading: float,
 ) -> RoadStep:
-    """The coarse grid over the steps and pitches, the fine one and the parabola, for one unit direction ``d``."""
+    """The grid over ``coarse_steps`` and the pitches, the fine one and the parabola, for one unit direction ``d``."""
     spacing, pitch_spacing = search.step_spacing_m, search.max_pitch_rad / 2
-    coarse_steps = torch.arange(0.0, search.max_step_m + 0.5 * spacing, spacing)
     coarse_pitches = torch.linspace(-search.max_pitch_rad, search.max_pitch_rad, 5)
     costs = window.costs(_rot_x(coarse_pitches) @ R, coarse_steps, d, n, h, subsample=2)
     row, column = divmod(int(costs.argmin()), len(coarse_steps))
